@@ -1,0 +1,87 @@
+"""Evaluate a policy on held-out episodes: success, episode length, reward, collisions.
+
+A policy is any function `(states: EnvState [B], key) -> actions [B, N] int32`. Each of
+the B envs runs exactly one episode (T_max steps cover the longest; what happens after
+an env's first `done` is ignored), so B episodes cost one compiled scan.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+
+Policy = Callable[[EnvState, jax.Array], jax.Array]
+
+# Keys for evaluation come from this stream, training keys never do (see runs/train).
+EVAL_SEED_OFFSET = 1_000_003
+
+
+def apf_policy(env: PursuitEnv) -> Policy:
+    expert = jax.vmap(env.expert_action)
+    return lambda states, key: expert(states)
+
+
+def random_policy(env: PursuitEnv) -> Policy:
+    def act(states, key):
+        batch = states.t.shape[0]
+        return jax.random.randint(key, (batch, env.n_agents), 0, env.n_actions, dtype=jnp.int32)
+
+    return act
+
+
+def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
+    """Run one episode per key [B]; returns per-episode arrays [B]: success (bool),
+    length (int), reward (return), collisions (pursuer-steps in collision)."""
+    k_reset, k_act = jax.random.split(keys[0])
+    states = jax.vmap(env.reset)(keys)
+    batch = keys.shape[0]
+    zeros_f, zeros_i = jnp.zeros(batch, jnp.float32), jnp.zeros(batch, jnp.int32)
+    init = (states, jnp.zeros(batch, bool), zeros_i.astype(bool), zeros_i, zeros_f, zeros_i)
+
+    def body(carry, k):
+        states, finished, success, length, ret, coll = carry
+        states = jax.vmap(env.step)(states, policy(states, k))
+        first = states.done & ~finished
+        info = states.info
+        success = jnp.where(first, info.captured, success)
+        length = jnp.where(first, info.episode_length, length)
+        ret = jnp.where(first, info.episode_return, ret)
+        coll = jnp.where(first, info.episode_collisions, coll)
+        return (states, finished | states.done, success, length, ret, coll), None
+
+    step_keys = jax.random.split(k_act, env.config.max_steps)
+    (_, finished, success, length, ret, coll), _ = jax.lax.scan(body, init, step_keys)
+    return {"success": success, "length": length, "reward": ret, "collisions": coll, "finished": finished}
+
+
+def summarize(stats: dict[str, np.ndarray]) -> dict:
+    """Mean and std of each metric over episodes, the evaluation JSON's layout."""
+    out = {}
+    for name, key in [("success_rate", "success"), ("episode_length", "length"),
+                      ("reward", "reward"), ("collisions_per_episode", "collisions")]:
+        x = np.asarray(stats[key], np.float64)
+        out[name] = {"mean": float(x.mean()), "std": float(x.std())}
+    out["episodes"] = int(np.asarray(stats["success"]).shape[0])
+    return out
+
+
+def evaluate(env: PursuitEnv, policy: Policy, episodes: int = 1000, seed: int = 0,
+             batch: int = 1000) -> dict:
+    """Evaluate `policy` on `episodes` episodes drawn from the evaluation key stream of
+    `seed`. Returns the summary dict with `wall_s` (compile included)."""
+    t0 = time.perf_counter()
+    keys = jax.random.split(jax.random.PRNGKey(seed + EVAL_SEED_OFFSET), episodes)
+    run = jax.jit(lambda k: episode_stats(env, policy, k))
+    parts = [jax.device_get(run(keys[i:i + batch])) for i in range(0, episodes, batch)]
+    stats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    if not stats["finished"].all():  # cannot happen: every episode ends by T_max
+        raise RuntimeError("some evaluation episodes did not finish within max_steps")
+    out = summarize(stats)
+    out["wall_s"] = time.perf_counter() - t0
+    return out

@@ -1,0 +1,296 @@
+"""The env: kinematics, MJX against C MuJoCo, shapes, capture, collisions, reward,
+determinism, scene edits and errors, and the absence of silent recompilation."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_pursuit.env import apf
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.scene.builder import build_xml, write_scene
+from mjx_pursuit.scene.layout import SceneError
+
+
+def _state(env, pos, vel=None, obstacles=None, t=0):
+    """A hand-built EnvState: positions [N+1, 2], velocities, obstacles [M, 3]."""
+    s = env.reset(jax.random.PRNGKey(0))
+    pos = jnp.asarray(pos, jnp.float32)
+    vel = jnp.zeros_like(pos) if vel is None else jnp.asarray(vel, jnp.float32)
+    obstacles = s.obstacles if obstacles is None else jnp.asarray(obstacles, jnp.float32)
+    t = jnp.asarray(t, jnp.int32)
+    return s.replace(pos=pos, vel=vel, obstacles=obstacles, t=t, obs=env.observe(pos, vel, obstacles),
+                     global_state=env.global_state(pos, vel, obstacles, t))
+
+
+@pytest.mark.parametrize("physics", ["mjx", "jax"])
+def test_constant_acceleration_matches_paper_kinematics(physics):
+    env = PursuitEnv(EnvConfig(physics=physics), check_placement=False)
+    pos = jnp.array([[0.1, -0.2], [0.3, 0.3], [-0.4, 0.1], [0.0, 0.5]], jnp.float32)
+    vel = jnp.array([[0.2, 0.1], [-0.3, 0.0], [0.0, 0.0], [0.1, -0.2]], jnp.float32)
+    acc = jnp.array([[2.0, 0.0], [0.0, -2.0], [1.4, 1.4], [-0.5, 0.3]], jnp.float32)
+    new_pos, new_vel = jax.jit(env.move)(pos, vel, acc)
+    dt = env.dt
+    np.testing.assert_allclose(new_pos, pos + vel * dt + 0.5 * acc * dt**2, atol=1e-6)
+    np.testing.assert_allclose(new_vel, vel + acc * dt, atol=1e-6)
+
+
+def test_speed_cap_and_arena_bounds(jax_env):
+    env = jax_env
+    rng = np.random.default_rng(0)
+    pos = jnp.asarray(rng.uniform(-0.9, 0.9, (4, 2)), jnp.float32)
+    vel = jnp.zeros((4, 2), jnp.float32)
+    move = jax.jit(env.move)
+    lim = env.half - np.asarray(env.radius)[:, None]
+    for _ in range(60):  # full acceleration towards a corner: speed saturates, walls hold
+        pos, vel = move(pos, vel, jnp.full((4, 2), 2.0))
+        speed = np.linalg.norm(np.asarray(vel), axis=1)
+        assert np.all(speed <= np.asarray(env.max_speed) + 1e-5)
+        assert np.all(np.abs(np.asarray(pos)) <= lim + 1e-6)
+    np.testing.assert_allclose(pos, np.broadcast_to(lim, (4, 2)), atol=1e-6)
+
+
+def test_mjx_matches_c_mujoco_over_many_steps(env):
+    """The MJX physics (RK4 under the acceleration actuators) against mj_step."""
+    lay = env.layout
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(1)
+    pos = rng.uniform(-0.3, 0.3, (lay.n_pursuers + 1, 2)).astype(np.float32)
+    vel = np.zeros_like(pos)
+    data.qpos[lay.qpos_adr] = pos
+    integrate = jax.jit(env._integrate)
+    p, v = jnp.asarray(pos), jnp.asarray(vel)
+    for _ in range(40):
+        acc = rng.uniform(-0.5, 0.5, pos.shape).astype(np.float32)
+        data.ctrl[lay.ctrl_adr] = acc * lay.ctrl_per_accel
+        mujoco.mj_step(model, data)
+        p, v = integrate(p, v, jnp.asarray(acc))
+        np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-5)
+        np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-5)
+
+
+def _np_rep(offset, dist, gain, d0):
+    d = np.maximum(dist, 1e-2)
+    mag = np.where(dist < d0, gain * (1 / d - 1 / d0) / d**2, 0.0)
+    unit = offset / np.maximum(np.linalg.norm(offset, axis=-1, keepdims=True), 1e-6)
+    return mag[..., None] * unit
+
+
+def _np_expert(pos, vel, evader, obst, cfg, half):
+    """A NumPy reference of SPEC §3, written loop by loop."""
+    n = pos.shape[0]
+    forces, actions = np.zeros((n, 2)), np.zeros(n, int)
+    dirs = np.array(apf.ACTION_DIRECTIONS)
+    for i in range(n):
+        f = cfg.k_att * (evader - pos[i])
+        for o in obst:
+            off = pos[i] - o[:2]
+            f += _np_rep(off, np.linalg.norm(off) - o[2], cfg.k_rep, cfg.d0)
+        for j in range(n):
+            if j != i:
+                off = pos[i] - pos[j]
+                f += _np_rep(off, np.linalg.norm(off), cfg.k_rep, cfg.agent_repulsion_range)
+        for axis in range(2):
+            for wall, sign in ((-half, 1.0), (half, -1.0)):
+                dist = abs(pos[i, axis] - wall)
+                d = max(dist, 1e-2)
+                if dist < cfg.d0:
+                    f[axis] += sign * cfg.k_rep * (1 / d - 1 / cfg.d0) / d**2
+        f -= cfg.k_damp * vel[i]
+        forces[i] = f
+        actions[i] = 0 if np.linalg.norm(f) < cfg.apf_static_force else 1 + int(np.argmax(dirs[1:] @ f))
+    return forces, actions
+
+
+def test_apf_expert_matches_numpy_reference(jax_env):
+    env, cfg = jax_env, jax_env.config
+    rng = np.random.default_rng(2)
+    expert = jax.jit(env.expert_action)
+    force_fn = jax.jit(lambda s: apf.expert_force(
+        s.pos[:3], s.vel[:3], s.pos[3], s.obstacles, k_att=cfg.k_att, k_rep=cfg.k_rep, d0=cfg.d0,
+        k_damp=cfg.k_damp, agent_range=cfg.agent_repulsion_range, half=env.half))
+    for _ in range(30):
+        pos = rng.uniform(-0.9, 0.9, (4, 2))
+        vel = rng.uniform(-0.7, 0.7, (4, 2))
+        obst = np.concatenate([rng.uniform(-0.8, 0.8, (4, 2)), rng.uniform(0.05, 0.08, (4, 1))], 1)
+        s = _state(env, pos, vel, obst)
+        ref_f, ref_a = _np_expert(pos[:3], vel[:3], pos[3], obst, cfg, env.half)
+        np.testing.assert_allclose(np.asarray(force_fn(s)), ref_f, rtol=1e-4, atol=1e-3)
+        np.testing.assert_array_equal(np.asarray(expert(s)), ref_a)
+
+
+def test_evader_flees_pursuers(jax_env):
+    env = jax_env
+    s = _state(env, [[-0.2, 0.0], [-0.2, 0.1], [-0.2, -0.1], [0.0, 0.0]], obstacles=[[0.5, 0.6, 0.05]] * 4)
+    a = env.evader_accel(s, jnp.zeros(()))
+    assert a[0] > 0.5 * env.config.evader_max_accel  # pushed away from the pursuers at -x
+    assert np.linalg.norm(a) <= env.config.evader_max_accel + 1e-5
+
+
+@pytest.mark.parametrize("n,m", [(2, 0), (3, 0), (5, 0), (2, 6), (3, 6), (5, 6)])
+def test_observation_and_state_shapes(tmp_path, n, m):
+    scene = write_scene(tmp_path / f"s{n}{m}.xml", n, m)
+    env = PursuitEnv(EnvConfig(scene=str(scene), physics="jax"), check_placement=False)
+    s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    assert s.obs.shape == (n, 6 + 5 * (n - 1) + 3 * m + 5) == (n, env.obs_size)
+    assert s.global_state.shape == (5 * (n + 1) + 3 * m + 1,) == (env.state_size,)
+    s2 = jax.eval_shape(env.step, s, jax.ShapeDtypeStruct((n,), jnp.int32))
+    assert jax.tree.map(lambda a: (a.shape, a.dtype), s2) == jax.tree.map(lambda a: (a.shape, a.dtype), s)
+
+
+def test_obstacles_beyond_sensing_range_are_zero_padded(jax_env):
+    env = jax_env
+    obst = [[0.0, 0.5, 0.05], [0.9, -0.9, 0.06], [-0.9, 0.9, 0.07], [0.2, 0.0, 0.08]]
+    s = _state(env, [[0.0, 0.0], [0.5, 0.5], [-0.5, -0.5], [0.3, 0.3]], obstacles=obst)
+    o = np.asarray(s.obs[0, 16:28]).reshape(4, 3)  # pursuer 0's obstacle block
+    np.testing.assert_allclose(o[0], [0.2, 0.0, 0.08], atol=1e-6)  # nearest first
+    np.testing.assert_allclose(o[1], [0.0, 0.5, 0.05], atol=1e-6)
+    # The two far corners are 1.27 - r > sensing range 1.0 from pursuer 0: zeros.
+    np.testing.assert_array_equal(o[2:], 0.0)
+
+
+def test_capture_collisions_and_reward_terms(jax_env):
+    env, cfg = jax_env, jax_env.config
+    far = [[0.8, 0.8, 0.05]] * 4
+    # Pursuers 0.3 from the evader (capture radius 0.35), all still: capture next step.
+    ev = np.array([0.0, 0.0])
+    pos = [[0.3, 0.0], [-0.3, 0.0], [0.0, 0.3], ev]
+    s = _state(env, pos, obstacles=far, t=9)
+    nxt = jax.jit(env.step)(s, jnp.zeros(3, jnp.int32))
+    i = nxt.info
+    assert bool(i.captured) and bool(nxt.done)
+    assert float(i.reward_success) == cfg.r_success
+    assert float(i.reward_step) == pytest.approx(-cfg.w_step * 3 * 10 / cfg.max_steps)
+    assert int(i.collisions) == 0 and float(i.reward_collide) == 0.0
+    # The evader moved (it flees); the track term is w_track * sum(d_prev - d_new).
+    assert int(nxt.t) == 0  # auto-reset after capture
+    # Collisions: two pursuers 0.1 apart (< 2 d_s), one against an obstacle, none at walls.
+    pos = [[0.0, 0.0], [0.1, 0.0], [-0.5, -0.5], [0.6, -0.6]]
+    obst = [[-0.5, -0.39, 0.08], [0.8, 0.8, 0.05], [0.8, 0.8, 0.05], [0.8, 0.8, 0.05]]
+    hits = env.collisions(jnp.asarray(pos, jnp.float32), jnp.asarray(obst, jnp.float32))
+    np.testing.assert_array_equal(np.asarray(hits), [True, True, True])
+    hits = env.collisions(jnp.asarray([[0.0, 0.0], [0.2, 0.0], [-0.94, 0.3], [0.6, -0.6]], jnp.float32),
+                          jnp.asarray(far, jnp.float32))
+    np.testing.assert_array_equal(np.asarray(hits), [False, False, True])  # the wall
+
+
+def test_track_reward_hand_worked(jax_env):
+    env, cfg = jax_env, jax_env.config
+    # Evader far from all pursuers and walls, no force: it only wanders. Pursuer 0 at rest
+    # accelerates right (action 4) towards the evader on the x axis.
+    pos = [[-0.6, 0.0], [-0.6, 0.7], [-0.6, -0.7], [0.2, 0.0]]
+    s = _state(env, pos, obstacles=[[0.8, 0.8, 0.05]] * 4, t=0)
+    s = s.replace(heading=jnp.zeros(()))
+    cfg0 = cfg.replace(wander_accel=0.0, wander_turn=0.0)
+    env0 = PursuitEnv(cfg0, check_placement=False)
+    nxt = jax.jit(env0.step)(s, jnp.array([4, 0, 0], jnp.int32))
+    dx = 0.5 * cfg.pursuer_max_accel * env.dt**2  # pursuer 0 moves 0.01 right; evader stays
+    assert float(nxt.info.reward_track) == pytest.approx(cfg.w_track * dx, rel=1e-3)
+    assert float(nxt.reward) == pytest.approx(cfg.w_track * dx - cfg.w_step * 3 / cfg.max_steps, rel=1e-3)
+
+
+def test_same_seed_same_rollout(jax_env):
+    env = jax_env
+    from mjx_pursuit.runs.evaluate import apf_policy, episode_stats
+
+    run = jax.jit(lambda k: episode_stats(env, apf_policy(env), k))
+    keys = jax.random.split(jax.random.PRNGKey(3), 16)
+    a, b = run(keys), run(keys)
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+    c = run(jax.random.split(jax.random.PRNGKey(4), 16))
+    assert not np.array_equal(np.asarray(a["reward"]), np.asarray(c["reward"]))
+
+
+def test_reset_and_step_have_identical_types(env):
+    """A dtype or weak-type difference between reset and step would silently recompile."""
+    s0 = env.reset(jax.random.PRNGKey(0))
+    s1 = env.step(s0, jnp.zeros(env.n_agents, jnp.int32))
+    sig = lambda s: jax.tree.map(lambda a: (a.shape, a.dtype, getattr(a, "weak_type", False)), s)
+    assert sig(s0) == sig(s1)
+    step = jax.jit(env.step)
+    s = step(s0, jnp.zeros(env.n_agents, jnp.int32))
+    s = step(s, jnp.zeros(env.n_agents, jnp.int32))
+    assert step._cache_size() == 1
+
+
+def test_obstacles_resampled_without_overlap(jax_env):
+    env = jax_env
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64))
+    o, p = np.asarray(states.obstacles), np.asarray(states.pos)
+    assert np.asarray(states.placement_ok).all()
+    assert np.unique(o[:, 0, 0]).size == 64  # resampled per episode
+    cfg = env.config
+    for b in range(64):
+        for k in range(env.n_obstacles):
+            for j in range(k):
+                gap = np.linalg.norm(o[b, k, :2] - o[b, j, :2]) - o[b, k, 2] - o[b, j, 2]
+                assert gap >= cfg.obstacle_clearance - 1e-5
+            assert (np.linalg.norm(p[b] - o[b, k, :2], axis=1) - o[b, k, 2] >= cfg.obstacle_clearance).all()
+        assert cfg.obstacle_min_radius - 1e-6 <= o[b, :, 2].min() and o[b, :, 2].max() <= 0.08 + 1e-6
+
+
+def test_edited_xml_changes_observation(tmp_path):
+    base = build_xml(3, 4)
+    spec = mujoco.MjSpec.from_string(base)
+    spec.worldbody.add_geom(name="obstacle4", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.07, 0.1, 0],
+                            contype=0, conaffinity=0)
+    path = tmp_path / "edited.xml"
+    spec.compile()
+    path.write_text(spec.to_xml())
+    edited = PursuitEnv(EnvConfig(scene=str(path), physics="jax"))
+    default = PursuitEnv(EnvConfig(physics="jax"), check_placement=False)
+    assert edited.n_obstacles == 5 and edited.obs_size == default.obs_size + 3
+    s = edited.reset(jax.random.PRNGKey(0))
+    assert s.obstacles.shape == (5, 3) and float(s.obstacles[4, 2]) <= 0.07 + 1e-6
+
+
+@pytest.mark.parametrize("remove,message", [
+    ('<body name="evader"', "body named 'evader'"),
+    ('<geom name="arena"', "geom named 'arena'"),
+    ('<joint name="pursuer1_y"', "'pursuer1_y'"),  # MuJoCo itself names it
+    ('<general name="pursuer2_ax"', "actuator named 'pursuer2_ax'"),
+])
+def test_broken_xml_gives_named_error(tmp_path, remove, message):
+    xml = build_xml(3, 4)
+    xml = xml.replace(remove, remove.replace('name="', 'name="renamed_'))
+    path = tmp_path / "broken.xml"
+    path.write_text(xml)
+    with pytest.raises(SceneError, match=message) as e:
+        PursuitEnv(EnvConfig(scene=str(path)))
+    assert str(path) in str(e.value)
+
+
+def test_wrong_kind_and_unparsable_xml(tmp_path):
+    path = tmp_path / "box.xml"
+    path.write_text(build_xml(3, 4).replace('name="obstacle2" size="0.08 0.1" pos="0.5 -0.25 0.1" type="cylinder"',
+                                             'name="obstacle2" size="0.08 0.1 0.1" pos="0.5 -0.25 0.1" type="box"'))
+    with pytest.raises(SceneError, match="obstacle2' must be a cylinder"):
+        PursuitEnv(EnvConfig(scene=str(path)))
+    (tmp_path / "bad.xml").write_text("<mujoco><worldbody>")
+    with pytest.raises(SceneError, match="could not load"):
+        PursuitEnv(EnvConfig(scene=str(tmp_path / "bad.xml")))
+    with pytest.raises(SceneError, match="does not exist"):
+        PursuitEnv(EnvConfig(scene=str(tmp_path / "missing.xml")))
+
+
+def test_obstacles_that_cannot_fit_are_refused(tmp_path):
+    path = write_scene(tmp_path / "dense.xml", 3, 30, obstacle_radius=0.2)
+    with pytest.raises(ValueError, match="cannot fit"):
+        PursuitEnv(EnvConfig(scene=str(path)))
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="capture_radius"):
+        EnvConfig(capture_radius=-1.0)
+    with pytest.raises(ValueError, match="physics"):
+        EnvConfig(physics="bullet")
+
+
+def test_default_scene_file_is_the_builders_output():
+    from mjx_pursuit.scene.layout import DEFAULT_SCENE
+
+    assert DEFAULT_SCENE.read_text() == build_xml(3, 4)
