@@ -1,0 +1,132 @@
+"""BCTD: behaviour cloning of the APF expert with TD value pretraining (paper §4).
+
+The expert is rolled out in the batched env (compiled). On those trajectories the actor
+learns the expert's actions by cross-entropy, and the critic regresses GAE(lambda)
+targets built from its own bootstrapped values, recomputed every sweep (gamma 0.95,
+lambda 0.9). With `td=False` only the actor is cloned (the APF + MAPPO row).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.learning import losses
+from mjx_pursuit.learning.networks import Actor, Critic
+from mjx_pursuit.learning.rollout import Act, Transition, rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class BCTDConfig:
+    num_envs: int = 256
+    """Envs the expert is rolled out in."""
+    rollout_steps: int = 100
+    """Steps per env of expert data (episodes auto-reset inside)."""
+    heldout_envs: int = 64
+    """Envs of a separate expert rollout, for accuracy on unseen states."""
+    sweeps: int = 40
+    """Each sweep recomputes the TD targets, then takes `minibatches` gradient steps."""
+    minibatches: int = 16
+    lr: float = 1e-3
+    gamma: float = 0.95
+    gae_lambda: float = 0.9
+    max_grad_norm: float = 1.0
+
+    def __post_init__(self):
+        for name in ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"]:
+            if getattr(self, name) < 1:
+                raise ValueError(f"BCTDConfig.{name} must be at least 1, got {getattr(self, name)}")
+        if (self.num_envs * self.rollout_steps) % self.minibatches:
+            raise ValueError("BCTDConfig: num_envs * rollout_steps must be divisible by minibatches")
+
+
+class ExpertData(NamedTuple):
+    tr: Transition  # [T, B, ...], actions are the expert's
+    last_global_state: jax.Array  # [B, S], the state after the last step
+
+
+class BCTDResult(NamedTuple):
+    actor_params: dict
+    critic_params: dict
+    value_norm: losses.ValueNorm
+    history: dict  # per sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss  [sweeps]
+
+
+def expert_act(env: PursuitEnv):
+    expert = jax.vmap(env.expert_action)
+
+    def act(states, key) -> Act:
+        a = expert(states)
+        zeros = jnp.zeros(a.shape, jnp.float32)
+        return Act(a, zeros, zeros[:, 0])
+
+    return act
+
+
+def collect_expert_data(env: PursuitEnv, num_envs: int, steps: int, key: jax.Array) -> ExpertData:
+    """Roll the APF expert out: num_envs envs for `steps` steps each (compiled)."""
+    k_reset, k_roll = jax.random.split(key)
+    states = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
+    last, tr = rollout(env, expert_act(env), states, k_roll, steps)
+    return ExpertData(tr, last.global_state)
+
+
+def heldout_accuracy(actor: Actor, params, data: ExpertData) -> jax.Array:
+    logits = actor.apply(params, data.tr.obs)
+    return (jnp.argmax(logits, -1) == data.tr.expert_action).mean()
+
+
+def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, actor_params, critic_params,
+             key: jax.Array, td: bool = True) -> BCTDResult:
+    """Collect expert data and run BC (+ TD when td) for cfg.sweeps sweeps; jit-able."""
+    k_data, k_held, k_train = jax.random.split(key, 3)
+    data = collect_expert_data(env, cfg.num_envs, cfg.rollout_steps, k_data)
+    held = collect_expert_data(env, cfg.heldout_envs, env.config.max_steps, k_held)
+    opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+    n = cfg.num_envs * cfg.rollout_steps
+    mb = n // cfg.minibatches
+    tr = data.tr
+
+    def loss_fn(params, obs, expert_action, gstate, target):
+        ap, cp = params
+        bc, acc = losses.bc_loss(actor.apply(ap, obs), expert_action)
+        vl = losses.value_loss(critic.apply(cp, gstate), None, target, None) if td else jnp.zeros(())
+        return bc + vl, (bc, acc, vl)
+
+    grad_fn = jax.grad(loss_fn, has_aux=True)
+
+    def sweep(carry, k):
+        params, opt_state, vn = carry
+        if td:  # TD(lambda) targets from the critic's own values, denormalised
+            v = vn.denormalize(critic.apply(params[1], tr.global_state))
+            last_v = vn.denormalize(critic.apply(params[1], data.last_global_state))
+            _, target = losses.compute_gae(tr.reward, v, tr.done, last_v, cfg.gamma, cfg.gae_lambda)
+            vn = vn.update(target)
+            target = vn.normalize(target)
+        else:
+            target = jnp.zeros_like(tr.reward)
+        flat = jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]),
+                            (tr.obs, tr.expert_action, tr.global_state, target))
+
+        def step(carry, idx):
+            params, opt_state = carry
+            batch = jax.tree.map(lambda x: x[idx], flat)
+            grads, aux = grad_fn(params, *batch)
+            updates, opt_state = opt.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), aux
+
+        perm = jax.random.permutation(k, n).reshape(cfg.minibatches, mb)
+        (params, opt_state), (bc, acc, vl) = jax.lax.scan(step, (params, opt_state), perm)
+        out = {"bc_loss": bc.mean(), "bc_accuracy": acc.mean(), "value_loss": vl.mean(),
+               "heldout_accuracy": heldout_accuracy(actor, params[0], held)}
+        return (params, opt_state, vn), out
+
+    params = (actor_params, critic_params)
+    init = (params, opt.init(params), losses.ValueNorm.create())
+    ((ap, cp), _, vn), history = jax.lax.scan(sweep, init, jax.random.split(k_train, cfg.sweeps))
+    return BCTDResult(ap, cp, vn, history)

@@ -1,0 +1,205 @@
+"""MAPPO: one shared actor, a centralised critic, PPO clipping, GAE and value
+normalisation. `make_train_epoch` compiles rollout and update together as a scan.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+from mjx_pursuit.learning import losses
+from mjx_pursuit.learning.networks import Actor, Critic
+from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    num_envs: int = 256
+    """Envs stepped in parallel (B)."""
+    rollout_steps: int = 50
+    """Steps per env per update (T)."""
+    epochs: int = 4
+    """Passes over each rollout."""
+    minibatches: int = 4
+    actor_lr: float = 3e-4
+    critic_lr: float = 1e-3
+    gamma: float = 0.95
+    gae_lambda: float = 0.9
+    clip: float = 0.2
+    value_clip: float | None = 0.2
+    ent_coef: float = 0.01
+    max_grad_norm: float = 1.0
+    value_norm: bool = True
+    hidden: Sequence[int] = (100, 100, 100)
+    updates_per_epoch: int = 10
+    """Rollout+update iterations compiled into one scanned call between logs."""
+
+    def __post_init__(self):
+        for name in ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"]:
+            if getattr(self, name) < 1:
+                raise ValueError(f"PPOConfig.{name} must be at least 1, got {getattr(self, name)}")
+        if (self.num_envs * self.rollout_steps) % self.minibatches:
+            raise ValueError(
+                f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "
+                f"divisible by minibatches = {self.minibatches}")
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+
+    @property
+    def env_steps_per_update(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+
+@struct.dataclass
+class Networks:
+    actor: Actor = struct.field(pytree_node=False)
+    critic: Critic = struct.field(pytree_node=False)
+
+
+@struct.dataclass
+class TrainState:
+    actor_params: dict
+    critic_params: dict
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    value_norm: losses.ValueNorm
+    env_states: EnvState  # [B]
+    key: jax.Array
+    env_steps: jax.Array  # [] int32... counted in float to avoid overflow
+    episodes: jax.Array  # [] float32, training episodes finished
+
+
+def make_networks(env: PursuitEnv, hidden: Sequence[int]) -> Networks:
+    return Networks(Actor(env.n_actions, tuple(hidden)), Critic(tuple(hidden)))
+
+
+def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
+    clip = optax.clip_by_global_norm(cfg.max_grad_norm)
+    return (optax.chain(clip, optax.adam(cfg.actor_lr, eps=1e-5)),
+            optax.chain(clip, optax.adam(cfg.critic_lr, eps=1e-5)))
+
+
+def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> tuple[dict, dict]:
+    ka, kc = jax.random.split(key)
+    obs = jnp.zeros((env.n_agents, env.obs_size))
+    return nets.actor.init(ka, obs), nets.critic.init(kc, jnp.zeros(env.state_size))
+
+
+def init_train_state(env: PursuitEnv, cfg: PPOConfig, key: jax.Array, actor_params=None,
+                     critic_params=None, value_norm: losses.ValueNorm | None = None) -> TrainState:
+    """A fresh TrainState; pretrained parameters (BC / BCTD) may be passed in."""
+    nets = make_networks(env, cfg.hidden)
+    k_init, k_env, key = jax.random.split(key, 3)
+    a0, c0 = init_params(env, nets, k_init)
+    actor_params = a0 if actor_params is None else actor_params
+    critic_params = c0 if critic_params is None else critic_params
+    opt_a, opt_c = make_optimizers(cfg)
+    return TrainState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        actor_opt=opt_a.init(actor_params),
+        critic_opt=opt_c.init(critic_params),
+        value_norm=value_norm if value_norm is not None else losses.ValueNorm.create(),
+        env_states=jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs)),
+        key=key,
+        env_steps=jnp.zeros((), jnp.float32),
+        episodes=jnp.zeros((), jnp.float32),
+    )
+
+
+def sample_act(nets: Networks, actor_params, critic_params, value_norm, value_norm_on: bool):
+    """The behaviour policy: sample from the actor, value from the critic (denormalised)."""
+    def act(states: EnvState, key: jax.Array) -> Act:
+        logits = nets.actor.apply(actor_params, states.obs)
+        action = jax.random.categorical(key, logits).astype(jnp.int32)
+        v = nets.critic.apply(critic_params, states.global_state)
+        v = value_norm.denormalize(v) if value_norm_on else v
+        return Act(action, losses.categorical_log_prob(logits, action), v)
+
+    return act
+
+
+def greedy_policy(nets: Networks, actor_params):
+    """Deterministic evaluation policy: argmax of the actor. (states, key) -> [B, N]."""
+    return lambda states, key: jnp.argmax(nets.actor.apply(actor_params, states.obs), -1).astype(jnp.int32)
+
+
+def make_update(env: PursuitEnv, cfg: PPOConfig):
+    """One PPO iteration: rollout, GAE, `epochs` x `minibatches` gradient steps.
+    TrainState -> (TrainState, metrics)."""
+    nets = make_networks(env, cfg.hidden)
+    opt_a, opt_c = make_optimizers(cfg)
+    n_samples = cfg.num_envs * cfg.rollout_steps
+    mb_size = n_samples // cfg.minibatches
+
+    def loss_fn(params, batch: Transition, adv, target, old_v_norm):
+        actor_params, critic_params = params
+        logits = nets.actor.apply(actor_params, batch.obs)  # [M, N, A]
+        adv_agents = jnp.broadcast_to(adv[:, None], batch.action.shape)
+        pl, metrics = losses.ppo_policy_loss(logits, batch.action, batch.log_prob, adv_agents,
+                                             cfg.clip, cfg.ent_coef)
+        v = nets.critic.apply(critic_params, batch.global_state)
+        vl = losses.value_loss(v, old_v_norm, target, cfg.value_clip)
+        return pl + vl, dict(metrics, value_loss=vl)
+
+    grad_fn = jax.grad(loss_fn, has_aux=True)
+
+    def update(ts: TrainState, _):
+        key, k_roll, k_perm = jax.random.split(ts.key, 3)
+        act = sample_act(nets, ts.actor_params, ts.critic_params, ts.value_norm, cfg.value_norm)
+        env_states, tr = rollout(env, act, ts.env_states, k_roll, cfg.rollout_steps)
+        last_v = act(env_states, k_roll).value
+        adv, target = losses.compute_gae(tr.reward, tr.value, tr.done, last_v, cfg.gamma, cfg.gae_lambda)
+        vn = ts.value_norm.update(target) if cfg.value_norm else ts.value_norm
+        norm = vn.normalize if cfg.value_norm else (lambda x: x)
+        target_n, old_v_n = norm(target), norm(tr.value)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+
+        flat = jax.tree.map(lambda x: x.reshape((n_samples,) + x.shape[2:]), (tr, adv, target_n, old_v_n))
+
+        def epoch(carry, k):
+            def minibatch(carry, idx):
+                params, opts = carry
+                batch, a, tg, ov = jax.tree.map(lambda x: x[idx], flat)
+                grads, m = grad_fn(params, batch, a, tg, ov)
+                ua, oa = opt_a.update(grads[0], opts[0], params[0])
+                uc, oc = opt_c.update(grads[1], opts[1], params[1])
+                params = (optax.apply_updates(params[0], ua), optax.apply_updates(params[1], uc))
+                return (params, (oa, oc)), m
+
+            perm = jax.random.permutation(k, n_samples).reshape(cfg.minibatches, mb_size)
+            return jax.lax.scan(minibatch, carry, perm)
+
+        carry = ((ts.actor_params, ts.critic_params), (ts.actor_opt, ts.critic_opt))
+        ((ap, cp), (oa, oc)), m = jax.lax.scan(epoch, carry, jax.random.split(k_perm, cfg.epochs))
+        metrics = jax.tree.map(jnp.mean, m)
+        metrics.update(episode_summary(tr))
+        ts = ts.replace(actor_params=ap, critic_params=cp, actor_opt=oa, critic_opt=oc, value_norm=vn,
+                        env_states=env_states, key=key,
+                        env_steps=ts.env_steps + n_samples,
+                        episodes=ts.episodes + tr.done.sum())
+        return ts, metrics
+
+    return update
+
+
+def make_train_epoch(env: PursuitEnv, cfg: PPOConfig):
+    """jit of `updates_per_epoch` PPO iterations: TrainState -> (TrainState, metrics),
+    metrics averaged over the iterations that finished episodes where relevant."""
+    update = make_update(env, cfg)
+
+    def epoch(ts: TrainState):
+        ts, m = jax.lax.scan(update, ts, None, length=cfg.updates_per_epoch)
+        w = m["episodes"]
+        out = {k: v.mean() for k, v in m.items() if not k.startswith("train_") and k != "episodes"}
+        for k in ("train_success_rate", "train_episode_return", "train_episode_length"):
+            out[k] = (m[k] * w).sum() / jnp.maximum(w.sum(), 1)
+        out["episodes"] = w.sum()
+        return ts, out
+
+    return jax.jit(epoch, donate_argnums=0)

@@ -1,0 +1,143 @@
+"""`mjx-pursuit`: eval, train and render from the command line.
+
+Only argument parsing lives here; each command calls a function of `mjx_pursuit.runs`.
+Bad arguments and bad inputs (a broken scene, a missing checkpoint, an output directory
+that holds another run) print one clear line and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+
+def _quiet_imports():
+    # MJX tries to import its optional warp backend and logs when it is missing.
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    for name in ("mujoco.mjx", "mujoco.mjx._src.io", "mujoco.mjx.warp"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mjx-pursuit", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("eval", help="evaluate APF, random pursuers or a trained checkpoint; prints JSON")
+    src = e.add_mutually_exclusive_group(required=True)
+    src.add_argument("--method", choices=["apf", "random"])
+    src.add_argument("--checkpoint", metavar="DIR", help="a `train --out` directory")
+    e.add_argument("--episodes", type=_positive, default=1000)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--scene", metavar="PATH", help="MJCF scene (default: models/pursuit.xml)")
+
+    t = sub.add_parser("train", help="train mappo, apf_mappo or bctd_mappo")
+    t.add_argument("--method", choices=["mappo", "apf_mappo", "bctd_mappo"], default="bctd_mappo")
+    t.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, metavar="DIR")
+    t.add_argument("--scene", metavar="PATH")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--total-env-steps", type=_positive, help="override the preset's MAPPO env-step budget")
+    t.add_argument("--no-progress", action="store_true")
+
+    r = sub.add_parser("render", help="render rollouts to mp4 and a trajectory figure")
+    src = r.add_mutually_exclusive_group(required=True)
+    src.add_argument("--method", choices=["apf", "random"])
+    src.add_argument("--checkpoint", metavar="DIR", action="append",
+                     help="a `train --out` directory; repeat it to compare policies side by side")
+    r.add_argument("--with-apf", action="store_true", help="also render APF beside the checkpoints")
+    r.add_argument("--episodes", type=_positive, default=1)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--scene", metavar="PATH")
+    r.add_argument("--out", required=True, metavar="DIR")
+    return p
+
+
+def _env(scene, base=None):
+    from mjx_pursuit.env.config import EnvConfig
+    from mjx_pursuit.env.pursuit import PursuitEnv
+
+    cfg = base or EnvConfig()
+    return PursuitEnv(cfg.replace(scene=scene) if scene else cfg)
+
+
+def cmd_eval(args) -> dict:
+    from mjx_pursuit.runs import evaluate as ev
+    from mjx_pursuit.runs.policies import load_policy
+
+    if args.checkpoint:
+        env, policy, _ = load_policy(args.checkpoint, scene=args.scene)
+    else:
+        env = _env(args.scene)
+        policy = ev.apf_policy(env) if args.method == "apf" else ev.random_policy(env)
+    out = ev.evaluate(env, policy, episodes=args.episodes, seed=args.seed)
+    out = {"method": args.method or "checkpoint", "scene": env.layout.path, **out}
+    print(json.dumps(out))
+    return out
+
+
+def cmd_train(args) -> dict:
+    import dataclasses
+
+    from mjx_pursuit.runs.train import PRESETS, train
+
+    cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed)
+    if args.scene:
+        cfg = dataclasses.replace(cfg, env=cfg.env.replace(scene=args.scene))
+    if args.total_env_steps:
+        cfg = dataclasses.replace(cfg, total_env_steps=args.total_env_steps)
+    summary = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    print(json.dumps(summary))
+    return summary
+
+
+def cmd_render(args) -> dict:
+    from mjx_pursuit.runs import evaluate as ev
+    from mjx_pursuit.runs.policies import load_policy
+    from mjx_pursuit.runs.render import render_command
+
+    policies = {}
+    if args.checkpoint:
+        env = None
+        for d in args.checkpoint:
+            env_d, pol, cfg = load_policy(d, scene=args.scene)
+            env = env or env_d
+            policies[cfg["method"] if cfg["method"] not in policies else d] = pol
+        if args.with_apf:
+            policies = {"apf": ev.apf_policy(env), **policies}
+    else:
+        env = _env(args.scene)
+        policies[args.method] = ev.apf_policy(env) if args.method == "apf" else ev.random_policy(env)
+    paths = render_command(env, policies, episodes=args.episodes, seed=args.seed, out_dir=args.out)
+    print(json.dumps({"written": [str(p) for p in paths]} if isinstance(paths, list) else paths, default=str))
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    _quiet_imports()
+    args = build_parser().parse_args(argv)
+    from mjx_pursuit.runs.checkpoint import CheckpointError
+    from mjx_pursuit.scene.layout import SceneError
+
+    try:
+        {"eval": cmd_eval, "train": cmd_train, "render": cmd_render}[args.command](args)
+    except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError) as e:
+        print(f"mjx-pursuit {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""GAE, value normalisation and the losses, one copy each for every algorithm.
+
+We write GAE here rather than take rlax's: rlax's estimator works on one trajectory
+with a discount per step, which is the same recursion; ours scans [T, B] at once with
+the env's auto-reset `done` mask, and the TD target of BCTD is this same function.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+def compute_gae(reward: jax.Array, value: jax.Array, done: jax.Array, last_value: jax.Array,
+                gamma: float, lam: float) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over a rollout with auto-reset.
+
+    Args:
+      reward, value, done: [T, B]; done[t] means step t ended its episode, so nothing
+        is bootstrapped across it (episode-limit ends included: the critic sees time).
+      last_value: [B], the value of the state after the last step.
+    Returns: (advantages [T, B], value targets = advantages + value [T, B]).
+    """
+    def body(carry, x):
+        adv_next, v_next = carry
+        r, v, d = x
+        keep = 1.0 - d.astype(r.dtype)
+        delta = r + gamma * v_next * keep - v
+        adv = delta + gamma * lam * keep * adv_next
+        return (adv, v), adv
+
+    init = (jnp.zeros_like(last_value), last_value)
+    _, adv = jax.lax.scan(body, init, (reward, value, done), reverse=True)
+    return adv, adv + value
+
+
+@struct.dataclass
+class ValueNorm:
+    """Running mean and variance of value targets (MAPPO's value normalisation): the
+    critic predicts normalised values; `denormalize` maps them back."""
+
+    mean: jax.Array  # []
+    mean_sq: jax.Array  # []
+    weight: jax.Array  # [] debiasing weight of the exponential averages
+    beta: float = struct.field(pytree_node=False, default=0.99999)
+
+    @classmethod
+    def create(cls, beta: float = 0.99999) -> ValueNorm:
+        z = jnp.zeros((), jnp.float32)
+        return cls(z, z, z, beta)
+
+    def update(self, x: jax.Array) -> ValueNorm:
+        b = self.beta
+        return self.replace(mean=b * self.mean + (1 - b) * x.mean(),
+                            mean_sq=b * self.mean_sq + (1 - b) * (x**2).mean(),
+                            weight=b * self.weight + (1 - b))
+
+    def stats(self) -> tuple[jax.Array, jax.Array]:
+        w = jnp.maximum(self.weight, 1e-5)
+        mean, mean_sq = self.mean / w, self.mean_sq / w
+        return mean, jnp.sqrt(jnp.maximum(mean_sq - mean**2, 1e-2))
+
+    def normalize(self, x: jax.Array) -> jax.Array:
+        mean, std = self.stats()
+        return (x - mean) / std
+
+    def denormalize(self, x: jax.Array) -> jax.Array:
+        mean, std = self.stats()
+        return x * std + mean
+
+
+def categorical_log_prob(logits: jax.Array, action: jax.Array) -> jax.Array:
+    """log pi(action) for logits [..., A] and integer actions [...]."""
+    logp = jax.nn.log_softmax(logits)
+    return jnp.take_along_axis(logp, action[..., None], axis=-1)[..., 0]
+
+
+def categorical_entropy(logits: jax.Array) -> jax.Array:
+    logp = jax.nn.log_softmax(logits)
+    return -(jnp.exp(logp) * logp).sum(-1)
+
+
+def ppo_policy_loss(logits: jax.Array, action: jax.Array, old_log_prob: jax.Array,
+                    advantage: jax.Array, clip: float, ent_coef: float) -> tuple[jax.Array, dict]:
+    """PPO's clipped surrogate with an entropy bonus. logits [..., A]; action,
+    old_log_prob, advantage [...] (one advantage per agent-step). Returns loss, metrics."""
+    log_prob = categorical_log_prob(logits, action)
+    ratio = jnp.exp(log_prob - old_log_prob)
+    surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip, 1 + clip) * advantage)
+    entropy = categorical_entropy(logits).mean()
+    loss = -surrogate.mean() - ent_coef * entropy
+    return loss, {
+        "policy_loss": -surrogate.mean(),
+        "entropy": entropy,
+        "approx_kl": ((ratio - 1) - jnp.log(ratio)).mean(),
+        "clip_fraction": (jnp.abs(ratio - 1) > clip).mean(),
+    }
+
+
+def value_loss(pred: jax.Array, old_pred: jax.Array, target: jax.Array, clip: float | None) -> jax.Array:
+    """Half the mean squared error to `target`, PPO-clipped around `old_pred` if clip."""
+    err = (pred - target) ** 2
+    if clip is not None:
+        clipped = old_pred + jnp.clip(pred - old_pred, -clip, clip)
+        err = jnp.maximum(err, (clipped - target) ** 2)
+    return 0.5 * err.mean()
+
+
+def bc_loss(logits: jax.Array, expert_action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Cross-entropy to the expert's actions and the accuracy of argmax. [..., A], [...]."""
+    loss = -categorical_log_prob(logits, expert_action).mean()
+    acc = (jnp.argmax(logits, -1) == expert_action).mean()
+    return loss, acc

@@ -1,0 +1,62 @@
+"""The shared actor and the centralised critic (paper Table 1: hidden (100, 100, 100))."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class MLP(nn.Module):
+    hidden: Sequence[int]
+    out: int
+    out_scale: float = 1.0  # orthogonal gain of the last layer
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for h in self.hidden:
+            x = nn.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x))
+        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+
+
+def with_agent_id(obs: jax.Array) -> jax.Array:
+    """Append a one-hot agent id: obs [..., N, O] -> [..., N, O + N]."""
+    n = obs.shape[-2]
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=obs.dtype), obs.shape[:-1] + (n,))
+    return jnp.concatenate([obs, eye], axis=-1)
+
+
+class Actor(nn.Module):
+    """One policy shared by all pursuers: obs [..., N, O] -> logits [..., N, A]."""
+
+    n_actions: int
+    hidden: Sequence[int] = (100, 100, 100)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return MLP(self.hidden, self.n_actions, out_scale=0.01)(with_agent_id(obs))
+
+
+class Critic(nn.Module):
+    """Centralised value on the global state: [..., S] -> [...] (normalised scale)."""
+
+    hidden: Sequence[int] = (100, 100, 100)
+
+    @nn.compact
+    def __call__(self, state: jax.Array) -> jax.Array:
+        return MLP(self.hidden, 1)(state)[..., 0]
+
+
+class QNetwork(nn.Module):
+    """A per-agent Q-network (obs plus agent id -> Q per action), for value-based
+    baselines: obs [..., N, O] -> [..., N, A]."""
+
+    n_actions: int
+    hidden: Sequence[int] = (100, 100, 100)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return MLP(self.hidden, self.n_actions)(with_agent_id(obs))

@@ -1,0 +1,278 @@
+"""The training run: pretraining (BC / BCTD), MAPPO epochs, evaluation, checkpoints,
+resume, metrics, summary and curves. A thin Python loop around compiled epochs.
+
+Output directory layout:
+  config.json      the resolved TrainConfig (env config included)
+  pretrain.jsonl   per BC/BCTD sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss
+  metrics.jsonl    one line per evaluation: env_steps, episodes, wall_s, success_rate, ...
+  checkpoints/     orbax checkpoints (the last few epochs)
+  summary.json     final 1000-episode evaluation and the episodes to converge
+  curves.png       the curves of both files above
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+from typing import Literal
+
+import jax
+
+from mjx_pursuit.algorithms import bctd, mappo
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.runs import checkpoint
+from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, episode_stats, summarize
+
+METHODS = ("mappo", "apf_mappo", "bctd_mappo")
+CONVERGED = 0.95  # SPEC §4: episodes to converge = first point after which success stays >= this
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    method: Literal["mappo", "apf_mappo", "bctd_mappo"] = "bctd_mappo"
+    seed: int = 0
+    total_env_steps: int = 10_000_000
+    """MAPPO env steps (expert data for pretraining is counted separately)."""
+    eval_episodes: int = 500
+    """Episodes per evaluation during training."""
+    final_eval_episodes: int = 1000
+    env: EnvConfig = EnvConfig()
+    ppo: mappo.PPOConfig = mappo.PPOConfig()
+    bctd: bctd.BCTDConfig = bctd.BCTDConfig()
+    keep_checkpoints: int = 2
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"TrainConfig.method must be one of {METHODS}, got {self.method!r}")
+        for name in ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints"]:
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be at least 1, got {getattr(self, name)}")
+
+    @property
+    def epochs(self) -> int:
+        per_epoch = self.ppo.env_steps_per_update * self.ppo.updates_per_epoch
+        return max(1, math.ceil(self.total_env_steps / per_epoch))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        ppo = dict(d.pop("ppo"))
+        ppo["hidden"] = tuple(ppo["hidden"])
+        value_clip = ppo.get("value_clip")
+        ppo["value_clip"] = value_clip
+        return cls(env=EnvConfig.from_dict(d.pop("env")), ppo=mappo.PPOConfig(**ppo),
+                   bctd=bctd.BCTDConfig(**d.pop("bctd")), **d)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # Seconds on a CPU: for tests and for trying the pipeline.
+    "smoke": TrainConfig(
+        total_env_steps=64 * 25 * 2 * 3, eval_episodes=100, final_eval_episodes=200,
+        ppo=mappo.PPOConfig(num_envs=64, rollout_steps=25, epochs=2, minibatches=2, updates_per_epoch=2),
+        bctd=bctd.BCTDConfig(num_envs=64, rollout_steps=50, heldout_envs=32, sweeps=10, minibatches=4)),
+    # The 2-core CPU run of the README (<= 15 minutes).
+    "default": TrainConfig(
+        total_env_steps=6_000_000, eval_episodes=500,
+        ppo=mappo.PPOConfig(num_envs=512, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=5),
+        bctd=bctd.BCTDConfig(num_envs=512, rollout_steps=100, sweeps=40, minibatches=16)),
+    # One GPU: large batches.
+    "paper": TrainConfig(
+        total_env_steps=100_000_000, eval_episodes=1000,
+        ppo=mappo.PPOConfig(num_envs=8192, rollout_steps=50, epochs=4, minibatches=8, updates_per_epoch=5),
+        bctd=bctd.BCTDConfig(num_envs=4096, rollout_steps=100, sweeps=60, minibatches=32)),
+}
+
+
+def episodes_to_converge(rows: list[dict], threshold: float = CONVERGED) -> float | None:
+    """Training episodes at the first evaluation after which success stays >= threshold."""
+    found = None
+    for row in rows:
+        if row["success_rate"] >= threshold:
+            found = row["episodes"] if found is None else found
+        else:
+            found = None
+    return found
+
+
+class Trainer:
+    """The compiled pieces of a run (env, epoch, evaluation, pretraining). `get_trainer`
+    caches them per config, so runs of one config in one process compile once."""
+
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+        self.env = PursuitEnv(cfg.env)
+        self.nets = mappo.make_networks(self.env, cfg.ppo.hidden)
+        self.epoch_fn = mappo.make_train_epoch(self.env, cfg.ppo)
+        env, nets = self.env, self.nets
+        # Parameters are an argument, not a closure, so evaluation compiles once per run.
+        self.eval_fn = jax.jit(lambda params, keys: episode_stats(env, mappo.greedy_policy(nets, params), keys))
+        self._pretrain_fn = jax.jit(lambda a, c, k: bctd.pretrain(
+            env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=cfg.method == "bctd_mappo"))
+
+    def evaluate(self, actor_params, episodes: int, seed_offset: int = 0) -> dict:
+        keys = jax.random.split(jax.random.PRNGKey(self.cfg.seed + EVAL_SEED_OFFSET + seed_offset), episodes)
+        return summarize(jax.device_get(self.eval_fn(actor_params, keys)))
+
+    def pretrain(self, key) -> tuple[mappo.TrainState, list[dict]]:
+        cfg, env = self.cfg, self.env
+        k_init, k_pre, k_ts = jax.random.split(key, 3)
+        a0, c0 = mappo.init_params(env, self.nets, k_init)
+        if cfg.method == "mappo":
+            return mappo.init_train_state(env, cfg.ppo, k_ts, a0, c0), []
+        res = jax.device_get(self._pretrain_fn(a0, c0, k_pre))
+        hist = res.history
+        rows = [{k: float(v[i]) for k, v in hist.items()} | {"sweep": i + 1} for i in range(cfg.bctd.sweeps)]
+        vn = res.value_norm if cfg.method == "bctd_mappo" else None
+        return mappo.init_train_state(env, cfg.ppo, k_ts, res.actor_params, res.critic_params, vn), rows
+
+
+@functools.lru_cache(maxsize=4)
+def get_trainer(cfg: TrainConfig) -> Trainer:
+    return Trainer(cfg)
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _write_jsonl(path: Path, rows: list[dict]):
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(path)
+
+
+def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
+    """Create `out` or check it for --resume; never overwrite a finished or foreign run."""
+    config_path = out / "config.json"
+    if resume:
+        if not config_path.exists():
+            raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
+        saved = json.loads(config_path.read_text())
+        if saved != json.loads(json.dumps(cfg.to_dict())):
+            raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for; "
+                             "resume with the same --method/--preset/--seed/--scene or use another --out")
+        return
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out} exists and is not empty; pass --resume to continue that run, "
+                              "or choose another --out (nothing was changed)")
+    out.mkdir(parents=True, exist_ok=True)
+    config_path.write_text(json.dumps(cfg.to_dict(), indent=2))
+
+
+def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> dict:
+    """Train, evaluate and write everything listed in the module docstring. Returns the
+    summary dict."""
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    prepare_out_dir(cfg, out, resume)
+    t_start = time.perf_counter()
+    tr = get_trainer(cfg)
+    ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
+    metrics_path, pre_path = out / "metrics.jsonl", out / "pretrain.jsonl"
+
+    template = lambda: mappo.init_train_state(tr.env, cfg.ppo, jax.random.PRNGKey(0))
+    restored = ckpt.restore_latest(template) if resume else None
+    if restored is not None:
+        ts, meta = restored
+        epoch0, wall0 = meta["epoch"], meta["wall_s"]
+        rows = [r for r in _read_jsonl(metrics_path) if r["epoch"] <= epoch0]
+        _write_jsonl(metrics_path, rows)  # drop lines written after the last complete checkpoint
+    else:
+        for stale in (metrics_path, pre_path):
+            stale.unlink(missing_ok=True)
+        if ckpt.directory.exists():
+            shutil.rmtree(ckpt.directory)  # a resume that found no complete checkpoint starts over
+        ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
+        ts, pre_rows = tr.pretrain(jax.random.PRNGKey(cfg.seed))
+        _write_jsonl(pre_path, pre_rows)
+        epoch0, wall0 = 0, 0.0
+        first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
+        rows = [_metrics_row(0, ts, first, {}, wall0 + time.perf_counter() - t_start, pre_rows)]
+        _write_jsonl(metrics_path, rows)
+        ckpt.save(0, ts, tr.nets, {"epoch": 0, "wall_s": rows[-1]["wall_s"]})
+
+    bar = tqdm(total=cfg.epochs, initial=epoch0, desc=f"{cfg.method} seed {cfg.seed}", unit="epoch",
+               disable=not progress)
+    for epoch in range(epoch0 + 1, cfg.epochs + 1):
+        ts, m = tr.epoch_fn(ts)
+        res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
+        row = _metrics_row(epoch, ts, res, jax.device_get(m), wall0 + time.perf_counter() - t_start, None)
+        rows.append(row)
+        with metrics_path.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        ckpt.save(epoch, ts, tr.nets, {"epoch": epoch, "wall_s": row["wall_s"]})
+        bar.set_postfix(success=f"{row['success_rate']:.3f}", steps=f"{row['env_steps']:.2e}")
+        bar.update(1)
+    bar.close()
+    ckpt.wait()
+
+    final = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=7919)
+    pretrain_episodes = 0
+    if cfg.method != "mappo":
+        pretrain_episodes = int(cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps)
+    conv = episodes_to_converge(rows)
+    summary = {
+        "method": cfg.method,
+        "seed": cfg.seed,
+        "final_eval": final,
+        "rl_episodes_to_converge": conv,
+        "pretrain_expert_episodes_approx": pretrain_episodes,
+        "episodes_to_converge": None if conv is None else conv + pretrain_episodes,
+        "env_steps": rows[-1]["env_steps"],
+        "wall_s": wall0 + time.perf_counter() - t_start,
+        "wall_s_to_0.95": _first_wall(rows, 0.95),
+        "wall_s_to_0.99": _first_wall(rows, 0.99),
+        "train_env_steps_per_s": _throughput(rows),
+        "device": str(jax.devices()[0].device_kind),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    from mjx_pursuit.runs.figures import plot_curves
+
+    plot_curves(out)
+    return summary
+
+
+def _first_wall(rows, threshold):
+    for r in rows:
+        if r["success_rate"] >= threshold:
+            return r["wall_s"]
+    return None
+
+
+def _throughput(rows):
+    if len(rows) < 3:
+        return None
+    # Skip the first epoch, which includes compilation.
+    steps = rows[-1]["env_steps"] - rows[1]["env_steps"]
+    wall = rows[-1]["wall_s"] - rows[1]["wall_s"]
+    return steps / wall if wall > 0 else None
+
+
+def _metrics_row(epoch, ts, res, m, wall, pre_rows) -> dict:
+    row = {
+        "epoch": epoch,
+        "env_steps": float(ts.env_steps),
+        "episodes": float(ts.episodes),
+        "wall_s": wall,
+        "success_rate": res["success_rate"]["mean"],
+        "episode_length": res["episode_length"]["mean"],
+        "reward": res["reward"]["mean"],
+        "collisions_per_episode": res["collisions_per_episode"]["mean"],
+    }
+    row.update({k: float(v) for k, v in m.items()})
+    if pre_rows:
+        row["pretrain_bc_loss"] = pre_rows[-1]["bc_loss"]
+        row["pretrain_heldout_accuracy"] = pre_rows[-1]["heldout_accuracy"]
+    return row

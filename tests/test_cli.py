@@ -1,0 +1,63 @@
+"""The command line: evaluation JSON, clear errors with exit code 2, and the guard against
+the jaxlib CPU deadlock in batched mjx.step."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from mjx_pursuit.cli import main
+
+
+def test_eval_prints_the_json_summary(capsys):
+    assert main(["eval", "--method", "random", "--episodes", "50", "--seed", "1"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ["success_rate", "episode_length", "reward", "collisions_per_episode"]:
+        assert set(out[key]) == {"mean", "std"}
+    assert out["episodes"] == 50 and out["wall_s"] > 0
+    assert out["episode_length"]["mean"] <= 50
+
+
+@pytest.mark.parametrize("argv", [
+    ["eval"],
+    ["eval", "--method", "genius"],
+    ["eval", "--method", "apf", "--episodes", "0"],
+    ["train", "--method", "apf_mappo"],  # no --out
+])
+def test_bad_arguments_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_bad_scene_and_checkpoint_exit_2(tmp_path, capsys):
+    assert main(["eval", "--method", "apf", "--scene", str(tmp_path / "nope.xml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["eval", "--checkpoint", str(tmp_path)]) == 2
+    assert "no config.json" in capsys.readouterr().err
+
+
+def test_batched_mjx_rollout_does_not_deadlock():
+    """jaxlib 0.10.0 and 0.10.2 hang on 2 cores in the batched LAPACK Cholesky that
+    mjx.step calls, from batch ~2048. Two dispatches of a 4096-env rollout without waiting
+    in between, in a subprocess with a deadline, so a hang fails instead of stalling CI."""
+    code = textwrap.dedent("""
+        import jax, jax.numpy as jnp
+        from mjx_pursuit.env.config import EnvConfig
+        from mjx_pursuit.env.pursuit import PursuitEnv
+        env = PursuitEnv(EnvConfig(), check_placement=False)
+        states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4096))
+        run = jax.jit(lambda s: jax.lax.scan(
+            lambda s, _: (jax.vmap(env.step)(s, jnp.zeros((4096, env.n_agents), jnp.int32)), None),
+            s, None, length=5)[0])
+        a = run(states)
+        b = run(a)  # dispatched before a is waited on
+        jax.block_until_ready(b)
+        print("ok", jax.__version__)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "ok" in proc.stdout

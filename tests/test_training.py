@@ -1,0 +1,132 @@
+"""Training end to end: a smoke run learns, checkpoints round-trip, a killed run resumes,
+and evaluating a checkpoint on an incompatible scene is refused by name."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_pursuit.algorithms import mappo
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.runs import train as train_mod
+from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
+from mjx_pursuit.runs.policies import load_policy
+
+# The smoke preset on the closed-form physics: the same pipeline with a cheaper compile
+# (MJX physics is checked against the closed form and C MuJoCo in test_env.py).
+SMOKE = dataclasses.replace(train_mod.PRESETS["smoke"], env=EnvConfig(physics="jax"))
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "bctd"
+    summary = train_mod.train(SMOKE, out, progress=False)
+    return out, summary
+
+
+def test_smoke_training_beats_random_and_writes_outputs(smoke_run, jax_env):
+    from mjx_pursuit.runs.evaluate import evaluate, random_policy
+
+    out, summary = smoke_run
+    for name in ["config.json", "metrics.jsonl", "pretrain.jsonl", "summary.json", "curves.png"]:
+        assert (out / name).exists(), name
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == list(range(SMOKE.epochs + 1))
+    for key in ["env_steps", "episodes", "wall_s", "success_rate", "episode_length", "reward", "policy_loss"]:
+        assert key in rows[-1]
+    random = evaluate(jax_env, random_policy(jax_env), episodes=200)
+    final = summary["final_eval"]
+    assert final["episodes"] == SMOKE.final_eval_episodes
+    assert final["success_rate"]["mean"] > random["success_rate"]["mean"] + 0.3
+    assert json.loads((out / "config.json").read_text())["method"] == "bctd_mappo"
+
+
+def test_refuses_to_overwrite_a_run(smoke_run):
+    out, _ = smoke_run
+    before = (out / "metrics.jsonl").read_text()
+    with pytest.raises(FileExistsError, match="--resume"):
+        train_mod.train(SMOKE, out, progress=False)
+    assert (out / "metrics.jsonl").read_text() == before
+
+
+def test_checkpoint_round_trip_gives_identical_actions(smoke_run, jax_env):
+    out, _ = smoke_run
+    env, policy, _ = load_policy(out)
+    tr = train_mod.get_trainer(SMOKE)
+    ts, _ = Checkpointer(out / "checkpoints").restore_latest(
+        lambda: mappo.init_train_state(tr.env, SMOKE.ppo, jax.random.PRNGKey(0)))
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(9), 64))
+    restored = policy(states, None)
+    direct = mappo.greedy_policy(tr.nets, ts.actor_params)(states, None)
+    np.testing.assert_array_equal(np.asarray(restored), np.asarray(direct))
+    # and they are the parameters the run ended with: the last epoch's checkpoint
+    assert Checkpointer(out / "checkpoints").steps()[-1] == SMOKE.epochs
+
+
+def test_resume_after_a_kill(tmp_path, monkeypatch):
+    out = tmp_path / "killed"
+    tr = train_mod.get_trainer(SMOKE)
+    real_epoch = tr.epoch_fn
+    calls = {"n": 0}
+
+    def dies_on_second_epoch(ts):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("simulated kill")
+        return real_epoch(ts)
+
+    monkeypatch.setattr(tr, "epoch_fn", dies_on_second_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train_mod.train(SMOKE, out, progress=False)
+    monkeypatch.setattr(tr, "epoch_fn", real_epoch)
+    assert Checkpointer(out / "checkpoints").steps() == [0, 1]
+    # A half-written step (orbax's temporary directory) must not be taken for the latest.
+    (out / "checkpoints" / "2.orbax-checkpoint-tmp-123").mkdir()
+    summary = train_mod.train(SMOKE, out, resume=True, progress=False)
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == list(range(SMOKE.epochs + 1))
+    assert rows[-1]["env_steps"] == SMOKE.epochs * SMOKE.ppo.env_steps_per_update * SMOKE.ppo.updates_per_epoch
+    assert summary["final_eval"]["episodes"] == SMOKE.final_eval_episodes
+
+
+def test_resume_needs_the_same_config(smoke_run):
+    out, _ = smoke_run
+    with pytest.raises(ValueError, match="differs"):
+        train_mod.train(dataclasses.replace(SMOKE, seed=5), out, resume=True, progress=False)
+
+
+def test_incompatible_scene_and_missing_checkpoint_are_refused(smoke_run, tmp_path):
+    from mjx_pursuit.scene.builder import write_scene
+
+    out, _ = smoke_run
+    scene = write_scene(tmp_path / "five.xml", 5, 4)
+    with pytest.raises(CheckpointError, match="trained on 3 pursuers"):
+        load_policy(out, scene=str(scene))
+    with pytest.raises(CheckpointError, match="no config.json"):
+        load_policy(tmp_path)
+    empty = tmp_path / "run"
+    empty.mkdir()
+    (empty / "config.json").write_text((out / "config.json").read_text())
+    with pytest.raises(CheckpointError, match="no checkpoint found"):
+        load_policy(empty)
+
+
+def test_corrupt_checkpoint_falls_back_or_fails_clearly(smoke_run, tmp_path):
+    import shutil
+
+    out, _ = smoke_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    steps = Checkpointer(copy / "checkpoints").steps()
+    for f in (copy / "checkpoints" / str(steps[-1])).rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
+    _, _, _ = load_policy(copy)  # falls back to the older step
+    for step in steps:
+        for f in (copy / "checkpoints" / str(step)).rglob("*"):
+            if f.is_file():
+                f.write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="could be restored"):
+        load_policy(copy)
