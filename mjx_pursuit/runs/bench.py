@@ -1,0 +1,204 @@
+"""Throughput of the full env step: env-steps per second of `jax.vmap(env.step)`.
+
+What one timed call runs: `jax.jit` of a `lax.scan` over `steps` control steps of
+`jax.vmap(env.step)` on `batch` envs (physics, evader, observation, global state, reward,
+collisions and auto-reset: everything `PursuitEnv.step` does). Pursuer actions come from
+inside the compiled loop, so nothing crosses the host boundary between steps:
+
+- `policy="random"`: uniform random actions drawn with `jax.random` in the scan (the
+  measurement is the env alone, plus one small `randint`);
+- `policy="apf"`: the APF expert's actions (`env.expert_action`), i.e. env plus expert.
+
+The program is lowered and compiled once per (env, batch, policy) ahead of time, so the
+compile time is measured on its own; the state is donated, and every timed call is
+closed by `jax.block_until_ready`. Everything runs on JAX's default device (one device;
+no sharding). No rendering module (mediapy) is imported here.
+"""
+
+from __future__ import annotations
+
+import gc
+import importlib.metadata
+import os
+import platform
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
+from mjx_pursuit.env.pursuit import PursuitEnv
+
+POLICIES = ("random", "apf")
+
+CPU_BATCHES = (256, 1024, 4096)
+GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
+
+
+def default_batches(backend: str | None = None) -> tuple[int, ...]:
+    """Batch sizes for the backend (`jax.default_backend()` when None)."""
+    backend = backend or jax.default_backend()
+    return CPU_BATCHES if backend == "cpu" else GPU_BATCHES
+
+
+def _version(dist: str) -> str | None:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def environment_info() -> dict:
+    """Device and software versions, for the JSON's header."""
+    import jaxlib
+    import mujoco
+
+    dev = jax.devices()[0]
+    return {
+        "platform": dev.platform,
+        "device_kind": dev.device_kind,
+        "device_count": jax.device_count(),
+        "devices_used": 1,
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "jaxlib": getattr(jaxlib, "__version__", None) or _version("jaxlib"),
+        "mujoco": mujoco.__version__,
+        "mujoco_mjx": _version("mujoco-mjx"),
+        "python": platform.python_version(),
+        "host_cpus": os.cpu_count(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+def is_oom(err: BaseException) -> bool:
+    """Whether an exception is XLA running out of device (or host) memory."""
+    msg = str(err)
+    return any(s in msg for s in ("RESOURCE_EXHAUSTED", "Out of memory", "out of memory",
+                                  "OOM", "Failed to allocate", "failed to allocate"))
+
+
+def make_rollout(env: PursuitEnv, batch: int, steps: int, policy: str = "random"):
+    """The function timed: (states [B], key) -> (states [B], key) after `steps` steps.
+    Not jitted here; `time_env` jits it with the state donated."""
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+    step = jax.vmap(env.step)
+    expert = jax.vmap(env.expert_action)
+    n_agents, n_actions = env.n_agents, env.n_actions
+
+    def body(carry, _):
+        states, key = carry
+        key, k_act = jax.random.split(key)
+        if policy == "random":
+            actions = jax.random.randint(k_act, (batch, n_agents), 0, n_actions, dtype=jnp.int32)
+        else:
+            actions = expert(states)
+        return (step(states, actions), key), None
+
+    def rollout(states, key):
+        (states, key), _ = jax.lax.scan(body, (states, key), None, length=steps)
+        return states, key
+
+    return rollout
+
+
+def _check_args(batch: int, steps: int, repeats: int, policy: str) -> None:
+    if batch < 1 or steps < 1 or repeats < 1:
+        raise ValueError("batch, steps and repeats must be >= 1")
+    if policy not in POLICIES:
+        raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
+
+
+def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: str = "random",
+             seed: int = 0, warmup: int = 1) -> dict:
+    """Compile and time `steps` env steps on `batch` envs, `repeats` times (after
+    `warmup` untimed calls). Returns a dict with compile_s, the per-call times, and
+    env-steps/s of the best and the median call (env-steps = batch * steps per call).
+    Raises what XLA raises (e.g. out of memory); see `safe_time_env`."""
+    _check_args(batch, steps, repeats, policy)
+    key = jax.random.PRNGKey(seed)
+    k_reset, k_run = jax.random.split(key)
+
+    t0 = time.perf_counter()
+    reset = jax.jit(jax.vmap(env.reset))
+    states = jax.block_until_ready(reset(jax.random.split(k_reset, batch)))
+    reset_s = time.perf_counter() - t0
+
+    run = jax.jit(make_rollout(env, batch, steps, policy), donate_argnums=(0,))
+    t0 = time.perf_counter()
+    compiled = run.lower(states, k_run).compile()
+    compile_s = time.perf_counter() - t0
+
+    for _ in range(warmup):
+        states, k_run = jax.block_until_ready(compiled(states, k_run))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        states, k_run = jax.block_until_ready(compiled(states, k_run))
+        times.append(time.perf_counter() - t0)
+    finite = bool(jnp.all(jnp.isfinite(states.pos)))
+    episodes_done = int(states.done.sum())  # done flags of the last step only
+    del states, compiled
+    gc.collect()
+
+    best, median = min(times), statistics.median(times)
+    work = batch * steps
+    return {
+        "status": "ok",
+        "physics": env.config.physics,
+        "policy": policy,
+        "batch": batch,
+        "steps": steps,
+        "repeats": repeats,
+        "warmup": warmup,
+        "reset_s": reset_s,  # compile and run of the batched reset
+        "compile_s": compile_s,
+        "call_s": times,
+        "best_s": best,
+        "median_s": median,
+        "env_steps_per_s_best": work / best,
+        "env_steps_per_s_median": work / median,
+        "agent_steps_per_s_best": work * env.n_agents / best,
+        "state_finite": finite,
+        "done_last_step": episodes_done,
+    }
+
+
+def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -> dict:
+    """`time_env`, but an XLA error (out of memory above all) is returned as a record
+    with status "oom" or "error" instead of raised."""
+    _check_args(batch, steps, repeats, kw.get("policy", "random"))
+    t0 = time.perf_counter()
+    try:
+        return time_env(env, batch, steps, repeats, **kw)
+    except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
+        gc.collect()
+        return {
+            "status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
+            "physics": env.config.physics,
+            "policy": kw.get("policy", "random"),
+            "batch": batch,
+            "steps": steps,
+            "repeats": repeats,
+            "error": f"{type(err).__name__}: {str(err)[:2000]}",
+            "wall_s": time.perf_counter() - t0,
+        }
+
+
+def ratio_table(results: list[dict], num: str = "mjx", den: str = "jax",
+                metric: str = "env_steps_per_s_best") -> list[dict]:
+    """For each (policy, batch) measured ok under both physics: throughputs and their
+    ratio num/den (below 1: `num` is slower)."""
+    by = {(r["physics"], r["policy"], r["batch"]): r for r in results if r.get("status") == "ok"}
+    rows = []
+    keys = sorted({(r["policy"], r["batch"]) for r in results}, key=lambda k: (POLICIES.index(k[0]), k[1]))
+    for policy, batch in keys:
+        a, b = by.get((num, policy, batch)), by.get((den, policy, batch))
+        rows.append({
+            "policy": policy,
+            "batch": batch,
+            f"{num}_{metric}": a[metric] if a else None,
+            f"{den}_{metric}": b[metric] if b else None,
+            f"ratio_{num}_over_{den}": (a[metric] / b[metric]) if a and b else None,
+        })
+    return rows

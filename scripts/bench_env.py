@@ -1,0 +1,186 @@
+"""Env-steps per second of the full pursuit env step, physics="mjx" against physics="jax".
+
+Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps steps on
+--batches envs (physics, evader, observation, reward, collisions, auto-reset), with the
+pursuers' actions drawn inside the loop: uniform random actions (the env alone) by
+default, or the APF expert's (env plus expert) with --policy apf. Compiled once per
+(physics, batch, policy), compile time reported apart; the state buffer is donated; the
+best and the median of --repeats calls are reported. Out-of-memory at a batch is recorded
+in the JSON and the larger batches of that (physics, policy) are skipped.
+
+    python scripts/bench_env.py [--batches 256,1024,4096] [--steps 100] [--repeats 3]
+                                [--physics mjx,jax] [--policy random[,apf]]
+                                [--out outputs/bench_env.json]
+
+Default batches: CPU 256,1024,4096; GPU 1024,4096,16384,65536,262144. Runs on JAX's
+default device (device 0 only). Needs jax, mujoco and mujoco-mjx; not mediapy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run from a checkout without `pip install -e .`
+    sys.path.insert(0, str(ROOT))
+
+from mjx_pursuit.env.config import EnvConfig  # noqa: E402
+from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
+from mjx_pursuit.runs import bench  # noqa: E402
+
+
+def _csv(kind):
+    def parse(text: str):
+        items = [kind(x) for x in text.split(",") if x.strip()]
+        if not items:
+            raise argparse.ArgumentTypeError("empty list")
+        return items
+    return parse
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--batches", type=_csv(int), default=None,
+                   help="comma-separated batch sizes (default: CPU 256,1024,4096; "
+                        "GPU 1024,4096,16384,65536,262144)")
+    p.add_argument("--steps", type=int, default=100, help="scan length (env steps) per timed call")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls per configuration")
+    p.add_argument("--warmup", type=int, default=1, help="untimed calls after compiling")
+    p.add_argument("--physics", type=_csv(str), default=["mjx", "jax"], help="comma-separated: mjx,jax")
+    p.add_argument("--policy", type=_csv(str), default=["random"],
+                   help="comma-separated: random (env only), apf (env + APF expert)")
+    p.add_argument("--scene", default=None, help="MJCF path (default models/pursuit.xml)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="outputs/bench_env.json")
+    args = p.parse_args(argv)
+    for ph in args.physics:
+        if ph not in ("mjx", "jax"):
+            p.error(f"--physics: unknown {ph!r} (mjx, jax)")
+    for po in args.policy:
+        if po not in bench.POLICIES:
+            p.error(f"--policy: unknown {po!r} ({', '.join(bench.POLICIES)})")
+    if args.steps < 1 or args.repeats < 1 or args.warmup < 0:
+        p.error("--steps and --repeats must be >= 1, --warmup >= 0")
+    if args.batches is not None and min(args.batches) < 1:
+        p.error("--batches must be positive")
+    return args
+
+
+def _fmt(x, spec="{:,.0f}"):
+    return "-" if x is None else spec.format(x)
+
+
+def print_table(results: list[dict], rows: list[dict], physics: list[str]) -> None:
+    print(flush=True)
+    print("env-steps/s (best of repeats; median in parentheses); compile seconds in []", flush=True)
+    head = f"{'policy':>7} {'batch':>8}"
+    for ph in physics:
+        head += f" | {ph + ' steps/s (median)':>28} {'[compile]':>9}"
+    if {"mjx", "jax"} <= set(physics):
+        head += f" | {'mjx/jax':>7}"
+    print(head, flush=True)
+    print("-" * len(head), flush=True)
+    by = {(r["physics"], r["policy"], r["batch"]): r for r in results}
+    for row in rows:
+        line = f"{row['policy']:>7} {row['batch']:>8}"
+        for ph in physics:
+            r = by.get((ph, row["policy"], row["batch"]))
+            if r is None:
+                cell, comp = "-", "-"
+            elif r["status"] != "ok":
+                cell, comp = r["status"].upper(), "-"
+            else:
+                cell = f"{r['env_steps_per_s_best']:,.0f} ({r['env_steps_per_s_median']:,.0f})"
+                comp = f"[{r['compile_s']:.1f}]"
+            line += f" | {cell:>28} {comp:>9}"
+        if {"mjx", "jax"} <= set(physics):
+            line += f" | {_fmt(row.get('ratio_mjx_over_jax'), '{:.3f}'):>7}"
+        print(line, flush=True)
+    print("mjx/jax = mjx env-steps/s divided by jax env-steps/s (below 1: MJX is slower)", flush=True)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    info = bench.environment_info()
+    batches = sorted(args.batches or bench.default_batches(info["backend"]))
+    print(f"device: {info['device_kind']} ({info['platform']}, {info['device_count']} device(s), using 1); "
+          f"jax {info['jax']} jaxlib {info['jaxlib']} mujoco {info['mujoco']} mjx {info['mujoco_mjx']}",
+          flush=True)
+    print(f"batches {batches}, steps {args.steps} per call, repeats {args.repeats}, warmup {args.warmup}, "
+          f"physics {args.physics}, policy {args.policy} "
+          "(random: uniform random actions drawn inside the compiled loop, env only; "
+          "apf: APF expert actions, env + expert)", flush=True)
+
+    out_path = Path(args.out)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    report = {
+        "benchmark": "full PursuitEnv.step (physics, evader, observation, reward, auto-reset), "
+                     "jit(lax.scan(vmap(env.step))) with the state donated",
+        "policy_meaning": {"random": "uniform random pursuer actions drawn inside the compiled loop (env only)",
+                           "apf": "APF expert actions computed inside the compiled loop (env + expert)"},
+        **info,
+        "batches": batches,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "warmup": args.warmup,
+        "physics": args.physics,
+        "policies": args.policy,
+        "metric": "env_steps_per_s_best (= batch * steps / best call seconds)",
+        "ratio": "mjx env-steps/s / jax env-steps/s",
+        "results": [],
+        "table": [],
+        "complete": False,
+    }
+
+    def save():
+        report["table"] = bench.ratio_table(report["results"])
+        out_path.write_text(json.dumps(report, indent=2))
+
+    t_start = time.perf_counter()
+    envs = {}
+    for ph in args.physics:
+        t0 = time.perf_counter()
+        envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, physics=ph), check_placement=False)
+        print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
+              f"M={envs[ph].n_obstacles} obstacles", flush=True)
+
+    failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped
+    for batch in batches:
+        for policy in args.policy:
+            for ph in args.physics:
+                if (ph, policy) in failed:
+                    rec = {"status": "skipped", "physics": ph, "policy": policy, "batch": batch,
+                           "reason": "a smaller batch ran out of memory"}
+                    print(f"[{ph:>3} {policy:>6} B={batch:>7}] skipped (smaller batch ran out of memory)",
+                          flush=True)
+                else:
+                    print(f"[{ph:>3} {policy:>6} B={batch:>7}] compiling and timing ...", flush=True)
+                    rec = bench.safe_time_env(envs[ph], batch, args.steps, args.repeats, policy=policy,
+                                              seed=args.seed, warmup=args.warmup)
+                    if rec["status"] == "ok":
+                        print(f"[{ph:>3} {policy:>6} B={batch:>7}] compile {rec['compile_s']:.1f}s, "
+                              f"calls {', '.join(f'{t:.3f}' for t in rec['call_s'])}s -> "
+                              f"{rec['env_steps_per_s_best']:,.0f} env-steps/s (best), "
+                              f"{rec['env_steps_per_s_median']:,.0f} (median)", flush=True)
+                    else:
+                        print(f"[{ph:>3} {policy:>6} B={batch:>7}] {rec['status'].upper()}: "
+                              f"{rec['error'].splitlines()[0][:300]}", flush=True)
+                        if rec["status"] == "oom":
+                            failed.add((ph, policy))
+                report["results"].append(rec)
+                save()
+
+    report["complete"] = True
+    report["total_wall_s"] = time.perf_counter() - t_start
+    save()
+    print_table(report["results"], report["table"], args.physics)
+    print(f"wrote {out_path} ({report['total_wall_s']:.0f}s total)", flush=True)
+    return report
+
+
+if __name__ == "__main__":
+    main()
