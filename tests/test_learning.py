@@ -84,3 +84,14 @@ def test_behaviour_cloning_learns_the_expert(jax_env):
     assert h["heldout_accuracy"][-1] > 0.65, h["heldout_accuracy"]
     assert h["bc_loss"][-1] < 0.5 * h["bc_loss"][0]
     assert h["value_loss"][-1] < h["value_loss"][0]  # the TD critic fits its targets
+
+
+def test_fresh_train_state_can_be_donated(jax_env):
+    """The compiled epoch donates its TrainState; two leaves sharing one buffer would fail
+    at the first epoch of `mappo` from scratch (seen: 'donate the same buffer twice')."""
+    from mjx_pursuit.algorithms import mappo
+
+    ts = mappo.init_train_state(jax_env, mappo.PPOConfig(num_envs=4), jax.random.PRNGKey(0))
+    leaves = jax.tree.leaves(ts)
+    pointers = [x.unsafe_buffer_pointer() for x in leaves]
+    assert len(set(pointers)) == len(pointers)

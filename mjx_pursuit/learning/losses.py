@@ -47,8 +47,9 @@ class ValueNorm:
 
     @classmethod
     def create(cls, beta: float = 0.99999) -> ValueNorm:
-        z = jnp.zeros((), jnp.float32)
-        return cls(z, z, z, beta)
+        # Three distinct buffers: the train state is donated, and a buffer shared by two
+        # leaves cannot be donated twice.
+        return cls(*(jnp.zeros((), jnp.float32) for _ in range(3)), beta)
 
     def update(self, x: jax.Array) -> ValueNorm:
         b = self.beta
