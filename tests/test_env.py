@@ -207,13 +207,14 @@ def test_same_seed_same_rollout(jax_env):
 
 def test_reset_and_step_have_identical_types(env):
     """A dtype or weak-type difference between reset and step would silently recompile."""
-    s0 = env.reset(jax.random.PRNGKey(0))
-    s1 = env.step(s0, jnp.zeros(env.n_agents, jnp.int32))
-    sig = lambda s: jax.tree.map(lambda a: (a.shape, a.dtype, getattr(a, "weak_type", False)), s)
-    assert sig(s0) == sig(s1)
+    actions = jnp.zeros(env.n_agents, jnp.int32)
+    shapes0 = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    shapes1 = jax.eval_shape(env.step, shapes0, actions)
+    sig = lambda s: jax.tree.map(lambda a: (a.shape, a.dtype, a.weak_type), s)
+    assert sig(shapes0) == sig(shapes1)
     step = jax.jit(env.step)
-    s = step(s0, jnp.zeros(env.n_agents, jnp.int32))
-    s = step(s, jnp.zeros(env.n_agents, jnp.int32))
+    s = step(jax.jit(env.reset)(jax.random.PRNGKey(0)), actions)
+    s = step(s, actions)
     assert step._cache_size() == 1
 
 

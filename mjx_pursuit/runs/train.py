@@ -81,7 +81,7 @@ PRESETS: dict[str, TrainConfig] = {
         bctd=bctd.BCTDConfig(num_envs=64, rollout_steps=50, heldout_envs=32, sweeps=10, minibatches=4)),
     # The 2-core CPU run of the README (<= 15 minutes).
     "default": TrainConfig(
-        total_env_steps=6_000_000, eval_episodes=500,
+        total_env_steps=3_000_000, eval_episodes=500,
         ppo=mappo.PPOConfig(num_envs=512, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=5),
         bctd=bctd.BCTDConfig(num_envs=512, rollout_steps=100, sweeps=40, minibatches=16)),
     # One GPU: large batches.

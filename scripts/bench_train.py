@@ -1,0 +1,82 @@
+"""Training throughput: MAPPO rollout + PPO update together, in env-steps per second.
+
+    python scripts/bench_train.py [--batches 512,4096] [--epochs 3] [--physics mjx] [--out PATH]
+
+For each batch size it compiles one training epoch (`updates_per_epoch` rollout+update
+iterations scanned together, as `mjx-pursuit train` runs them), reports the compile
+time, then times `--epochs` epochs. Prints a table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+
+from mjx_pursuit.algorithms import mappo  # noqa: E402
+from mjx_pursuit.env.config import EnvConfig  # noqa: E402
+from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
+
+
+def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches: int) -> dict:
+    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=4, minibatches=minibatches,
+                          updates_per_epoch=updates)
+    ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
+    epoch = mappo.make_train_epoch(env, cfg)
+    t0 = time.perf_counter()
+    compiled = epoch.lower(ts).compile()
+    compile_s = time.perf_counter() - t0
+    ts, m = jax.block_until_ready(compiled(ts))  # warm-up
+    times = []
+    for _ in range(epochs):
+        t0 = time.perf_counter()
+        ts, m = jax.block_until_ready(compiled(ts))
+        times.append(time.perf_counter() - t0)
+    steps = cfg.env_steps_per_update * updates
+    best = min(times)
+    return {"batch": batch, "minibatches": minibatches, "updates_per_epoch": updates,
+            "env_steps_per_epoch": steps, "compile_s": compile_s, "epoch_s": times,
+            "env_steps_per_s_best": steps / best, "env_steps_per_s_median": steps / sorted(times)[len(times) // 2]}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    gpu = jax.devices()[0].platform != "cpu"
+    p.add_argument("--batches", default="4096,16384,65536" if gpu else "256,512")
+    p.add_argument("--epochs", type=int, default=3)
+    p.add_argument("--updates", type=int, default=5)
+    p.add_argument("--minibatches", type=int, default=4)
+    p.add_argument("--physics", default="mjx", choices=["mjx", "jax"])
+    p.add_argument("--out", default="outputs/bench_train.json")
+    args = p.parse_args()
+    env = PursuitEnv(EnvConfig(physics=args.physics), check_placement=False)
+    rows = []
+    for b in [int(x) for x in args.batches.split(",")]:
+        try:
+            row = measure(env, b, args.epochs, args.updates, args.minibatches)
+        except jax.errors.JaxRuntimeError as e:  # out of memory at large batches
+            row = {"batch": b, "error": str(e)[:300]}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
+           "jax": jax.__version__, "physics": args.physics, "rows": rows,
+           "ppo": dataclasses.asdict(mappo.PPOConfig())}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")
+    for r in rows:
+        if "error" not in r:
+            print(f"{r['batch']:>8} {r['compile_s']:>10.1f} {r['env_steps_per_s_best']:>14,.0f}")
+
+
+if __name__ == "__main__":
+    main()
