@@ -46,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--method", choices=["mappo", "apf_mappo", "bctd_mappo"], default="bctd_mappo")
     t.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seeds", type=_positive, default=1,
+                   help="train seeds S..S+K-1 together in one compiled (vmapped) program")
     t.add_argument("--out", required=True, metavar="DIR")
     t.add_argument("--scene", metavar="PATH")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
@@ -93,7 +95,7 @@ def cmd_train(args) -> dict:
 
     from mjx_pursuit.runs.train import PRESETS, train
 
-    cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed)
+    cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds)
     if args.scene:
         cfg = dataclasses.replace(cfg, env=cfg.env.replace(scene=args.scene))
     if args.total_env_steps:

@@ -55,11 +55,11 @@ def test_checkpoint_round_trip_gives_identical_actions(smoke_run, jax_env):
     out, _ = smoke_run
     env, policy, _ = load_policy(out)
     tr = train_mod.get_trainer(SMOKE)
-    ts, _ = Checkpointer(out / "checkpoints").restore_latest(
-        lambda: mappo.init_train_state(tr.env, SMOKE.ppo, jax.random.PRNGKey(0)))
+    ts, _ = Checkpointer(out / "checkpoints").restore_latest(tr.template)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(9), 64))
     restored = policy(states, None)
-    direct = mappo.greedy_policy(tr.nets, ts.actor_params)(states, None)
+    actor_params = jax.tree.map(lambda x: x[0], ts.actor_params)  # seed axis [K = 1]
+    direct = mappo.greedy_policy(tr.nets, actor_params)(states, None)
     np.testing.assert_array_equal(np.asarray(restored), np.asarray(direct))
     # and they are the parameters the run ended with: the last epoch's checkpoint
     assert Checkpointer(out / "checkpoints").steps()[-1] == SMOKE.epochs
@@ -130,3 +130,20 @@ def test_corrupt_checkpoint_falls_back_or_fails_clearly(smoke_run, tmp_path):
                 f.write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="could be restored"):
         load_policy(copy)
+
+
+@pytest.mark.slow
+def test_several_seeds_train_together(tmp_path):
+    cfg = dataclasses.replace(SMOKE, method="mappo", seeds=2, seed=3)
+    out = tmp_path / "group"
+    summary = train_mod.train(cfg, out, progress=False)
+    assert [s["seed"] for s in summary["per_seed"]] == [3, 4]
+    for s in (3, 4):
+        assert (out / f"seed_{s}" / "metrics.jsonl").exists() and (out / f"seed_{s}" / "curves.png").exists()
+    r3, r4 = ([json.loads(x) for x in (out / f"seed_{s}" / "metrics.jsonl").read_text().splitlines()] for s in (3, 4))
+    assert r3[-1]["reward"] != r4[-1]["reward"]  # different seeds, different runs
+    env, policy, _ = load_policy(out / "seed_4")
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 8))
+    assert policy(states, None).shape == (8, env.n_agents)
+    with pytest.raises(CheckpointError, match="seed_<s>"):
+        load_policy(out)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import jax
@@ -12,25 +13,36 @@ from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError, read_run_
 
 
 def load_policy(run_dir: str | Path, scene: str | None = None):
-    """(env, greedy policy, run config dict) of the newest checkpoint in `run_dir`.
+    """(env, greedy policy, run config dict) of the newest checkpoint in `run_dir`: a
+    `train --out` directory, or one seed's `seed_<s>/` inside a several-seed run.
 
     The env is the run's own config, on `scene` when given. A scene whose observation
     or agent count differs from what the actor was trained on is refused by name."""
     from mjx_pursuit.runs.train import TrainConfig
 
+    run_dir = Path(run_dir)
+    index = 0
+    member = run_dir / "member.json"
+    if member.exists():  # one seed of a group: the checkpoints are the group's, stacked
+        info = json.loads(member.read_text())
+        run_dir, index = (run_dir / info["group"]).resolve(), info["index"]
     raw = read_run_config(run_dir)
     cfg = TrainConfig.from_dict(raw)
+    if cfg.seeds > 1 and not member.exists():
+        raise CheckpointError(f"{run_dir} trained {cfg.seeds} seeds together; pass one of its seed_<s>/ "
+                              "directories to choose a policy")
     env_cfg = cfg.env.replace(scene=scene) if scene else cfg.env
     env = PursuitEnv(env_cfg)
     trained_env = env if not scene else PursuitEnv(cfg.env, check_placement=False)
-    nets = mappo.make_networks(trained_env, cfg.ppo.hidden)
-    template, _ = mappo.init_params(trained_env, nets, jax.random.PRNGKey(0))
     if (env.n_agents, env.obs_size) != (trained_env.n_agents, trained_env.obs_size):
         raise CheckpointError(
             f"the policy in {run_dir} was trained on {trained_env.n_agents} pursuers with observations of "
             f"size {trained_env.obs_size} ({trained_env.layout.path}); scene {env.layout.path} gives "
             f"{env.n_agents} pursuers and size {env.obs_size}. Evaluate it on a scene with the same "
             "number of pursuers and observed obstacles (EnvConfig.observed_obstacles), or retrain")
-    params, _ = Checkpointer(Path(run_dir) / "checkpoints").restore_actor(template)
-    nets = mappo.make_networks(env, cfg.ppo.hidden)
+    nets = mappo.make_networks(trained_env, cfg.ppo.hidden)
+    keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
+    template = jax.vmap(lambda k: mappo.init_params(trained_env, nets, k)[0])(keys)  # [K, ...]
+    params, _ = Checkpointer(run_dir / "checkpoints").restore_actor(template)
+    params = jax.tree.map(lambda x: x[index], params)
     return env, mappo.greedy_policy(nets, params), raw

@@ -22,10 +22,13 @@ from pathlib import Path
 from typing import Literal
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from mjx_pursuit.algorithms import bctd, mappo
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.learning.losses import ValueNorm
 from mjx_pursuit.runs import checkpoint
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, episode_stats, summarize
 
@@ -46,11 +49,13 @@ class TrainConfig:
     ppo: mappo.PPOConfig = mappo.PPOConfig()
     bctd: bctd.BCTDConfig = bctd.BCTDConfig()
     keep_checkpoints: int = 2
+    seeds: int = 1
+    """Seeds seed, seed+1, ... trained together in one compiled (vmapped) program."""
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"TrainConfig.method must be one of {METHODS}, got {self.method!r}")
-        for name in ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints"]:
+        for name in ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints", "seeds"]:
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be at least 1, got {getattr(self, name)}")
 
@@ -104,35 +109,59 @@ def episodes_to_converge(rows: list[dict], threshold: float = CONVERGED) -> floa
 
 
 class Trainer:
-    """The compiled pieces of a run (env, epoch, evaluation, pretraining). `get_trainer`
-    caches them per config, so runs of one config in one process compile once."""
+    """The compiled pieces of a run (env, epoch, evaluation, pretraining), each vmapped
+    over a leading seed axis [K]. `get_trainer` caches them per config, so runs of one
+    config in one process compile once."""
 
     def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
         self.env = PursuitEnv(cfg.env)
         self.nets = mappo.make_networks(self.env, cfg.ppo.hidden)
-        self.epoch_fn = mappo.make_train_epoch(self.env, cfg.ppo)
         env, nets = self.env, self.nets
+        self.epoch_fn = jax.jit(jax.vmap(mappo.make_train_epoch(env, cfg.ppo)), donate_argnums=0)
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
-        self.eval_fn = jax.jit(lambda params, keys: episode_stats(env, mappo.greedy_policy(nets, params), keys))
-        self._pretrain_fn = jax.jit(lambda a, c, k: bctd.pretrain(
-            env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=cfg.method == "bctd_mappo"))
+        self.eval_fn = jax.jit(jax.vmap(
+            lambda params, keys: episode_stats(env, mappo.greedy_policy(nets, params), keys)))
+        td = cfg.method == "bctd_mappo"
+        self._pretrain_fn = jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
+            env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td)))
+        self._init_fn = jax.jit(jax.vmap(lambda k: mappo.init_params(env, nets, k)))
+        keep_vn = cfg.method == "bctd_mappo"
+        self._state_fn = jax.jit(jax.vmap(lambda k, a, c, vn: mappo.init_train_state(
+            env, cfg.ppo, k, a, c, vn if keep_vn else None)))
 
-    def evaluate(self, actor_params, episodes: int, seed_offset: int = 0) -> dict:
-        keys = jax.random.split(jax.random.PRNGKey(self.cfg.seed + EVAL_SEED_OFFSET + seed_offset), episodes)
-        return summarize(jax.device_get(self.eval_fn(actor_params, keys)))
+    @property
+    def seeds(self) -> list[int]:
+        return [self.cfg.seed + i for i in range(self.cfg.seeds)]
 
-    def pretrain(self, key) -> tuple[mappo.TrainState, list[dict]]:
-        cfg, env = self.cfg, self.env
-        k_init, k_pre, k_ts = jax.random.split(key, 3)
-        a0, c0 = mappo.init_params(env, self.nets, k_init)
+    def template(self) -> mappo.TrainState:
+        """A TrainState [K] of the right structure, for restoring checkpoints."""
+        keys = jax.random.split(jax.random.PRNGKey(0), self.cfg.seeds)
+        a, c = self._init_fn(keys)
+        vn = jax.vmap(lambda _: ValueNorm.create())(keys)
+        return self._state_fn(keys, a, c, vn)
+
+    def evaluate(self, actor_params, episodes: int, seed_offset: int = 0) -> list[dict]:
+        """Greedy evaluation of each seed's actor on its own evaluation episodes."""
+        keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s + EVAL_SEED_OFFSET + seed_offset), episodes)
+                          for s in self.seeds])
+        stats = jax.device_get(self.eval_fn(actor_params, keys))
+        return [summarize({k: v[i] for k, v in stats.items()}) for i in range(self.cfg.seeds)]
+
+    def pretrain(self) -> tuple[mappo.TrainState, list[list[dict]]]:
+        """Fresh TrainStates [K] after BC / BCTD (or none, for mappo), and each seed's
+        pretraining history."""
+        cfg = self.cfg
+        keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s), 3) for s in self.seeds])  # [K, 3, 2]
+        a0, c0 = self._init_fn(keys[:, 0])
+        vn = jax.vmap(lambda _: ValueNorm.create())(keys[:, 0])
         if cfg.method == "mappo":
-            return mappo.init_train_state(env, cfg.ppo, k_ts, a0, c0), []
-        res = jax.device_get(self._pretrain_fn(a0, c0, k_pre))
-        hist = res.history
-        rows = [{k: float(v[i]) for k, v in hist.items()} | {"sweep": i + 1} for i in range(cfg.bctd.sweeps)]
-        vn = res.value_norm if cfg.method == "bctd_mappo" else None
-        return mappo.init_train_state(env, cfg.ppo, k_ts, res.actor_params, res.critic_params, vn), rows
+            return self._state_fn(keys[:, 2], a0, c0, vn), [[] for _ in self.seeds]
+        res = self._pretrain_fn(a0, c0, keys[:, 1])
+        hist = jax.device_get(res.history)
+        rows = [[{k: float(v[i, j]) for k, v in hist.items()} | {"sweep": j + 1} for j in range(cfg.bctd.sweeps)]
+                for i in range(cfg.seeds)]
+        return self._state_fn(keys[:, 2], res.actor_params, res.critic_params, res.value_norm), rows
 
 
 @functools.lru_cache(maxsize=4)
@@ -170,78 +199,125 @@ def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
     config_path.write_text(json.dumps(cfg.to_dict(), indent=2))
 
 
+def seed_dirs(cfg: TrainConfig, out: Path) -> list[Path]:
+    """Where each seed's metrics, summary and curves go: `out` itself for one seed,
+    `out/seed_<s>/` for several (their checkpoints are stacked in `out/checkpoints`)."""
+    if cfg.seeds == 1:
+        return [out]
+    return [out / f"seed_{cfg.seed + i}" for i in range(cfg.seeds)]
+
+
+def _select(tree, i: int):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
 def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> dict:
-    """Train, evaluate and write everything listed in the module docstring. Returns the
-    summary dict."""
+    """Train `cfg.seeds` seeds together, evaluate and write everything listed in the
+    module docstring. Returns the summary dict (with per-seed summaries for K > 1)."""
     from tqdm.auto import tqdm
 
     out = Path(out)
     prepare_out_dir(cfg, out, resume)
     t_start = time.perf_counter()
     tr = get_trainer(cfg)
+    dirs = seed_dirs(cfg, out)
+    for i, d in enumerate(dirs):
+        if d != out:
+            d.mkdir(exist_ok=True)
+            (d / "member.json").write_text(json.dumps({"group": "..", "index": i, "seed": cfg.seed + i}))
     ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
-    metrics_path, pre_path = out / "metrics.jsonl", out / "pretrain.jsonl"
+    metrics_paths = [d / "metrics.jsonl" for d in dirs]
+    pre_paths = [d / "pretrain.jsonl" for d in dirs]
 
-    template = lambda: mappo.init_train_state(tr.env, cfg.ppo, jax.random.PRNGKey(0))
-    restored = ckpt.restore_latest(template) if resume else None
+    restored = ckpt.restore_latest(tr.template) if resume else None
     if restored is not None:
         ts, meta = restored
         epoch0, wall0 = meta["epoch"], meta["wall_s"]
-        rows = [r for r in _read_jsonl(metrics_path) if r["epoch"] <= epoch0]
-        _write_jsonl(metrics_path, rows)  # drop lines written after the last complete checkpoint
+        rows = []
+        for path in metrics_paths:
+            rows.append([r for r in _read_jsonl(path) if r["epoch"] <= epoch0])
+            _write_jsonl(path, rows[-1])  # drop lines written after the last complete checkpoint
     else:
-        for stale in (metrics_path, pre_path):
+        for stale in metrics_paths + pre_paths:
             stale.unlink(missing_ok=True)
         if ckpt.directory.exists():
             shutil.rmtree(ckpt.directory)  # a resume that found no complete checkpoint starts over
         ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
-        ts, pre_rows = tr.pretrain(jax.random.PRNGKey(cfg.seed))
-        _write_jsonl(pre_path, pre_rows)
+        ts, pre_rows = tr.pretrain()
         epoch0, wall0 = 0, 0.0
         first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
-        rows = [_metrics_row(0, ts, first, {}, wall0 + time.perf_counter() - t_start, pre_rows)]
-        _write_jsonl(metrics_path, rows)
-        ckpt.save(0, ts, tr.nets, {"epoch": 0, "wall_s": rows[-1]["wall_s"]})
+        wall = time.perf_counter() - t_start
+        rows = []
+        for i in range(cfg.seeds):
+            _write_jsonl(pre_paths[i], pre_rows[i])
+            rows.append([_metrics_row(0, _select(ts, i), first[i], {}, wall, pre_rows[i])])
+            _write_jsonl(metrics_paths[i], rows[i])
+        ckpt.save(0, ts, tr.nets, {"epoch": 0, "wall_s": wall})
 
-    bar = tqdm(total=cfg.epochs, initial=epoch0, desc=f"{cfg.method} seed {cfg.seed}", unit="epoch",
-               disable=not progress)
+    bar = tqdm(total=cfg.epochs, initial=epoch0, unit="epoch", disable=not progress,
+               desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
     for epoch in range(epoch0 + 1, cfg.epochs + 1):
         ts, m = tr.epoch_fn(ts)
         res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
-        row = _metrics_row(epoch, ts, res, jax.device_get(m), wall0 + time.perf_counter() - t_start, None)
-        rows.append(row)
-        with metrics_path.open("a") as f:
-            f.write(json.dumps(row) + "\n")
-        ckpt.save(epoch, ts, tr.nets, {"epoch": epoch, "wall_s": row["wall_s"]})
-        bar.set_postfix(success=f"{row['success_rate']:.3f}", steps=f"{row['env_steps']:.2e}")
+        m = jax.device_get(m)
+        wall = wall0 + time.perf_counter() - t_start
+        for i in range(cfg.seeds):
+            row = _metrics_row(epoch, _select(ts, i), res[i], _select(m, i), wall, None)
+            rows[i].append(row)
+            with metrics_paths[i].open("a") as f:
+                f.write(json.dumps(row) + "\n")
+        ckpt.save(epoch, ts, tr.nets, {"epoch": epoch, "wall_s": wall})
+        success = [r[-1]["success_rate"] for r in rows]
+        bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
+                        steps=f"{rows[0][-1]['env_steps']:.2e}")
         bar.update(1)
     bar.close()
     ckpt.wait()
 
-    final = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=7919)
+    finals = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=7919)
+    wall = wall0 + time.perf_counter() - t_start
+    summaries = [_summary(cfg, cfg.seed + i, rows[i], finals[i], wall) for i in range(cfg.seeds)]
+    from mjx_pursuit.runs.figures import plot_curves
+
+    for d, summ in zip(dirs, summaries, strict=True):
+        (d / "summary.json").write_text(json.dumps(summ, indent=2))
+        plot_curves(d)
+    if cfg.seeds == 1:
+        return summaries[0]
+    group = {"method": cfg.method, "seeds": tr.seeds, "per_seed": summaries, "wall_s": wall,
+             **{f"{name}_mean_std": _mean_std([s["final_eval"][name]["mean"] for s in summaries])
+                for name in ("success_rate", "episode_length", "reward", "collisions_per_episode")},
+             "episodes_to_converge_mean_std": _mean_std([s["episodes_to_converge"] for s in summaries])}
+    (out / "summary.json").write_text(json.dumps(group, indent=2))
+    return group
+
+
+def _mean_std(values):
+    if any(v is None for v in values):
+        return None  # some seed never converged
+    return [float(np.mean(values)), float(np.std(values))]
+
+
+def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: float) -> dict:
     pretrain_episodes = 0
     if cfg.method != "mappo":
         pretrain_episodes = int(cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps)
     conv = episodes_to_converge(rows)
-    summary = {
+    return {
         "method": cfg.method,
-        "seed": cfg.seed,
+        "seed": seed,
         "final_eval": final,
         "rl_episodes_to_converge": conv,
         "pretrain_expert_episodes_approx": pretrain_episodes,
         "episodes_to_converge": None if conv is None else conv + pretrain_episodes,
         "env_steps": rows[-1]["env_steps"],
-        "wall_s": wall0 + time.perf_counter() - t_start,
+        "wall_s": wall,
         "wall_s_to_0.95": _first_wall(rows, 0.95),
         "wall_s_to_0.99": _first_wall(rows, 0.99),
         "train_env_steps_per_s": _throughput(rows),
         "device": str(jax.devices()[0].device_kind),
+        "seeds_trained_together": cfg.seeds,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    from mjx_pursuit.runs.figures import plot_curves
-
-    plot_curves(out)
-    return summary
 
 
 def _first_wall(rows, threshold):
