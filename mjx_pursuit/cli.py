@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate APF, random pursuers or a trained checkpoint; prints JSON")
     src = e.add_mutually_exclusive_group(required=True)
-    src.add_argument("--method", choices=["apf", "random"])
+    src.add_argument("--method", choices=["apf", "random", "chase"],
+                     help="chase: straight at the evader, blind to obstacles (a yardstick)")
     src.add_argument("--checkpoint", metavar="DIR", help="a `train --out` directory")
     e.add_argument("--episodes", type=_positive, default=1000)
     e.add_argument("--seed", type=int, default=0)
@@ -83,7 +84,7 @@ def cmd_eval(args) -> dict:
         env, policy, _ = load_policy(args.checkpoint, scene=args.scene)
     else:
         env = _env(args.scene)
-        policy = ev.apf_policy(env) if args.method == "apf" else ev.random_policy(env)
+        policy = {"apf": ev.apf_policy, "random": ev.random_policy, "chase": ev.chase_policy}[args.method](env)
     out = ev.evaluate(env, policy, episodes=args.episodes, seed=args.seed)
     out = {"method": args.method or "checkpoint", "scene": env.layout.path, **out}
     print(json.dumps(out))

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_pursuit.env import apf
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 
 Policy = Callable[[EnvState, jax.Array], jax.Array]
@@ -25,6 +26,18 @@ EVAL_SEED_OFFSET = 1_000_003
 def apf_policy(env: PursuitEnv) -> Policy:
     expert = jax.vmap(env.expert_action)
     return lambda states, key: expert(states)
+
+
+def chase_policy(env: PursuitEnv) -> Policy:
+    """Each pursuer accelerates straight at the evader, blind to obstacles and the other
+    pursuers: a yardstick for how much of the task is plain pursuit."""
+    n = env.n_agents
+
+    def act(states, key):
+        toward = states.pos[:, n:n + 1] - states.pos[:, :n]  # [B, N, 2]
+        return apf.force_to_action(toward, 0.0)
+
+    return act
 
 
 def random_policy(env: PursuitEnv) -> Policy:
