@@ -49,6 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--seeds", type=_positive, default=1,
                    help="train seeds S..S+K-1 together in one compiled (vmapped) program")
+    t.add_argument("--devices", type=_positive, default=1,
+                   help="shard the env batch over this many devices (data parallel)")
+    t.add_argument("--distributed", action="store_true",
+                   help="call jax.distributed.initialize() first, for a run spanning several hosts")
     t.add_argument("--out", required=True, metavar="DIR")
     t.add_argument("--scene", metavar="PATH")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
@@ -96,7 +100,12 @@ def cmd_train(args) -> dict:
 
     from mjx_pursuit.runs.train import PRESETS, train
 
-    cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds)
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()  # reads the cluster from the environment (SLURM, etc.)
+    cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds,
+                              devices=args.devices)
     if args.scene:
         cfg = dataclasses.replace(cfg, env=cfg.env.replace(scene=args.scene))
     if args.total_env_steps:

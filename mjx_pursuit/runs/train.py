@@ -24,6 +24,8 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from mjx_pursuit.algorithms import bctd, mappo
 from mjx_pursuit.env.config import EnvConfig
@@ -51,11 +53,15 @@ class TrainConfig:
     keep_checkpoints: int = 2
     seeds: int = 1
     """Seeds seed, seed+1, ... trained together in one compiled (vmapped) program."""
+    devices: int = 1
+    """Devices the env batch is sharded over (data parallel; XLA reduces the gradients).
+    Results do not depend on it beyond float rounding."""
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"TrainConfig.method must be one of {METHODS}, got {self.method!r}")
-        for name in ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints", "seeds"]:
+        for name in ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints", "seeds",
+                     "devices"]:
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be at least 1, got {getattr(self, name)}")
 
@@ -72,8 +78,6 @@ class TrainConfig:
         d = dict(d)
         ppo = dict(d.pop("ppo"))
         ppo["hidden"] = tuple(ppo["hidden"])
-        value_clip = ppo.get("value_clip")
-        ppo["value_clip"] = value_clip
         return cls(env=EnvConfig.from_dict(d.pop("env")), ppo=mappo.PPOConfig(**ppo),
                    bctd=bctd.BCTDConfig(**d.pop("bctd")), **d)
 
@@ -122,6 +126,15 @@ class Trainer:
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
         self.eval_fn = jax.jit(jax.vmap(
             lambda params, keys: episode_stats(env, mappo.greedy_policy(nets, params), keys)))
+        self.mesh = None
+        if cfg.devices > 1:
+            available = jax.devices()
+            if cfg.devices > len(available):
+                raise ValueError(f"--devices {cfg.devices}: only {len(available)} {available[0].platform} "
+                                 "device(s) are visible")
+            if cfg.ppo.num_envs % cfg.devices:
+                raise ValueError(f"--devices {cfg.devices} must divide PPOConfig.num_envs = {cfg.ppo.num_envs}")
+            self.mesh = Mesh(np.array(available[:cfg.devices]), ("data",))
         td = cfg.method == "bctd_mappo"
         self._pretrain_fn = jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
             env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td)))
@@ -129,6 +142,17 @@ class Trainer:
         keep_vn = cfg.method == "bctd_mappo"
         self._state_fn = jax.jit(jax.vmap(lambda k, a, c, vn: mappo.init_train_state(
             env, cfg.ppo, k, a, c, vn if keep_vn else None)))
+
+    def place(self, ts: mappo.TrainState) -> mappo.TrainState:
+        """Shard the env batch (axis 1, after the seed axis) over the mesh and replicate
+        everything else; the jitted epoch then runs data-parallel (GSPMD)."""
+        if self.mesh is None:
+            return ts
+        data, replicated = NamedSharding(self.mesh, P(None, "data")), NamedSharding(self.mesh, P())
+        shardings = ts.replace(**{f.name: jax.tree.map(lambda _: replicated, getattr(ts, f.name))
+                                  for f in dataclasses.fields(ts) if f.name != "env_states"},
+                               env_states=jax.tree.map(lambda _: data, ts.env_states))
+        return jax.device_put(ts, shardings)
 
     @property
     def seeds(self) -> list[int]:
@@ -188,7 +212,9 @@ def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
         if not config_path.exists():
             raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
         saved = json.loads(config_path.read_text())
-        if saved != json.loads(json.dumps(cfg.to_dict())):
+        asked = json.loads(json.dumps(cfg.to_dict()))
+        saved.pop("devices", None), asked.pop("devices", None)  # a run may resume on other devices
+        if saved != asked:
             raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for; "
                              "resume with the same --method/--preset/--seed/--scene or use another --out")
         return
@@ -232,6 +258,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
     restored = ckpt.restore_latest(tr.template) if resume else None
     if restored is not None:
         ts, meta = restored
+        ts = tr.place(ts)
         epoch0, wall0 = meta["epoch"], meta["wall_s"]
         rows = []
         for path in metrics_paths:
@@ -244,6 +271,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
             shutil.rmtree(ckpt.directory)  # a resume that found no complete checkpoint starts over
         ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
         ts, pre_rows = tr.pretrain()
+        ts = tr.place(ts)
         epoch0, wall0 = 0, 0.0
         first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
         wall = time.perf_counter() - t_start

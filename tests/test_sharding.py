@@ -1,0 +1,37 @@
+"""Data-parallel training: the env batch sharded over two (forced) CPU devices gives the
+same losses and parameters as one device for the same global batch."""
+
+import subprocess
+import sys
+import textwrap
+
+
+def test_two_devices_match_one():
+    code = textwrap.dedent("""
+        import os
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import dataclasses, jax, numpy as np
+        from mjx_pursuit.env.config import EnvConfig
+        from mjx_pursuit.runs.train import PRESETS, Trainer
+        assert len(jax.devices()) == 2, jax.devices()
+        base = dataclasses.replace(PRESETS["smoke"], method="mappo", env=EnvConfig(physics="jax"))
+        out = {}
+        for n in (1, 2):
+            tr = Trainer(dataclasses.replace(base, devices=n))
+            ts, _ = tr.pretrain()
+            ts = tr.place(ts)
+            if n == 2:
+                assert len(ts.env_states.pos.sharding.device_set) == 2
+            for _ in range(2):
+                ts, m = tr.epoch_fn(ts)
+            out[n] = (jax.device_get(m), jax.device_get(ts.actor_params))
+        (m1, p1), (m2, p2) = out[1], out[2]
+        for k in ("policy_loss", "value_loss", "entropy", "train_episode_return"):
+            np.testing.assert_allclose(m1[k], m2[k], rtol=2e-3, atol=2e-4, err_msg=k)
+        for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p2)):
+            np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4)
+        print("ok")
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "ok" in proc.stdout
