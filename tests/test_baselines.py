@@ -1,0 +1,153 @@
+"""The off-policy baselines: the replay buffer, QMIX's mixer and TD target, MADDPG's
+Gumbel-softmax gradient, and a compiled smoke run of each."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pursuit.algorithms import maddpg, qmix
+from mjx_pursuit.learning import replay
+
+TINY = dict(num_envs=8, rollout_steps=4, buffer_capacity=256, batch_size=32, updates_per_rollout=2,
+            learning_starts=32, hidden=(32,), updates_per_epoch=3)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))  # jit: eager dispatch of many small ops is slower
+def _sample(env, b, key):
+    """b random transitions of `env`'s shapes."""
+    n, o, s = env.n_agents, env.obs_size, env.state_size
+    k = jax.random.split(key, 6)
+    return replay.Sample(
+        obs=jax.random.normal(k[0], (b, n, o)), global_state=jax.random.normal(k[1], (b, s)),
+        action=jax.random.randint(k[2], (b, n), 0, env.n_actions), reward=jax.random.normal(k[3], (b,)),
+        done=jax.random.bernoulli(k[4], 0.2, (b,)), next_obs=jax.random.normal(k[5], (b, n, o)),
+        next_global_state=jax.random.normal(k[1], (b, s)))
+
+
+def test_mixer_is_monotonic(jax_env):
+    env = jax_env
+    mixer = qmix.Mixer(env.n_agents, 8)
+    params = jax.jit(mixer.init)(jax.random.PRNGKey(0), jnp.zeros(env.n_agents), jnp.zeros(env.state_size))
+    k_q, k_s = jax.random.split(jax.random.PRNGKey(1))
+    q = 5.0 * jax.random.normal(k_q, (256, env.n_agents))
+    s = 3.0 * jax.random.normal(k_s, (256, env.state_size))
+    grad = jax.jit(jax.vmap(jax.grad(lambda q, s: qmix.mix(mixer, params, q, s))))(q, s)
+    assert grad.shape == q.shape
+    assert float(grad.min()) >= 0.0 and float(grad.max()) > 0.0
+
+
+def test_td_target_hand_worked():
+    # Two agents, three actions. Online argmax: agent 0 -> action 2, agent 1 -> action 0;
+    # the target net's values there are 4 and -1 (not its own maxima 9 and 7).
+    q_online = jnp.array([[[0.0, 1.0, 3.0], [2.0, 1.0, 0.0]]])
+    q_target = jnp.array([[[9.0, 0.0, 4.0], [-1.0, 7.0, 0.0]]])
+    np.testing.assert_allclose(qmix.double_q_next(q_online, q_target), [[4.0, -1.0]])
+    # r + gamma (1 - done) Q_tot': 1 + .5 * 3 = 2.5 and, ending the episode, just -2.
+    y = qmix.td_target(jnp.array([1.0, -2.0]), jnp.array([False, True]), jnp.array([3.0, 100.0]), 0.5)
+    np.testing.assert_allclose(y, [2.5, -2.0])
+    assert float(jax.grad(lambda v: qmix.td_target(jnp.ones(1), jnp.zeros(1, bool), v, 0.9).sum())(
+        jnp.ones(1))[0]) == 0.0  # a target: no gradient into it
+
+
+def test_replay_insert_sample_and_wrap_around(jax_env):
+    env = jax_env
+    buf = replay.init_for_env(env, 10)
+    assert buf.capacity == 10 and int(buf.count) == 0
+    insert = jax.jit(replay.insert)
+    # Tag each transition by its insertion order in the reward: 0..11.
+    batches = [_sample(env, 4, jax.random.PRNGKey(i))._replace(reward=jnp.arange(4.0) + 4 * i) for i in range(3)]
+    buf = insert(buf, batches[0])
+    assert (int(buf.count), int(buf.pointer)) == (4, 4)
+    buf = insert(insert(buf, batches[1]), batches[2])  # 12 > 10: the two oldest are overwritten
+    assert (int(buf.count), int(buf.pointer)) == (10, 2)
+    # Transitions 8..11 went to slots 8, 9, 0, 1: 0..1 (the oldest) are gone.
+    np.testing.assert_array_equal(buf.data.reward, [10, 11, 2, 3, 4, 5, 6, 7, 8, 9])
+    np.testing.assert_array_equal(buf.data.obs[0], batches[2].obs[2])  # slot 0 holds transition 10
+    np.testing.assert_array_equal(buf.data.action[8], batches[2].action[0])
+    s = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(0), 64)
+    assert s.obs.shape == (64, env.n_agents, env.obs_size) and s.next_global_state.shape == (64, env.state_size)
+    assert s.action.shape == (64, env.n_agents) and s.action.dtype == jnp.int32 and s.done.dtype == jnp.bool_
+    assert set(np.asarray(s.reward).tolist()) <= {2, 3, 4, 5, 6, 7, 8, 9, 10, 11}
+    # A partly filled buffer samples only what it holds.
+    part = insert(replay.init_for_env(env, 10), batches[0])
+    assert float(replay.sample(part, jax.random.PRNGKey(1), 64).reward.max()) <= 3
+    with pytest.raises(ValueError, match="capacity"):
+        replay.insert(buf, _sample(env, 11, jax.random.PRNGKey(0)))
+
+
+def test_from_rollout_next_observation(jax_env):
+    from types import SimpleNamespace
+
+    from mjx_pursuit.learning.rollout import Transition
+
+    env, t, b = jax_env, 2, 3
+    n, o, s = env.n_agents, env.obs_size, env.state_size
+    obs = jnp.arange(t * b * n * o, dtype=jnp.float32).reshape(t, b, n, o)
+    gs = -jnp.arange(t * b * s, dtype=jnp.float32).reshape(t, b, s)
+    z = jnp.zeros((t, b))
+    tr = Transition(obs, gs, jnp.zeros((t, b, n), jnp.int32), z, z, z, z.astype(bool),
+                    jnp.zeros((t, b, n), jnp.int32), z.astype(bool), z, z.astype(jnp.int32))
+    last = SimpleNamespace(obs=obs[0] + 1e6, global_state=gs[0] - 1e6)  # only these two are read
+    out = replay.from_rollout(tr, last)
+    assert out.obs.shape == (t * b, n, o) and out.action.shape == (t * b, n)
+    np.testing.assert_array_equal(out.obs[b:], obs[1])  # [T, B] flattened time-major
+    np.testing.assert_array_equal(out.next_obs[:b], obs[1])
+    np.testing.assert_array_equal(out.next_obs[b:], last.obs)
+    np.testing.assert_array_equal(out.next_global_state[b:], last.global_state)
+
+
+@pytest.fixture(scope="module")
+def smoke(jax_env):
+    """Two compiled epochs of a tiny config of each baseline:
+    {name: (module, config, actor params before, state after, metrics of epoch 1, of epoch 2)}."""
+    algos = {"qmix": (qmix, qmix.QMIXConfig(**TINY, mixer_embed=8, target_update_period=2, eps_decay_steps=100)),
+             "maddpg": (maddpg, maddpg.MADDPGConfig(**TINY, logit_reg=0.0))}
+    # One compiled init for both (2x faster than eager, and the env resets are shared).
+    init = jax.jit(lambda k: {name: a.init_train_state(jax_env, c, k) for name, (a, c) in algos.items()})
+    out = {}
+    for name, ts in init(jax.random.PRNGKey(0)).items():
+        algo, cfg = algos[name]
+        before = jax.device_get(ts.actor_params)
+        epoch = algo.make_train_epoch(jax_env, cfg)
+        ts, m1 = epoch(ts)
+        ts, m2 = epoch(ts)
+        out[name] = (algo, cfg, before, jax.device_get(ts), jax.device_get(m1), jax.device_get(m2))
+    return out
+
+
+@pytest.mark.parametrize("name", ["qmix", "maddpg"])
+def test_smoke_run_is_finite_and_learns_something(smoke, name, jax_env):
+    algo, cfg, before, ts, m1, m2 = smoke[name]
+    for m in (m1, m2):
+        assert all(np.isfinite(v) for v in m.values()), m
+        assert {"train_success_rate", "train_episode_return", "train_episode_length", "episodes"} <= set(m)
+    assert float(m2["learning"]) == 1.0  # past learning_starts: gradient steps were taken
+    assert float(ts.env_steps) == 2 * cfg.updates_per_epoch * cfg.env_steps_per_update
+    assert int(ts.buffer.count) == min(cfg.buffer_capacity, int(ts.env_steps))
+    changed = jax.tree.map(lambda a, b: float(np.abs(a - b).max()), before, ts.actor_params)
+    assert max(jax.tree.leaves(changed)) > 0.0
+    assert all(np.isfinite(x).all() for x in jax.tree.leaves(ts.actor_params))
+    nets = algo.make_networks(jax_env, cfg)
+    states = jax.tree.map(lambda x: x[:2], ts.env_states)
+    a = algo.greedy_policy(nets, ts.actor_params)(states, jax.random.PRNGKey(0))
+    assert a.shape == (2, jax_env.n_agents) and a.dtype == jnp.int32
+
+
+def test_maddpg_actor_gradient_flows_through_gumbel_softmax(smoke):
+    # The smoke config has logit_reg 0, so the actor's whole gradient comes through the
+    # critic and the relaxed actions: its norm, averaged over the epoch's steps, is > 0.
+    _, cfg, _, _, _, m = smoke["maddpg"]
+    assert cfg.logit_reg == 0.0 and float(m["actor_grad_norm"]) > 0.0
+    # The relaxation itself: straight-through is one-hot forward, and both variants pass a gradient.
+    logits, w = jnp.array([[0.5, -1.0, 2.0]]), jnp.array([1.0, 2.0, 3.0])
+    relax = lambda z, st: maddpg.gumbel_softmax(jax.random.PRNGKey(3), z, 0.5, st)
+    for straight_through in (True, False):
+        g = jax.grad(lambda z, st: (relax(z, st) * w).sum())(logits, straight_through)
+        assert float(jnp.abs(g).sum()) > 0.0, straight_through
+        y = relax(logits, straight_through)
+        np.testing.assert_allclose(y.sum(-1), 1.0, rtol=1e-6)
+        if straight_through:
+            assert sorted(np.asarray(y)[0].tolist()) == [0.0, 0.0, 1.0]
