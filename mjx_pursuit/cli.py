@@ -43,8 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--scene", metavar="PATH", help="MJCF scene (default: models/pursuit.xml)")
 
-    t = sub.add_parser("train", help="train mappo, apf_mappo or bctd_mappo")
-    t.add_argument("--method", choices=["mappo", "apf_mappo", "bctd_mappo"], default="bctd_mappo")
+    t = sub.add_parser("train", help="train mappo, apf_mappo, bctd_mappo, qmix or maddpg")
+    t.add_argument("--method", choices=["mappo", "apf_mappo", "bctd_mappo", "qmix", "maddpg"], default="bctd_mappo")
     t.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--seeds", type=_positive, default=1,
@@ -58,6 +58,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--total-env-steps", type=_positive, help="override the preset's MAPPO env-step budget")
     t.add_argument("--no-progress", action="store_true")
+
+    tb = sub.add_parser("table2", help="train and evaluate every method of the paper's Table 2")
+    tb.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
+    tb.add_argument("--seeds", type=_positive, default=3)
+    tb.add_argument("--seed", type=int, default=0)
+    tb.add_argument("--out", required=True, metavar="DIR")
+    tb.add_argument("--total-env-steps", type=_positive, help="override the preset's env-step budget per method")
+    tb.add_argument("--no-progress", action="store_true")
 
     r = sub.add_parser("render", help="render rollouts to mp4 and a trajectory figure")
     src = r.add_mutually_exclusive_group(required=True)
@@ -115,6 +123,15 @@ def cmd_train(args) -> dict:
     return summary
 
 
+def cmd_table2(args) -> dict:
+    from mjx_pursuit.runs.table2 import run_table2, to_markdown
+
+    doc = run_table2(args.preset, args.seeds, args.out, seed=args.seed, total_env_steps=args.total_env_steps,
+                     progress=not args.no_progress)
+    print(to_markdown(doc))
+    return doc
+
+
 def cmd_render(args) -> dict:
     from mjx_pursuit.runs import evaluate as ev
     from mjx_pursuit.runs.policies import load_policy
@@ -144,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_pursuit.scene.layout import SceneError
 
     try:
-        {"eval": cmd_eval, "train": cmd_train, "render": cmd_render}[args.command](args)
+        {"eval": cmd_eval, "train": cmd_train, "table2": cmd_table2, "render": cmd_render}[args.command](args)
     except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"mjx-pursuit {args.command}: error: {e}", file=sys.stderr)
         return 2

@@ -45,7 +45,8 @@ def plot_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
         if pts:
             ax.plot(*zip(*pts, strict=True), label=key)
     ax.set(xlabel="env steps", title="MAPPO losses")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
     ax = axes[1, 1]
     if pre:
         sweeps = [r["sweep"] for r in pre]

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import jax
 
-from mjx_pursuit.algorithms import mappo
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError, read_run_config
 
@@ -18,7 +17,7 @@ def load_policy(run_dir: str | Path, scene: str | None = None):
 
     The env is the run's own config, on `scene` when given. A scene whose observation
     or agent count differs from what the actor was trained on is refused by name."""
-    from mjx_pursuit.runs.train import TrainConfig
+    from mjx_pursuit.runs.train import TrainConfig, policy_parts
 
     run_dir = Path(run_dir)
     index = 0
@@ -40,9 +39,9 @@ def load_policy(run_dir: str | Path, scene: str | None = None):
             f"size {trained_env.obs_size} ({trained_env.layout.path}); scene {env.layout.path} gives "
             f"{env.n_agents} pursuers and size {env.obs_size}. Evaluate it on a scene with the same "
             "number of pursuers and observed obstacles (EnvConfig.observed_obstacles), or retrain")
-    nets = mappo.make_networks(trained_env, cfg.ppo.hidden)
+    nets, greedy, actor_template = policy_parts(cfg, trained_env)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
-    template = jax.vmap(lambda k: mappo.init_params(trained_env, nets, k)[0])(keys)  # [K, ...]
+    template = jax.vmap(actor_template)(keys)  # [K, ...]
     params, _ = Checkpointer(run_dir / "checkpoints").restore_actor(template)
     params = jax.tree.map(lambda x: x[index], params)
-    return env, mappo.greedy_policy(nets, params), raw
+    return env, greedy(nets, params), raw

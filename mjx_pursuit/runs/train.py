@@ -27,29 +27,33 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from mjx_pursuit.algorithms import bctd, mappo
+from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.losses import ValueNorm
 from mjx_pursuit.runs import checkpoint
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, episode_stats, summarize
 
-METHODS = ("mappo", "apf_mappo", "bctd_mappo")
+PPO_METHODS = ("mappo", "apf_mappo", "bctd_mappo")
+METHODS = (*PPO_METHODS, "qmix", "maddpg")
 CONVERGED = 0.95  # SPEC §4: episodes to converge = first point after which success stays >= this
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    method: Literal["mappo", "apf_mappo", "bctd_mappo"] = "bctd_mappo"
+    method: Literal["mappo", "apf_mappo", "bctd_mappo", "qmix", "maddpg"] = "bctd_mappo"
     seed: int = 0
     total_env_steps: int = 10_000_000
-    """MAPPO env steps (expert data for pretraining is counted separately)."""
+    """Training env steps, the same budget for every method (expert data for
+    pretraining is counted separately)."""
     eval_episodes: int = 500
     """Episodes per evaluation during training."""
     final_eval_episodes: int = 1000
     env: EnvConfig = EnvConfig()
     ppo: mappo.PPOConfig = mappo.PPOConfig()
     bctd: bctd.BCTDConfig = bctd.BCTDConfig()
+    qmix: qmix.QMIXConfig = qmix.QMIXConfig()
+    maddpg: maddpg.MADDPGConfig = maddpg.MADDPGConfig()
     keep_checkpoints: int = 2
     seeds: int = 1
     """Seeds seed, seed+1, ... trained together in one compiled (vmapped) program."""
@@ -66,8 +70,13 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be at least 1, got {getattr(self, name)}")
 
     @property
+    def algo(self):
+        """The learner's own config: PPOConfig for the MAPPO methods, else QMIX's or MADDPG's."""
+        return self.ppo if self.method in PPO_METHODS else getattr(self, self.method)
+
+    @property
     def epochs(self) -> int:
-        per_epoch = self.ppo.env_steps_per_update * self.ppo.updates_per_epoch
+        per_epoch = self.algo.env_steps_per_update * self.algo.updates_per_epoch
         return max(1, math.ceil(self.total_env_steps / per_epoch))
 
     def to_dict(self) -> dict:
@@ -78,8 +87,14 @@ class TrainConfig:
         d = dict(d)
         ppo = dict(d.pop("ppo"))
         ppo["hidden"] = tuple(ppo["hidden"])
+        off = {}
+        for name, kind in (("qmix", qmix.QMIXConfig), ("maddpg", maddpg.MADDPGConfig)):
+            if name in d:
+                fields = dict(d.pop(name))
+                fields["hidden"] = tuple(fields["hidden"])
+                off[name] = kind(**fields)
         return cls(env=EnvConfig.from_dict(d.pop("env")), ppo=mappo.PPOConfig(**ppo),
-                   bctd=bctd.BCTDConfig(**d.pop("bctd")), **d)
+                   bctd=bctd.BCTDConfig(**d.pop("bctd")), **off, **d)
 
 
 PRESETS: dict[str, TrainConfig] = {
@@ -87,17 +102,28 @@ PRESETS: dict[str, TrainConfig] = {
     "smoke": TrainConfig(
         total_env_steps=64 * 25 * 2 * 3, eval_episodes=100, final_eval_episodes=200,
         ppo=mappo.PPOConfig(num_envs=64, rollout_steps=25, epochs=2, minibatches=2, updates_per_epoch=2),
-        bctd=bctd.BCTDConfig(num_envs=64, rollout_steps=50, heldout_envs=32, sweeps=10, minibatches=4)),
+        bctd=bctd.BCTDConfig(num_envs=64, rollout_steps=50, heldout_envs=32, sweeps=10, minibatches=4),
+        qmix=qmix.QMIXConfig(num_envs=64, rollout_steps=10, updates_per_epoch=5, buffer_capacity=10_000,
+                             learning_starts=1000, eps_decay_steps=5000),
+        maddpg=maddpg.MADDPGConfig(num_envs=64, rollout_steps=10, updates_per_epoch=5, buffer_capacity=10_000,
+                                   learning_starts=1000)),
     # The 2-core CPU run of the README (<= 15 minutes).
     "default": TrainConfig(
         total_env_steps=3_000_000, eval_episodes=500,
         ppo=mappo.PPOConfig(num_envs=512, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=5),
-        bctd=bctd.BCTDConfig(num_envs=512, rollout_steps=100, sweeps=40, minibatches=16)),
+        bctd=bctd.BCTDConfig(num_envs=512, rollout_steps=100, sweeps=40, minibatches=16),
+        # Off-policy epochs hold the same 128k env steps as a MAPPO epoch.
+        qmix=qmix.QMIXConfig(num_envs=256, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=16),
+        maddpg=maddpg.MADDPGConfig(num_envs=256, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=16)),
     # One GPU: large batches.
     "paper": TrainConfig(
         total_env_steps=100_000_000, eval_episodes=1000,
         ppo=mappo.PPOConfig(num_envs=8192, rollout_steps=50, epochs=4, minibatches=8, updates_per_epoch=5),
-        bctd=bctd.BCTDConfig(num_envs=4096, rollout_steps=100, sweeps=60, minibatches=32)),
+        bctd=bctd.BCTDConfig(num_envs=4096, rollout_steps=100, sweeps=60, minibatches=32),
+        qmix=qmix.QMIXConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
+                             batch_size=1024, buffer_capacity=1_000_000, eps_decay_steps=2_000_000),
+        maddpg=maddpg.MADDPGConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
+                                   batch_size=1024, buffer_capacity=1_000_000)),
 }
 
 
@@ -120,28 +146,31 @@ class Trainer:
     def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
         self.env = PursuitEnv(cfg.env)
-        self.nets = mappo.make_networks(self.env, cfg.ppo.hidden)
-        env, nets = self.env, self.nets
-        self.epoch_fn = jax.jit(jax.vmap(mappo.make_train_epoch(env, cfg.ppo)), donate_argnums=0)
+        env = self.env
+        self.nets, greedy, _ = policy_parts(cfg, env)
+        nets = self.nets
+        module = mappo if cfg.method in PPO_METHODS else {"qmix": qmix, "maddpg": maddpg}[cfg.method]
+        self.epoch_fn = jax.jit(jax.vmap(module.make_train_epoch(env, cfg.algo)), donate_argnums=0)
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
-        self.eval_fn = jax.jit(jax.vmap(
-            lambda params, keys: episode_stats(env, mappo.greedy_policy(nets, params), keys)))
+        self.eval_fn = jax.jit(jax.vmap(lambda params, keys: episode_stats(env, greedy(nets, params), keys)))
         self.mesh = None
         if cfg.devices > 1:
             available = jax.devices()
             if cfg.devices > len(available):
                 raise ValueError(f"--devices {cfg.devices}: only {len(available)} {available[0].platform} "
                                  "device(s) are visible")
-            if cfg.ppo.num_envs % cfg.devices:
-                raise ValueError(f"--devices {cfg.devices} must divide PPOConfig.num_envs = {cfg.ppo.num_envs}")
+            if cfg.algo.num_envs % cfg.devices:
+                raise ValueError(f"--devices {cfg.devices} must divide num_envs = {cfg.algo.num_envs}")
             self.mesh = Mesh(np.array(available[:cfg.devices]), ("data",))
+        if cfg.method not in PPO_METHODS:  # off-policy learners start from scratch
+            self._fresh_fn = jax.jit(jax.vmap(lambda k: module.init_train_state(env, cfg.algo, k)))
+            return
         td = cfg.method == "bctd_mappo"
         self._pretrain_fn = jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
             env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td)))
         self._init_fn = jax.jit(jax.vmap(lambda k: mappo.init_params(env, nets, k)))
-        keep_vn = cfg.method == "bctd_mappo"
         self._state_fn = jax.jit(jax.vmap(lambda k, a, c, vn: mappo.init_train_state(
-            env, cfg.ppo, k, a, c, vn if keep_vn else None)))
+            env, cfg.ppo, k, a, c, vn if td else None)))
 
     def place(self, ts: mappo.TrainState) -> mappo.TrainState:
         """Shard the env batch (axis 1, after the seed axis) over the mesh and replicate
@@ -161,6 +190,8 @@ class Trainer:
     def template(self) -> mappo.TrainState:
         """A TrainState [K] of the right structure, for restoring checkpoints."""
         keys = jax.random.split(jax.random.PRNGKey(0), self.cfg.seeds)
+        if self.cfg.method not in PPO_METHODS:
+            return self._fresh_fn(keys)
         a, c = self._init_fn(keys)
         vn = jax.vmap(lambda _: ValueNorm.create())(keys)
         return self._state_fn(keys, a, c, vn)
@@ -177,6 +208,8 @@ class Trainer:
         pretraining history."""
         cfg = self.cfg
         keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s), 3) for s in self.seeds])  # [K, 3, 2]
+        if cfg.method not in PPO_METHODS:
+            return self._fresh_fn(keys[:, 2]), [[] for _ in self.seeds]
         a0, c0 = self._init_fn(keys[:, 0])
         vn = jax.vmap(lambda _: ValueNorm.create())(keys[:, 0])
         if cfg.method == "mappo":
@@ -186,6 +219,19 @@ class Trainer:
         rows = [[{k: float(v[i, j]) for k, v in hist.items()} | {"sweep": j + 1} for j in range(cfg.bctd.sweeps)]
                 for i in range(cfg.seeds)]
         return self._state_fn(keys[:, 2], res.actor_params, res.critic_params, res.value_norm), rows
+
+
+def policy_parts(cfg: TrainConfig, env: PursuitEnv):
+    """(networks, greedy(nets, params) -> policy, actor_template(key) -> params) of the
+    method: what evaluation, rendering and checkpoint loading need of a learner."""
+    if cfg.method == "qmix":
+        nets = qmix.make_networks(env, cfg.qmix)
+        return nets, qmix.greedy_policy, lambda k: qmix.init_params(env, nets, k)["agent"]
+    if cfg.method == "maddpg":
+        nets = maddpg.make_networks(env, cfg.maddpg)
+        return nets, maddpg.greedy_policy, lambda k: maddpg.init_params(env, nets, k)[0]
+    nets = mappo.make_networks(env, cfg.ppo.hidden)
+    return nets, mappo.greedy_policy, lambda k: mappo.init_params(env, nets, k)[0]
 
 
 @functools.lru_cache(maxsize=4)
@@ -328,7 +374,7 @@ def _mean_std(values):
 
 def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: float) -> dict:
     pretrain_episodes = 0
-    if cfg.method != "mappo":
+    if cfg.method in ("apf_mappo", "bctd_mappo"):
         pretrain_episodes = int(cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps)
     conv = episodes_to_converge(rows)
     return {

@@ -1,0 +1,137 @@
+"""The paper's Table 2 by one command: every method trained and evaluated here, by the
+same code, on the same env, budget and evaluation.
+
+    mjx-pursuit table2 --preset P --seeds K --out DIR
+
+writes DIR/<method>/ (each a `train` run directory of K seeds; APF is evaluated only),
+DIR/table2.json, DIR/table2.md (mean ± std over seeds beside the paper's numbers) and
+DIR/curves.png (every method's success and reward against env steps and wall-clock,
+like the paper's Fig. 4). Evaluation uses 1000 episodes from seeds no run trained on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mjx_pursuit.runs.evaluate import apf_policy, evaluate
+from mjx_pursuit.runs.train import PRESETS, PursuitEnv, seed_dirs, train
+
+# Rows in the paper's order; the paper's numbers (success / episode length / reward /
+# training episodes) from its Table 2, "—" where it gives none.
+ROWS = ["apf", "maddpg", "qmix", "mappo", "apf_mappo", "bctd_mappo"]
+NAMES = {"apf": "APF", "maddpg": "MADDPG", "qmix": "QMIX", "mappo": "MAPPO", "apf_mappo": "APF + MAPPO",
+         "bctd_mappo": "BCTD + MAPPO"}
+PAPER = {
+    "apf": None,
+    "maddpg": ("0.00 ± 0.0", "50 ± 0", "−2.7 ± 1", "1000k"),
+    "qmix": ("0.72 ± 0.15", "36.2 ± 2.1", "14.6 ± 3.2", "300k"),
+    "mappo": ("1.00 ± 0.12", "25.2 ± 1.6", "31.3 ± 3.8", "500k"),
+    "apf_mappo": ("1.00 ± 0.08", "20.2 ± 0.8", "31.3 ± 3.5", "150k"),
+    "bctd_mappo": ("1.00 ± 0.0", "19.6 ± 0.2", "32.4 ± 1.2", "65k"),
+}
+METRICS = ("success_rate", "episode_length", "reward", "collisions_per_episode")
+
+
+def _fmt(ms, digits=2):
+    return "—" if ms is None else f"{ms[0]:.{digits}f} ± {ms[1]:.{digits}f}"
+
+
+def _stats(values):
+    if not values or any(v is None for v in values):
+        return None
+    return [float(np.mean(values)), float(np.std(values))]
+
+
+def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, methods=ROWS,
+               total_env_steps: int | None = None, progress: bool = True) -> dict:
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out} exists and is not empty; choose another --out (nothing was changed)")
+    out.mkdir(parents=True, exist_ok=True)
+    base = dataclasses.replace(PRESETS[preset], seed=seed, seeds=seeds)
+    if total_env_steps:
+        base = dataclasses.replace(base, total_env_steps=total_env_steps)
+    results = {}
+    for method in methods:
+        if method == "apf":
+            env = PursuitEnv(base.env)
+            finals = [evaluate(env, apf_policy(env), episodes=base.final_eval_episodes, seed=seed + i + 7919)
+                      for i in range(seeds)]
+            (out / "apf").mkdir()
+            (out / "apf" / "summary.json").write_text(json.dumps(finals, indent=2))
+            results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
+            continue
+        cfg = dataclasses.replace(base, method=method)
+        summary = train(cfg, out / method, progress=progress)
+        per_seed = [summary] if seeds == 1 else summary["per_seed"]
+        results[method] = {"finals": [s["final_eval"] for s in per_seed],
+                           "episodes_to_converge": [s["episodes_to_converge"] for s in per_seed],
+                           "env_steps": per_seed[0]["env_steps"], "wall_s": summary["wall_s"]}
+    table = {}
+    for method, r in results.items():
+        row = {name: _stats([f[name]["mean"] for f in r["finals"]]) for name in METRICS}
+        row["episodes_to_converge"] = _stats(r["episodes_to_converge"])
+        row["env_steps"] = r.get("env_steps")
+        row["wall_s"] = r.get("wall_s")
+        table[method] = row
+    doc = {"preset": preset, "total_env_steps": base.total_env_steps, "seeds": list(range(seed, seed + seeds)),
+           "rows": table, "paper": {m: PAPER[m] for m in table}}
+    (out / "table2.json").write_text(json.dumps(doc, indent=2))
+    (out / "table2.md").write_text(to_markdown(doc) + "\n")
+    plot_all(out, [m for m in methods if m != "apf"], base)
+    return doc
+
+
+def to_markdown(doc: dict) -> str:
+    lines = [f"Preset `{doc['preset']}`, {doc['total_env_steps']:,} training env steps per method, seeds "
+             f"{doc['seeds']}: mean ± std over seeds (here) | the paper's Table 2.",
+             "",
+             "| method | success | episode length | reward | collisions / ep. | episodes to converge "
+             "| paper: success | length | reward | training |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for m, row in doc["rows"].items():
+        paper = doc["paper"][m] or ("—",) * 4
+        conv = row["episodes_to_converge"]
+        conv_s = "not converged" if conv is None and m != "apf" else ("—" if conv is None else
+                                                                         f"{conv[0]:,.0f} ± {conv[1]:,.0f}")
+        lines.append(f"| {NAMES[m]} | {_fmt(row['success_rate'])} | {_fmt(row['episode_length'], 1)} | "
+                     f"{_fmt(row['reward'], 1)} | {_fmt(row['collisions_per_episode'], 1)} | {conv_s} | "
+                     + " | ".join(paper) + " |")
+    return "\n".join(lines)
+
+
+def plot_all(out: Path, methods: list[str], base) -> Path:
+    """Every method's evaluation success and reward against env steps and wall-clock."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    for m in methods:
+        cfg = dataclasses.replace(base, method=m)
+        curves = []
+        for d in seed_dirs(cfg, out / m):
+            rows = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines() if x.strip()]
+            curves.append(rows)
+        n = min(len(c) for c in curves)
+        steps = np.array([r["env_steps"] for r in curves[0][:n]])
+        wall = np.array([r["wall_s"] for r in curves[0][:n]])
+        for j, key in enumerate(("success_rate", "reward")):
+            y = np.array([[r[key] for r in c[:n]] for c in curves])
+            for ax, x in ((axes[j, 0], steps), (axes[j, 1], wall)):
+                ax.plot(x, y.mean(0), label=NAMES[m])
+                ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
+    for j, key in enumerate(("eval success rate", "eval episode reward")):
+        axes[j, 0].set(xlabel="env steps", ylabel=key)
+        axes[j, 1].set(xlabel="wall-clock (s, training and evaluation)", ylabel=key)
+    axes[0, 0].legend()
+    fig.tight_layout()
+    path = out / "curves.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
