@@ -43,7 +43,9 @@ def test_bad_scene_and_checkpoint_exit_2(tmp_path, capsys):
 def test_batched_mjx_rollout_does_not_deadlock():
     """jaxlib 0.10.0 and 0.10.2 hang on 2 cores in the batched LAPACK Cholesky that
     mjx.step calls, from batch ~2048. Two dispatches of a 4096-env rollout without waiting
-    in between, in a subprocess with a deadline, so a hang fails instead of stalling CI."""
+    in between, in a subprocess with a deadline, so a hang fails instead of stalling CI.
+    Checked: under jaxlib 0.10.2 this subprocess was still blocked after 240 s (16 s of
+    CPU time); under 0.9.2 it finishes in about 30 s on 2 busy cores."""
     code = textwrap.dedent("""
         import jax, jax.numpy as jnp
         from mjx_pursuit.env.config import EnvConfig
@@ -58,6 +60,9 @@ def test_batched_mjx_rollout_does_not_deadlock():
         jax.block_until_ready(b)
         print("ok", jax.__version__)
     """)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=False)
+    try:
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False)
+    except subprocess.TimeoutExpired:
+        pytest.fail("a batched mjx rollout did not finish in 300 s: the jaxlib CPU deadlock (see README)")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "ok" in proc.stdout
