@@ -70,7 +70,7 @@ class TrainState:
     value_norm: losses.ValueNorm
     env_states: EnvState  # [B]
     key: jax.Array
-    env_steps: jax.Array  # [] int32... counted in float to avoid overflow
+    env_steps: jax.Array  # [] float32: env steps so far (float, so long runs cannot overflow int32)
     episodes: jax.Array  # [] float32, training episodes finished
 
 

@@ -37,8 +37,9 @@ class Checkpointer:
             self._manager = ocp.CheckpointManager(self.directory, options=options)
         return self._manager
 
-    def save(self, step: int, train_state, nets, meta: dict):
-        del nets  # the architecture is in config.json beside the checkpoints
+    def save(self, step: int, train_state, meta: dict):
+        """Save `train_state` (its actor also on its own) and `meta` as step `step`. The
+        architecture needs no saving: it is in config.json beside the checkpoints."""
         self.manager.save(step, args=ocp.args.Composite(
             state=ocp.args.StandardSave(train_state),
             actor=ocp.args.StandardSave(train_state.actor_params),

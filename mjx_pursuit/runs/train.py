@@ -326,7 +326,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
             _write_jsonl(pre_paths[i], pre_rows[i])
             rows.append([_metrics_row(0, _select(ts, i), first[i], {}, wall, pre_rows[i])])
             _write_jsonl(metrics_paths[i], rows[i])
-        ckpt.save(0, ts, tr.nets, {"epoch": 0, "wall_s": wall})
+        ckpt.save(0, ts, {"epoch": 0, "wall_s": wall})
 
     bar = tqdm(total=cfg.epochs, initial=epoch0, unit="epoch", disable=not progress,
                desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
@@ -340,7 +340,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
             rows[i].append(row)
             with metrics_paths[i].open("a") as f:
                 f.write(json.dumps(row) + "\n")
-        ckpt.save(epoch, ts, tr.nets, {"epoch": epoch, "wall_s": wall})
+        ckpt.save(epoch, ts, {"epoch": epoch, "wall_s": wall})
         success = [r[-1]["success_rate"] for r in rows]
         bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
                         steps=f"{rows[0][-1]['env_steps']:.2e}")
