@@ -6,7 +6,7 @@ set -u
 out=${1:?output folder}
 for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
 export __EGL_VENDOR_LIBRARY_FILENAMES=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
-. scripts/device_setup.sh 2>&1 | grep -v warp
+. scripts/device_setup.sh
 timeout 170 python3 scripts/bench_env.py --batches 4096,65536,262144 --steps 50 --repeats 2 \
   --out "$out/bench_env_gpu.json" > "$out/bench.log" 2>&1; tail -6 "$out/bench.log"
 timeout 120 python3 scripts/bench_train.py --batches 16384,65536 --epochs 2 \
