@@ -15,13 +15,17 @@ Collisions are detected from positions (SPEC §1), never by MuJoCo contacts.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 
 import jax
 import jax.numpy as jnp
 import mujoco
 from flax import struct
-from mujoco import mjx
+
+with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
+    from mujoco import mjx
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
