@@ -121,6 +121,7 @@ def main(argv=None) -> dict:
         "benchmark": "full PursuitEnv.step (physics, evader, observation, reward, auto-reset), "
                      "jit(lax.scan(vmap(env.step))) with the state donated",
         "policy_meaning": {"random": "uniform random pursuer actions drawn inside the compiled loop (env only)",
+                           "random_noreset": "as random, with the auto-reset switched off (prices the reset)",
                            "apf": "APF expert actions computed inside the compiled loop (env + expert)"},
         **info,
         "batches": batches,

@@ -293,10 +293,11 @@ class PursuitEnv:
         return pair | obst | wall
 
     # ------------------------------------------------------------------ step
-    def step(self, state: EnvState, actions: jax.Array) -> EnvState:
+    def step(self, state: EnvState, actions: jax.Array, auto_reset: bool = True) -> EnvState:
         """One control step for pursuer actions [N] int32, with auto-reset: when the step
         ends the episode, the returned state is a fresh episode carrying this step's
-        reward, done=True and the finished episode's totals in `info`."""
+        reward, done=True and the finished episode's totals in `info`. `auto_reset=False`
+        returns the stepped state even when done (benchmarks use it to price the reset)."""
         cfg, n = self.config, self.n_agents
         key, k_turn, k_reset = jax.random.split(state.key, 3)
         heading = state.heading + cfg.wander_turn * jax.random.normal(k_turn, ())
@@ -336,6 +337,8 @@ class PursuitEnv:
             obs=self.observe(pos, vel, state.obstacles),
             global_state=self.global_state(pos, vel, state.obstacles, t),
             reward=reward, done=done, info=info)
+        if not auto_reset:
+            return stepped
         fresh = self.reset(k_reset).replace(reward=reward, done=done, info=info)
         return jax.tree.map(lambda a, b: jax.lax.select(done, a, b), fresh, stepped)
 

@@ -8,6 +8,8 @@ inside the compiled loop, so nothing crosses the host boundary between steps:
 - `policy="random"`: uniform random actions drawn with `jax.random` in the scan (the
   measurement is the env alone, plus one small `randint`);
 - `policy="apf"`: the APF expert's actions (`env.expert_action`), i.e. env plus expert.
+- `policy="random_noreset"`: random actions with the auto-reset switched off, so the
+  difference to "random" is the price of computing a fresh episode start every step.
 
 The program is lowered and compiled once per (env, batch, policy) ahead of time, so the
 compile time is measured on its own; the state is donated, and every timed call is
@@ -17,6 +19,7 @@ no sharding). No rendering module (mediapy) is imported here.
 
 from __future__ import annotations
 
+import functools
 import gc
 import importlib.metadata
 import os
@@ -29,7 +32,7 @@ import jax.numpy as jnp
 
 from mjx_pursuit.env.pursuit import PursuitEnv
 
-POLICIES = ("random", "apf")
+POLICIES = ("random", "apf", "random_noreset")
 
 CPU_BATCHES = (256, 1024, 4096)
 GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
@@ -82,14 +85,14 @@ def make_rollout(env: PursuitEnv, batch: int, steps: int, policy: str = "random"
     Not jitted here; `time_env` jits it with the state donated."""
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
-    step = jax.vmap(env.step)
+    step = jax.vmap(functools.partial(env.step, auto_reset=policy != "random_noreset"))
     expert = jax.vmap(env.expert_action)
     n_agents, n_actions = env.n_agents, env.n_actions
 
     def body(carry, _):
         states, key = carry
         key, k_act = jax.random.split(key)
-        if policy == "random":
+        if policy in ("random", "random_noreset"):
             actions = jax.random.randint(k_act, (batch, n_agents), 0, n_actions, dtype=jnp.int32)
         else:
             actions = expert(states)
