@@ -51,7 +51,7 @@ def random_policy(env: PursuitEnv) -> Policy:
 def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
     """Run one episode per key [B]; returns per-episode arrays [B]: success (bool),
     length (int), reward (return), collisions (pursuer-steps in collision)."""
-    k_reset, k_act = jax.random.split(keys[0])
+    k_act = jax.random.split(keys[0])[1]
     states = jax.vmap(env.reset)(keys)
     batch = keys.shape[0]
     zeros_f, zeros_i = jnp.zeros(batch, jnp.float32), jnp.zeros(batch, jnp.int32)
