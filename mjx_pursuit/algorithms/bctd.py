@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import Actor, Critic
@@ -38,9 +39,7 @@ class BCTDConfig:
     max_grad_norm: float = 1.0
 
     def __post_init__(self):
-        for name in ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"]:
-            if getattr(self, name) < 1:
-                raise ValueError(f"BCTDConfig.{name} must be at least 1, got {getattr(self, name)}")
+        require_at_least_1(self, ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"])
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError("BCTDConfig: num_envs * rollout_steps must be divisible by minibatches")
 

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import Actor, Critic
@@ -41,9 +42,7 @@ class PPOConfig:
     """Rollout+update iterations compiled into one scanned call between logs."""
 
     def __post_init__(self):
-        for name in ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"]:
-            if getattr(self, name) < 1:
-                raise ValueError(f"PPOConfig.{name} must be at least 1, got {getattr(self, name)}")
+        require_at_least_1(self, ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"])
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
                 f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "

@@ -13,6 +13,15 @@ import json
 from typing import Literal
 
 
+def require_at_least_1(cfg, names) -> None:
+    """Raise, naming the config class and field, if any of `names` is below 1. Shared by
+    every frozen config dataclass of the package."""
+    for name in names:
+        value = getattr(cfg, name)
+        if value < 1:
+            raise ValueError(f"{type(cfg).__name__}.{name} must be at least 1, got {value}")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     # --- scene ---

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning.rollout import ActFn, Transition, episode_summary, rollout
 
@@ -65,8 +66,7 @@ class OffPolicyConfig:
         object.__setattr__(self, "hidden", tuple(self.hidden))
 
     def _at_least_1(self, name: str):
-        if getattr(self, name) < 1:
-            raise ValueError(f"{type(self).__name__}.{name} must be at least 1, got {getattr(self, name)}")
+        require_at_least_1(self, [name])
 
     def _in_range(self, name: str, low: float, high: float, low_open: bool = False):
         x = getattr(self, name)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mjx_pursuit.runs.evaluate import apf_policy, evaluate
-from mjx_pursuit.runs.train import PRESETS, PursuitEnv, seed_dirs, train
+from mjx_pursuit.runs.train import PRESETS, PursuitEnv, mean_std, seed_dirs, train
 
 # Rows in the paper's order; the paper's numbers (success / episode length / reward /
 # training episodes) from its Table 2, "—" where it gives none.
@@ -38,12 +38,6 @@ METRICS = ("success_rate", "episode_length", "reward", "collisions_per_episode")
 
 def _fmt(ms, digits=2):
     return "—" if ms is None else f"{ms[0]:.{digits}f} ± {ms[1]:.{digits}f}"
-
-
-def _stats(values):
-    if not values or any(v is None for v in values):
-        return None
-    return [float(np.mean(values)), float(np.std(values))]
 
 
 def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, methods=ROWS,
@@ -73,8 +67,8 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
                            "env_steps": per_seed[0]["env_steps"], "wall_s": summary["wall_s"]}
     table = {}
     for method, r in results.items():
-        row = {name: _stats([f[name]["mean"] for f in r["finals"]]) for name in METRICS}
-        row["episodes_to_converge"] = _stats(r["episodes_to_converge"])
+        row = {name: mean_std([f[name]["mean"] for f in r["finals"]]) for name in METRICS}
+        row["episodes_to_converge"] = mean_std(r["episodes_to_converge"])
         row["env_steps"] = r.get("env_steps")
         row["wall_s"] = r.get("wall_s")
         table[method] = row

@@ -28,7 +28,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix
-from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.config import EnvConfig, require_at_least_1
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.losses import ValueNorm
 from mjx_pursuit.runs import checkpoint
@@ -64,10 +64,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"TrainConfig.method must be one of {METHODS}, got {self.method!r}")
-        for name in ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints", "seeds",
-                     "devices"]:
-            if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be at least 1, got {getattr(self, name)}")
+        require_at_least_1(self, ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints",
+                                  "seeds", "devices"])
 
     @property
     def algo(self):
@@ -359,16 +357,17 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
     if cfg.seeds == 1:
         return summaries[0]
     group = {"method": cfg.method, "seeds": tr.seeds, "per_seed": summaries, "wall_s": wall,
-             **{f"{name}_mean_std": _mean_std([s["final_eval"][name]["mean"] for s in summaries])
+             **{f"{name}_mean_std": mean_std([s["final_eval"][name]["mean"] for s in summaries])
                 for name in ("success_rate", "episode_length", "reward", "collisions_per_episode")},
-             "episodes_to_converge_mean_std": _mean_std([s["episodes_to_converge"] for s in summaries])}
+             "episodes_to_converge_mean_std": mean_std([s["episodes_to_converge"] for s in summaries])}
     (out / "summary.json").write_text(json.dumps(group, indent=2))
     return group
 
 
-def _mean_std(values):
-    if any(v is None for v in values):
-        return None  # some seed never converged
+def mean_std(values) -> list[float] | None:
+    """[mean, std] over seeds, or None when there are none or one is None (never converged)."""
+    if not values or any(v is None for v in values):
+        return None
     return [float(np.mean(values)), float(np.std(values))]
 
 
