@@ -88,8 +88,9 @@ def test_from_rollout_next_observation(jax_env):
     obs = jnp.arange(t * b * n * o, dtype=jnp.float32).reshape(t, b, n, o)
     gs = -jnp.arange(t * b * s, dtype=jnp.float32).reshape(t, b, s)
     z = jnp.zeros((t, b))
-    tr = Transition(obs, gs, jnp.zeros((t, b, n), jnp.int32), z, z, z, z.astype(bool),
-                    jnp.zeros((t, b, n), jnp.int32), z.astype(bool), z, z.astype(jnp.int32))
+    tr = Transition(obs=obs, global_state=gs, action=jnp.zeros((t, b, n), jnp.int32), log_prob=z, value=z,
+                    reward=z, done=z.astype(bool), success=z.astype(bool), episode_return=z,
+                    episode_length=z.astype(jnp.int32))
     last = SimpleNamespace(obs=obs[0] + 1e6, global_state=gs[0] - 1e6)  # only these two are read
     out = replay.from_rollout(tr, last)
     assert out.obs.shape == (t * b, n, o) and out.action.shape == (t * b, n)

@@ -45,7 +45,7 @@ class BCTDConfig:
 
 
 class ExpertData(NamedTuple):
-    tr: Transition  # [T, B, ...], actions are the expert's
+    tr: Transition  # [T, B, ...]; its actions are the expert's (the behaviour policy was APF)
     last_global_state: jax.Array  # [B, S], the state after the last step
 
 
@@ -77,7 +77,7 @@ def collect_expert_data(env: PursuitEnv, num_envs: int, steps: int, key: jax.Arr
 
 def heldout_accuracy(actor: Actor, params, data: ExpertData) -> jax.Array:
     logits = actor.apply(params, data.tr.obs)
-    return (jnp.argmax(logits, -1) == data.tr.expert_action).mean()
+    return (jnp.argmax(logits, -1) == data.tr.action).mean()
 
 
 def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, actor_params, critic_params,
@@ -110,7 +110,7 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
         else:
             target = jnp.zeros_like(tr.reward)
         flat = jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]),
-                            (tr.obs, tr.expert_action, tr.global_state, target))
+                            (tr.obs, tr.action, tr.global_state, target))
 
         def step(carry, idx):
             params, opt_state = carry

@@ -22,7 +22,6 @@ class Transition(NamedTuple):
     value: jax.Array  # [T, B] critic value (denormalised) of global_state
     reward: jax.Array  # [T, B] team reward of the step
     done: jax.Array  # [T, B] bool, the step ended its episode
-    expert_action: jax.Array  # [T, B, N] int32, the APF expert's choice in the same state
     success: jax.Array  # [T, B] bool, the step captured
     episode_return: jax.Array  # [T, B] the finished episode's return where done
     episode_length: jax.Array  # [T, B] int32, the finished episode's length where done
@@ -42,7 +41,6 @@ def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_ste
     """Step the batch `states` [B] for n_steps under `act`; returns the last states and
     the Transition [n_steps, B, ...]."""
     step = jax.vmap(env.step)
-    expert = jax.vmap(env.expert_action)
 
     def body(states, k):
         a = act(states, k)
@@ -50,7 +48,7 @@ def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_ste
         tr = Transition(
             obs=states.obs, global_state=states.global_state, action=a.action,
             log_prob=a.log_prob, value=a.value, reward=nxt.reward, done=nxt.done,
-            expert_action=expert(states), success=nxt.info.captured & nxt.done,
+            success=nxt.info.captured & nxt.done,
             episode_return=nxt.info.episode_return, episode_length=nxt.info.episode_length)
         return nxt, tr
 
