@@ -120,7 +120,9 @@ def main(argv=None) -> dict:
     report = {
         "benchmark": "full PursuitEnv.step (physics, evader, observation, reward, auto-reset), "
                      "jit(lax.scan(vmap(env.step))) with the state donated",
-        "policy_meaning": {"random": "uniform random pursuer actions drawn inside the compiled loop (env only)",
+        "policy_meaning": {"random": "uniform random pursuer actions drawn inside the compiled loop (env only), "
+                                     "auto-reset from a pool of starts drawn once per call, as in training",
+                           "random_fresh": "as random, every fresh start built inside the step",
                            "random_noreset": "as random, with the auto-reset switched off (prices the reset)",
                            "apf": "APF expert actions computed inside the compiled loop (env + expert)"},
         **info,

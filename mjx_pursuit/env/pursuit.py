@@ -11,6 +11,13 @@ within the body's max speed (the speed is then within it throughout the step, as
 is linear in time). Walls act after the physics step: a body's centre is clamped to the
 arena shrunk by its radius and its velocity into the wall is zeroed (an inelastic wall).
 Collisions are detected from positions (SPEC §1), never by MuJoCo contacts.
+
+Auto-reset: under `vmap` every env computes the branch it does not take, so a fresh start
+built inside `step` (a scan placing N + 1 + M items) would be paid by every env at every
+step. `step` can instead take a pool of starts drawn once by `sample_starts` (the rollout
+draws one per env per rollout): a finished env takes a uniformly chosen pool member with a
+fresh PRNG key. Every episode still starts from the start distribution; episodes that share
+a pool member within one rollout share their first state (not their evader's noise).
 """
 
 from __future__ import annotations
@@ -200,6 +207,10 @@ class PursuitEnv:
             info=info,
         )
 
+    def sample_starts(self, key: jax.Array, count: int) -> EnvState:
+        """`count` fresh episode starts, stacked: EnvState [count] (a pool for `step`)."""
+        return jax.vmap(self.reset)(jax.random.split(key, count))
+
     # ------------------------------------------------------------------ observation
     def observe(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> jax.Array:
         """Each pursuer's observation (paper §3.2 (2)). Returns [N, obs_size]:
@@ -293,11 +304,16 @@ class PursuitEnv:
         return pair | obst | wall
 
     # ------------------------------------------------------------------ step
-    def step(self, state: EnvState, actions: jax.Array, auto_reset: bool = True) -> EnvState:
+    def step(self, state: EnvState, actions: jax.Array, auto_reset: bool = True,
+             starts: EnvState | None = None) -> EnvState:
         """One control step for pursuer actions [N] int32, with auto-reset: when the step
         ends the episode, the returned state is a fresh episode carrying this step's
-        reward, done=True and the finished episode's totals in `info`. `auto_reset=False`
-        returns the stepped state even when done (benchmarks use it to price the reset)."""
+        reward, done=True and the finished episode's totals in `info`.
+
+        starts: None builds the fresh episode here (`reset`); a pool EnvState [P] from
+        `sample_starts` (not batched with the env) gives it a uniformly chosen member
+        instead, far cheaper under vmap (module docstring). `auto_reset=False` returns
+        the stepped state even when done (benchmarks use it to price the reset)."""
         cfg, n = self.config, self.n_agents
         key, k_turn, k_reset = jax.random.split(state.key, 3)
         heading = state.heading + cfg.wander_turn * jax.random.normal(k_turn, ())
@@ -339,7 +355,13 @@ class PursuitEnv:
             reward=reward, done=done, info=info)
         if not auto_reset:
             return stepped
-        fresh = self.reset(k_reset).replace(reward=reward, done=done, info=info)
+        if starts is None:
+            fresh = self.reset(k_reset)
+        else:
+            k_pick, k_fresh = jax.random.split(k_reset)
+            pick = jax.random.randint(k_pick, (), 0, starts.t.shape[0])
+            fresh = jax.tree.map(lambda x: x[pick], starts).replace(key=k_fresh)
+        fresh = fresh.replace(reward=reward, done=done, info=info)
         return jax.tree.map(lambda a, b: jax.lax.select(done, a, b), fresh, stepped)
 
     # ------------------------------------------------------------------ batched

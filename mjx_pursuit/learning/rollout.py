@@ -36,11 +36,17 @@ class Act(NamedTuple):
 ActFn = Callable[[EnvState, jax.Array], Act]
 
 
-def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_steps: int
-            ) -> tuple[EnvState, Transition]:
+def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_steps: int,
+            pooled_resets: bool = True) -> tuple[EnvState, Transition]:
     """Step the batch `states` [B] for n_steps under `act`; returns the last states and
-    the Transition [n_steps, B, ...]."""
-    step = jax.vmap(env.step)
+    the Transition [n_steps, B, ...].
+
+    pooled_resets: envs that finish start again from a pool of B starts drawn once for
+    this rollout (`PursuitEnv.step`'s `starts`); False builds every fresh start inside
+    the step, which under vmap every env pays at every step."""
+    k_pool, key = jax.random.split(key)
+    starts = env.sample_starts(k_pool, states.t.shape[0]) if pooled_resets else None
+    step = jax.vmap(lambda s, a: env.step(s, a, starts=starts))
 
     def body(states, k):
         a = act(states, k)

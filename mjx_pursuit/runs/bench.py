@@ -6,10 +6,15 @@ collisions and auto-reset: everything `PursuitEnv.step` does). Pursuer actions c
 inside the compiled loop, so nothing crosses the host boundary between steps:
 
 - `policy="random"`: uniform random actions drawn with `jax.random` in the scan (the
-  measurement is the env alone, plus one small `randint`);
-- `policy="apf"`: the APF expert's actions (`env.expert_action`), i.e. env plus expert.
+  measurement is the env alone, plus one small `randint`), with the auto-reset training
+  uses: a pool of `batch` starts drawn once per timed call (= per rollout) that finished
+  envs take from (`PursuitEnv.step`'s `starts`);
+- `policy="apf"`: the APF expert's actions (`env.expert_action`), i.e. env plus expert,
+  reset as for "random";
+- `policy="random_fresh"`: random actions, every fresh start built inside the step (what
+  every env pays at every step under vmap);
 - `policy="random_noreset"`: random actions with the auto-reset switched off, so the
-  difference to "random" is the price of computing a fresh episode start every step.
+  differences to the two above are the prices of the two resets.
 
 The program is lowered and compiled once per (env, batch, policy) ahead of time, so the
 compile time is measured on its own; the state is donated, and every timed call is
@@ -32,7 +37,7 @@ import jax.numpy as jnp
 
 from mjx_pursuit.env.pursuit import PursuitEnv
 
-POLICIES = ("random", "apf", "random_noreset")
+POLICIES = ("random", "apf", "random_fresh", "random_noreset")
 
 CPU_BATCHES = (256, 1024, 4096)
 GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
@@ -85,20 +90,23 @@ def make_rollout(env: PursuitEnv, batch: int, steps: int, policy: str = "random"
     Not jitted here; `time_env` jits it with the state donated."""
     if policy not in POLICIES:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
-    step = jax.vmap(functools.partial(env.step, auto_reset=policy != "random_noreset"))
     expert = jax.vmap(env.expert_action)
     n_agents, n_actions = env.n_agents, env.n_actions
 
-    def body(carry, _):
-        states, key = carry
-        key, k_act = jax.random.split(key)
-        if policy in ("random", "random_noreset"):
-            actions = jax.random.randint(k_act, (batch, n_agents), 0, n_actions, dtype=jnp.int32)
-        else:
-            actions = expert(states)
-        return (step(states, actions), key), None
-
     def rollout(states, key):
+        key, k_pool = jax.random.split(key)
+        starts = env.sample_starts(k_pool, batch) if policy in ("random", "apf") else None
+        step = jax.vmap(functools.partial(env.step, auto_reset=policy != "random_noreset", starts=starts))
+
+        def body(carry, _):
+            states, key = carry
+            key, k_act = jax.random.split(key)
+            if policy == "apf":
+                actions = expert(states)
+            else:
+                actions = jax.random.randint(k_act, (batch, n_agents), 0, n_actions, dtype=jnp.int32)
+            return (step(states, actions), key), None
+
         (states, key), _ = jax.lax.scan(body, (states, key), None, length=steps)
         return states, key
 

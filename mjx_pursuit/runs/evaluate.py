@@ -2,7 +2,8 @@
 
 A policy is any function `(states: EnvState [B], key) -> actions [B, N] int32`. Each of
 the B envs runs exactly one episode (T_max steps cover the longest; what happens after
-an env's first `done` is ignored), so B episodes cost one compiled scan.
+an env's first `done` is ignored, so no env is reset), and B episodes cost one compiled
+scan.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str,
 
     def body(carry, k):
         states, finished, success, length, ret, coll = carry
-        states = jax.vmap(env.step)(states, policy(states, k))
+        states = jax.vmap(lambda s, a: env.step(s, a, auto_reset=False))(states, policy(states, k))
         first = states.done & ~finished
         info = states.info
         success = jnp.where(first, info.captured, success)
