@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mjx_pursuit.learning import losses
+from mjx_pursuit.learning.features import ObsLayout, inverse_distance_features
 
 
 def test_gae_hand_worked():
@@ -68,22 +69,50 @@ def test_bc_loss_and_accuracy():
 
 
 def test_behaviour_cloning_learns_the_expert(jax_env):
-    """A short BC(+TD) run: accuracy against APF on held-out states far above the 0.15 of
-    always choosing the commonest action. The issue asks for 0.9; with the paper's MLP on
-    the paper's observation we measured a ceiling near 0.8 (README, "Behaviour cloning"),
-    so this checks 0.65, which this config reaches at about 0.72."""
+    """A short BC(+TD) run (about a minute on a 2-core CPU): the actor agrees with APF on
+    more than 90 % of held-out expert states, and the TD critic fits its targets."""
     from mjx_pursuit.algorithms import bctd, mappo
 
     env = jax_env
-    cfg = bctd.BCTDConfig(num_envs=256, rollout_steps=50, heldout_envs=64, sweeps=40, minibatches=16, lr=3e-3)
+    cfg = bctd.BCTDConfig(num_envs=2048, rollout_steps=100, heldout_envs=256, sweeps=25, minibatches=200)
     nets = mappo.make_networks(env, (100, 100, 100))
     a0, c0 = mappo.init_params(env, nets, jax.random.PRNGKey(0))
     res = jax.jit(lambda a, c, k: bctd.pretrain(env, cfg, nets.actor, nets.critic, a, c, k))(
         a0, c0, jax.random.PRNGKey(1))
     h = jax.device_get(res.history)
-    assert h["heldout_accuracy"][-1] > 0.65, h["heldout_accuracy"]
-    assert h["bc_loss"][-1] < 0.5 * h["bc_loss"][0]
+    assert h["heldout_accuracy"][-1] > 0.9, h["heldout_accuracy"]
+    assert h["bc_loss"][-1] < 0.3 * h["bc_loss"][0]
     assert h["value_loss"][-1] < h["value_loss"][0]  # the TD critic fits its targets
+
+
+def test_raw_observation_actor_still_builds(jax_env):
+    """obs_features=False gives the paper's plain input (observation + agent id)."""
+    from mjx_pursuit.algorithms import mappo
+
+    raw = mappo.make_networks(jax_env, (8,), obs_features=False)
+    feat = mappo.make_networks(jax_env, (8,))
+    obs = jnp.zeros((jax_env.n_agents, jax_env.obs_size))
+    p_raw = raw.actor.init(jax.random.PRNGKey(0), obs)
+    p_feat = feat.actor.init(jax.random.PRNGKey(0), obs)
+    k_raw = p_raw["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
+    k_feat = p_feat["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
+    assert k_raw == jax_env.obs_size + jax_env.n_agents
+    assert k_feat == k_raw + ObsLayout.of(jax_env).feature_size
+
+
+def test_inverse_distance_features_hand_worked():
+    """One pursuer alone (N = 1, no obstacles) at (0.5, 0) in a half-side-1 arena: the
+    east wall is 0.5 away (unit +x), the west wall 1.5 (unit -x); the evader at offset
+    (0, 2) with radius 0 sits 2 away (unit +y)."""
+    layout = ObsLayout(n_agents=1, k_obstacles=0, arena_half=1.0)
+    obs = jnp.array([0.5, 0.0, 0.0, 0.0, 0.06, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    f = np.asarray(inverse_distance_features(obs, layout)).reshape(layout.n_entities, 3, 2)
+    c = lambda x: np.sign(x) * np.log1p(np.abs(x))  # noqa: E731
+    evader, west, east = f[0], f[1], f[2]
+    np.testing.assert_allclose(evader[:, 1], c(np.array([2.0, 4.0, 8.0]) ** -1), rtol=1e-5)
+    np.testing.assert_allclose(evader[:, 0], 0.0, atol=1e-7)
+    np.testing.assert_allclose(east[:, 0], c(np.array([0.5, 0.25, 0.125]) ** -1), rtol=1e-5)
+    np.testing.assert_allclose(west[:, 0], -c(np.array([1.5, 1.5**2, 1.5**3]) ** -1), rtol=1e-5)
 
 
 def test_fresh_train_state_can_be_donated(jax_env):

@@ -24,16 +24,18 @@ from mjx_pursuit.learning.rollout import Act, Transition, rollout
 
 @dataclasses.dataclass(frozen=True)
 class BCTDConfig:
-    num_envs: int = 256
+    num_envs: int = 2048
     """Envs the expert is rolled out in."""
     rollout_steps: int = 100
     """Steps per env of expert data (episodes auto-reset inside)."""
     heldout_envs: int = 64
     """Envs of a separate expert rollout, for accuracy on unseen states."""
-    sweeps: int = 40
+    sweeps: int = 25
     """Each sweep recomputes the TD targets, then takes `minibatches` gradient steps."""
-    minibatches: int = 16
-    lr: float = 1e-3
+    minibatches: int = 100
+    lr: float = 6e-3
+    """Adam's initial learning rate, decayed to 0 over the run by a cosine (measured: the
+    decay is worth several points of held-out accuracy over a constant rate)."""
     gamma: float = 0.95
     gae_lambda: float = 0.9
     max_grad_norm: float = 1.0
@@ -86,7 +88,8 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
     k_data, k_held, k_train = jax.random.split(key, 3)
     data = collect_expert_data(env, cfg.num_envs, cfg.rollout_steps, k_data)
     held = collect_expert_data(env, cfg.heldout_envs, env.config.max_steps, k_held)
-    opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+    lr = optax.cosine_decay_schedule(cfg.lr, cfg.sweeps * cfg.minibatches)
+    opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
     n = cfg.num_envs * cfg.rollout_steps
     mb = n // cfg.minibatches
     tr = data.tr

@@ -75,7 +75,7 @@ TrainState = replay.OffPolicyState  # with a `Learner`
 
 
 def make_networks(env: PursuitEnv, cfg: MADDPGConfig) -> Networks:
-    return mappo.make_networks(env, cfg.hidden)
+    return mappo.make_networks(env, cfg.hidden, cfg.obs_features)
 
 
 def make_optimizers(cfg: MADDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:

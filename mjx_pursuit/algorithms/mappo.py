@@ -15,6 +15,7 @@ from flax import struct
 from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning import losses
+from mjx_pursuit.learning.features import ObsLayout
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
 
@@ -38,6 +39,8 @@ class PPOConfig:
     max_grad_norm: float = 1.0
     value_norm: bool = True
     hidden: Sequence[int] = (100, 100, 100)
+    obs_features: bool = True
+    """The actor also sees the observation's inverse-distance features (learning/features)."""
     updates_per_epoch: int = 10
     """Rollout+update iterations compiled into one scanned call between logs."""
 
@@ -73,8 +76,9 @@ class TrainState:
     episodes: jax.Array  # [] float32, training episodes finished
 
 
-def make_networks(env: PursuitEnv, hidden: Sequence[int]) -> Networks:
-    return Networks(Actor(env.n_actions, tuple(hidden)), Critic(tuple(hidden)))
+def make_networks(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True) -> Networks:
+    layout = ObsLayout.of(env) if obs_features else None
+    return Networks(Actor(env.n_actions, tuple(hidden), layout), Critic(tuple(hidden)))
 
 
 def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
@@ -92,7 +96,7 @@ def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> tuple[dict, 
 def init_train_state(env: PursuitEnv, cfg: PPOConfig, key: jax.Array, actor_params=None,
                      critic_params=None, value_norm: losses.ValueNorm | None = None) -> TrainState:
     """A fresh TrainState; pretrained parameters (BC / BCTD) may be passed in."""
-    nets = make_networks(env, cfg.hidden)
+    nets = make_networks(env, cfg.hidden, cfg.obs_features)
     k_init, k_env, key = jax.random.split(key, 3)
     a0, c0 = init_params(env, nets, k_init)
     actor_params = a0 if actor_params is None else actor_params
@@ -131,7 +135,7 @@ def greedy_policy(nets: Networks, actor_params):
 def make_update(env: PursuitEnv, cfg: PPOConfig):
     """One PPO iteration: rollout, GAE, `epochs` x `minibatches` gradient steps.
     TrainState -> (TrainState, metrics)."""
-    nets = make_networks(env, cfg.hidden)
+    nets = make_networks(env, cfg.hidden, cfg.obs_features)
     opt_a, opt_c = make_optimizers(cfg)
     n_samples = cfg.num_envs * cfg.rollout_steps
     mb_size = n_samples // cfg.minibatches

@@ -1,4 +1,9 @@
-"""The shared actor and the centralised critic (paper Table 1: hidden (100, 100, 100))."""
+"""The shared actor and the centralised critic (paper Table 1: hidden (100, 100, 100)).
+
+Per-agent networks (the actor, QMIX's agent network) see the observation plus the agent's
+one-hot id and, when given the observation's `ObsLayout`, its inverse-distance features
+(`learning/features.py`); the critic sees the global state.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +13,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from mjx_pursuit.learning.features import ObsLayout, inverse_distance_features
 
 
 class MLP(nn.Module):
@@ -29,15 +36,24 @@ def with_agent_id(obs: jax.Array) -> jax.Array:
     return jnp.concatenate([obs, eye], axis=-1)
 
 
+def agent_input(obs: jax.Array, layout: ObsLayout | None) -> jax.Array:
+    """What a per-agent network sees: obs [..., N, O] with its inverse-distance features
+    (when `layout` is given) and the one-hot agent id appended."""
+    if layout is not None:
+        obs = jnp.concatenate([obs, inverse_distance_features(obs, layout)], axis=-1)
+    return with_agent_id(obs)
+
+
 class Actor(nn.Module):
     """One policy shared by all pursuers: obs [..., N, O] -> logits [..., N, A]."""
 
     n_actions: int
     hidden: Sequence[int] = (100, 100, 100)
+    layout: ObsLayout | None = None  # None: raw observation only
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP(self.hidden, self.n_actions, out_scale=0.01)(with_agent_id(obs))
+        return MLP(self.hidden, self.n_actions, out_scale=0.01)(agent_input(obs, self.layout))
 
 
 class Critic(nn.Module):
@@ -56,7 +72,8 @@ class QNetwork(nn.Module):
 
     n_actions: int
     hidden: Sequence[int] = (100, 100, 100)
+    layout: ObsLayout | None = None
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP(self.hidden, self.n_actions)(with_agent_id(obs))
+        return MLP(self.hidden, self.n_actions)(agent_input(obs, self.layout))

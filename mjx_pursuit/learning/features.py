@@ -1,0 +1,89 @@
+"""Inverse-distance features of a pursuer's observation, for the per-agent networks.
+
+The APF expert's action is the direction of a sum of terms that grow like 1/d^3 near an
+obstacle, a wall or another pursuer. From raw relative positions a tanh MLP of the
+paper's size learns it slowly and plateaus near 80 % accuracy (README, "Behaviour
+cloning"). These features restate what the observation already holds in the form such
+terms are sums of: for every observed entity (the other pursuers, the obstacles, the
+evader and the four walls, whose offsets follow from the pursuer's own position) the unit
+vector to it times the inverse first, second and third powers of its surface distance,
+each compressed by sign(x) log(1 + |x|). No gain, range or cut-off of the expert is in
+them; the network still has to learn how the terms combine and when each matters.
+
+`ObsLayout` says where each entity sits in the observation (`PursuitEnv.observe`):
+own pos, vel, radius, max speed (6); per other pursuer rel. pos, rel. vel, radius (5);
+per observed obstacle rel. pos, radius (3, zero-padded when unseen); the evader's rel.
+pos, rel. vel, radius (5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+POWERS = (1, 2, 3)
+MIN_DISTANCE = 0.01  # surface distances are clipped here, as the expert's are
+
+
+@dataclasses.dataclass(frozen=True)
+class ObsLayout:
+    n_agents: int
+    k_obstacles: int
+    arena_half: float
+
+    @classmethod
+    def of(cls, env) -> ObsLayout:
+        """The layout of a `PursuitEnv`'s observation."""
+        return cls(env.n_agents, env.k_obs, float(env.half))
+
+    @property
+    def obs_size(self) -> int:
+        return 6 + 5 * (self.n_agents - 1) + 3 * self.k_obstacles + 5
+
+    @property
+    def n_entities(self) -> int:
+        return (self.n_agents - 1) + self.k_obstacles + 1 + 4
+
+    @property
+    def feature_size(self) -> int:
+        return self.n_entities * 2 * len(POWERS)
+
+
+def entity_offsets(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Offsets from the pursuer to every entity [..., E, 2], their radii [..., E] (0 for
+    walls) and whether each is present [..., E] (unseen obstacles are zero-padded)."""
+    if obs.shape[-1] != layout.obs_size:
+        raise ValueError(f"observation has {obs.shape[-1]} features, the layout expects {layout.obs_size}")
+    n, k = layout.n_agents, layout.k_obstacles
+    others = obs[..., 6:6 + 5 * (n - 1)].reshape(obs.shape[:-1] + (n - 1, 5))
+    obst = obs[..., 6 + 5 * (n - 1):6 + 5 * (n - 1) + 3 * k].reshape(obs.shape[:-1] + (k, 3))
+    evader = obs[..., -5:]
+    own = obs[..., 0:2]
+    zero = jnp.zeros_like(own[..., 0])
+    # Walls at x = -h, x = +h, y = -h, y = +h: offsets along their normals.
+    walls = jnp.stack([
+        jnp.stack([-layout.arena_half - own[..., 0], zero], -1),
+        jnp.stack([layout.arena_half - own[..., 0], zero], -1),
+        jnp.stack([zero, -layout.arena_half - own[..., 1]], -1),
+        jnp.stack([zero, layout.arena_half - own[..., 1]], -1),
+    ], -2)
+    offsets = jnp.concatenate([others[..., :2], obst[..., :2], evader[..., None, :2], walls], -2)
+    radii = jnp.concatenate([others[..., 4], obst[..., 2], evader[..., -1:], jnp.zeros(walls.shape[:-1])], -1)
+    present = jnp.concatenate([
+        jnp.ones(others.shape[:-1], bool), obst[..., 2] > 0,
+        jnp.ones(evader.shape[:-1] + (1,), bool), jnp.ones(walls.shape[:-1], bool)], -1)
+    return offsets, radii, present
+
+
+def inverse_distance_features(obs: jax.Array, layout: ObsLayout) -> jax.Array:
+    """[..., O] -> [..., layout.feature_size]: per entity, unit vector times surface
+    distance^-p for p in POWERS, sign-log compressed; zeros for absent entities."""
+    offsets, radii, present = entity_offsets(obs, layout)
+    dist = jnp.linalg.norm(offsets, axis=-1)
+    unit = offsets / jnp.maximum(dist, 1e-6)[..., None]
+    surface = jnp.maximum(dist - radii, MIN_DISTANCE)[..., None]
+    f = jnp.concatenate([unit * surface ** (-p) for p in POWERS], -1) * present[..., None]
+    f = jnp.sign(f) * jnp.log1p(jnp.abs(f))
+    return f.reshape(obs.shape[:-1] + (layout.feature_size,))
