@@ -11,6 +11,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 
 
 def _quiet_imports():
@@ -58,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--total-env-steps", type=_positive, help="override the preset's MAPPO env-step budget")
     t.add_argument("--no-progress", action="store_true")
+    _cache_flags(t)
 
     tb = sub.add_parser("table2", help="train and evaluate every method of the paper's Table 2")
     tb.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
@@ -66,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--out", required=True, metavar="DIR")
     tb.add_argument("--total-env-steps", type=_positive, help="override the preset's env-step budget per method")
     tb.add_argument("--no-progress", action="store_true")
+    _cache_flags(tb)
 
     r = sub.add_parser("render", help="render rollouts to mp4 and a trajectory figure")
     src = r.add_mutually_exclusive_group(required=True)
@@ -78,6 +81,28 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scene", metavar="PATH")
     r.add_argument("--out", required=True, metavar="DIR")
     return p
+
+
+DEFAULT_COMPILE_CACHE = "~/.cache/mjx_pursuit/xla"
+
+
+def _cache_flags(p):
+    p.add_argument("--compile-cache", metavar="DIR", default=None,
+                   help="JAX's persistent compilation cache: a second run of the same config loads "
+                        f"its programs instead of compiling them (default on a GPU: {DEFAULT_COMPILE_CACHE}; "
+                        "off on the CPU, where XLA warns about reloading CPU programs, unless DIR is given)")
+    p.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh")
+
+
+def _use_compile_cache(args):
+    import jax
+
+    if args.no_compile_cache or (args.compile_cache is None and jax.default_backend() == "cpu"):
+        return
+    path = Path(args.compile_cache or DEFAULT_COMPILE_CACHE).expanduser()
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _env(scene, base=None):
@@ -112,6 +137,7 @@ def cmd_train(args) -> dict:
         import jax
 
         jax.distributed.initialize()  # reads the cluster from the environment (SLURM, etc.)
+    _use_compile_cache(args)
     cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds,
                               devices=args.devices)
     if args.scene:
@@ -126,6 +152,7 @@ def cmd_train(args) -> dict:
 def cmd_table2(args) -> dict:
     from mjx_pursuit.runs.table2 import run_table2, to_markdown
 
+    _use_compile_cache(args)
     doc = run_table2(args.preset, args.seeds, args.out, seed=args.seed, total_env_steps=args.total_env_steps,
                      progress=not args.no_progress)
     print(to_markdown(doc))

@@ -4,7 +4,8 @@ resume, metrics, summary and curves. A thin Python loop around compiled epochs.
 Output directory layout:
   config.json      the resolved TrainConfig (env config included)
   pretrain.jsonl   per BC/BCTD sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss
-  metrics.jsonl    one line per evaluation: env_steps, episodes, wall_s, success_rate, ...
+  metrics.jsonl    one line per evaluation: env_steps, episodes, wall_s, compile_s (compile
+                   time within wall_s so far), success_rate, ...
   checkpoints/     orbax checkpoints (the last few epochs)
   summary.json     final 1000-episode evaluation and the episodes to converge
   curves.png       the curves of both files above
@@ -109,15 +110,18 @@ PRESETS: dict[str, TrainConfig] = {
     "default": TrainConfig(
         total_env_steps=3_000_000, eval_episodes=500,
         ppo=mappo.PPOConfig(num_envs=512, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=5),
-        bctd=bctd.BCTDConfig(num_envs=512, rollout_steps=100, sweeps=40, minibatches=16),
+        bctd=bctd.BCTDConfig(num_envs=2048, rollout_steps=100, sweeps=25, minibatches=200),
         # Off-policy epochs hold the same 128k env steps as a MAPPO epoch.
         qmix=qmix.QMIXConfig(num_envs=256, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=16),
         maddpg=maddpg.MADDPGConfig(num_envs=256, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=16)),
     # One GPU: large batches.
     "paper": TrainConfig(
-        total_env_steps=100_000_000, eval_episodes=1000,
-        ppo=mappo.PPOConfig(num_envs=8192, rollout_steps=50, epochs=4, minibatches=8, updates_per_epoch=5),
-        bctd=bctd.BCTDConfig(num_envs=4096, rollout_steps=100, sweeps=60, minibatches=32),
+        total_env_steps=20_000_000, eval_episodes=1000,
+        # 2048 envs, evaluated every 2 updates (205k env steps): fewer episodes to converge
+        # than large batches, and a finer measure of when; throughput at 65536 envs is
+        # what scripts/bench.py measures.
+        ppo=mappo.PPOConfig(num_envs=2048, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=2),
+        bctd=bctd.BCTDConfig(num_envs=4096, rollout_steps=100, sweeps=40, minibatches=100),
         qmix=qmix.QMIXConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
                              batch_size=1024, buffer_capacity=1_000_000, eps_decay_steps=2_000_000),
         maddpg=maddpg.MADDPGConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
@@ -136,10 +140,28 @@ def episodes_to_converge(rows: list[dict], threshold: float = CONVERGED) -> floa
     return found
 
 
+class AheadOfTime:
+    """A jitted function compiled ahead of its first call for each input signature, so
+    compile time is measured apart from run time (`seconds`, summed over signatures).
+    With the persistent compilation cache on, a cache hit counts its loading time."""
+
+    def __init__(self, jitted):
+        self.jitted, self.compiled, self.seconds = jitted, {}, 0.0
+
+    def __call__(self, *args):
+        leaves, tree = jax.tree.flatten(args)
+        sig = (tree, tuple((x.shape, x.dtype, getattr(x, "sharding", None)) for x in leaves))
+        if sig not in self.compiled:
+            t0 = time.perf_counter()
+            self.compiled[sig] = self.jitted.lower(*args).compile()
+            self.seconds += time.perf_counter() - t0
+        return self.compiled[sig](*args)
+
+
 class Trainer:
     """The compiled pieces of a run (env, epoch, evaluation, pretraining), each vmapped
     over a leading seed axis [K]. `get_trainer` caches them per config, so runs of one
-    config in one process compile once."""
+    config in one process compile once; `compile_s` is the compile time spent so far."""
 
     def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
@@ -148,9 +170,10 @@ class Trainer:
         self.nets, greedy, _ = policy_parts(cfg, env)
         nets = self.nets
         module = mappo if cfg.method in PPO_METHODS else {"qmix": qmix, "maddpg": maddpg}[cfg.method]
-        self.epoch_fn = jax.jit(jax.vmap(module.make_train_epoch(env, cfg.algo)), donate_argnums=0)
+        self.epoch_fn = AheadOfTime(jax.jit(jax.vmap(module.make_train_epoch(env, cfg.algo)), donate_argnums=0))
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
-        self.eval_fn = jax.jit(jax.vmap(lambda params, keys: episode_stats(env, greedy(nets, params), keys)))
+        self.eval_fn = AheadOfTime(jax.jit(jax.vmap(
+            lambda params, keys: episode_stats(env, greedy(nets, params), keys))))
         self.mesh = None
         if cfg.devices > 1:
             available = jax.devices()
@@ -164,8 +187,8 @@ class Trainer:
             self._fresh_fn = jax.jit(jax.vmap(lambda k: module.init_train_state(env, cfg.algo, k)))
             return
         td = cfg.method == "bctd_mappo"
-        self._pretrain_fn = jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
-            env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td)))
+        self._pretrain_fn = AheadOfTime(jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
+            env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td))))
         self._init_fn = jax.jit(jax.vmap(lambda k: mappo.init_params(env, nets, k)))
         self._state_fn = jax.jit(jax.vmap(lambda k, a, c, vn: mappo.init_train_state(
             env, cfg.ppo, k, a, c, vn if td else None)))
@@ -180,6 +203,12 @@ class Trainer:
                                   for f in dataclasses.fields(ts) if f.name != "env_states"},
                                env_states=jax.tree.map(lambda _: data, ts.env_states))
         return jax.device_put(ts, shardings)
+
+    @property
+    def compile_s(self) -> float:
+        """Seconds spent compiling the epoch, evaluation and pretraining programs."""
+        fns = [self.epoch_fn, self.eval_fn, getattr(self, "_pretrain_fn", None)]
+        return sum(getattr(f, "seconds", 0.0) for f in fns)  # tests may swap in plain functions
 
     @property
     def seeds(self) -> list[int]:
@@ -228,7 +257,7 @@ def policy_parts(cfg: TrainConfig, env: PursuitEnv):
     if cfg.method == "maddpg":
         nets = maddpg.make_networks(env, cfg.maddpg)
         return nets, maddpg.greedy_policy, lambda k: maddpg.init_params(env, nets, k)[0]
-    nets = mappo.make_networks(env, cfg.ppo.hidden)
+    nets = mappo.make_networks(env, cfg.ppo.hidden, cfg.ppo.obs_features)
     return nets, mappo.greedy_policy, lambda k: mappo.init_params(env, nets, k)[0]
 
 
@@ -290,6 +319,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
     prepare_out_dir(cfg, out, resume)
     t_start = time.perf_counter()
     tr = get_trainer(cfg)
+    compile_start = tr.compile_s  # a cached trainer may have compiled for an earlier run
     dirs = seed_dirs(cfg, out)
     for i, d in enumerate(dirs):
         if d != out:
@@ -303,7 +333,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
     if restored is not None:
         ts, meta = restored
         ts = tr.place(ts)
-        epoch0, wall0 = meta["epoch"], meta["wall_s"]
+        epoch0, wall0, compile0 = meta["epoch"], meta["wall_s"], meta.get("compile_s", 0.0)
         rows = []
         for path in metrics_paths:
             rows.append([r for r in _read_jsonl(path) if r["epoch"] <= epoch0])
@@ -316,15 +346,15 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
         ts, pre_rows = tr.pretrain()
         ts = tr.place(ts)
-        epoch0, wall0 = 0, 0.0
+        epoch0, wall0, compile0 = 0, 0.0, 0.0
         first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
-        wall = time.perf_counter() - t_start
+        wall, comp = time.perf_counter() - t_start, tr.compile_s - compile_start
         rows = []
         for i in range(cfg.seeds):
             _write_jsonl(pre_paths[i], pre_rows[i])
-            rows.append([_metrics_row(0, _select(ts, i), first[i], {}, wall, pre_rows[i])])
+            rows.append([_metrics_row(0, _select(ts, i), first[i], {}, wall, comp, pre_rows[i])])
             _write_jsonl(metrics_paths[i], rows[i])
-        ckpt.save(0, ts, {"epoch": 0, "wall_s": wall})
+        ckpt.save(0, ts, {"epoch": 0, "wall_s": wall, "compile_s": comp})
 
     bar = tqdm(total=cfg.epochs, initial=epoch0, unit="epoch", disable=not progress,
                desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
@@ -333,12 +363,13 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
         m = jax.device_get(m)
         wall = wall0 + time.perf_counter() - t_start
+        comp = compile0 + tr.compile_s - compile_start
         for i in range(cfg.seeds):
-            row = _metrics_row(epoch, _select(ts, i), res[i], _select(m, i), wall, None)
+            row = _metrics_row(epoch, _select(ts, i), res[i], _select(m, i), wall, comp, None)
             rows[i].append(row)
             with metrics_paths[i].open("a") as f:
                 f.write(json.dumps(row) + "\n")
-        ckpt.save(epoch, ts, {"epoch": epoch, "wall_s": wall})
+        ckpt.save(epoch, ts, {"epoch": epoch, "wall_s": wall, "compile_s": comp})
         success = [r[-1]["success_rate"] for r in rows]
         bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
                         steps=f"{rows[0][-1]['env_steps']:.2e}")
@@ -348,7 +379,8 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
 
     finals = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=7919)
     wall = wall0 + time.perf_counter() - t_start
-    summaries = [_summary(cfg, cfg.seed + i, rows[i], finals[i], wall) for i in range(cfg.seeds)]
+    comp = compile0 + tr.compile_s - compile_start
+    summaries = [_summary(cfg, cfg.seed + i, rows[i], finals[i], wall, comp) for i in range(cfg.seeds)]
     from mjx_pursuit.runs.figures import plot_curves
 
     for d, summ in zip(dirs, summaries, strict=True):
@@ -371,7 +403,7 @@ def mean_std(values) -> list[float] | None:
     return [float(np.mean(values)), float(np.std(values))]
 
 
-def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: float) -> dict:
+def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: float, compile_s: float) -> dict:
     pretrain_episodes = 0
     if cfg.method in ("apf_mappo", "bctd_mappo"):
         pretrain_episodes = int(cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps)
@@ -385,18 +417,23 @@ def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: f
         "episodes_to_converge": None if conv is None else conv + pretrain_episodes,
         "env_steps": rows[-1]["env_steps"],
         "wall_s": wall,
+        "compile_s": compile_s,
         "wall_s_to_0.95": _first_wall(rows, 0.95),
         "wall_s_to_0.99": _first_wall(rows, 0.99),
+        "wall_s_to_0.95_excl_compile": _first_wall(rows, 0.95, exclude_compile=True),
+        "wall_s_to_0.99_excl_compile": _first_wall(rows, 0.99, exclude_compile=True),
         "train_env_steps_per_s": _throughput(rows),
         "device": str(jax.devices()[0].device_kind),
         "seeds_trained_together": cfg.seeds,
     }
 
 
-def _first_wall(rows, threshold):
+def _first_wall(rows, threshold, exclude_compile=False):
+    """Wall seconds at the first evaluation reaching `threshold` (less the compile time
+    spent by then when exclude_compile)."""
     for r in rows:
         if r["success_rate"] >= threshold:
-            return r["wall_s"]
+            return r["wall_s"] - (r.get("compile_s", 0.0) if exclude_compile else 0.0)
     return None
 
 
@@ -409,12 +446,13 @@ def _throughput(rows):
     return steps / wall if wall > 0 else None
 
 
-def _metrics_row(epoch, ts, res, m, wall, pre_rows) -> dict:
+def _metrics_row(epoch, ts, res, m, wall, compile_s, pre_rows) -> dict:
     row = {
         "epoch": epoch,
         "env_steps": float(ts.env_steps),
         "episodes": float(ts.episodes),
         "wall_s": wall,
+        "compile_s": compile_s,
         "success_rate": res["success_rate"]["mean"],
         "episode_length": res["episode_length"]["mean"],
         "reward": res["reward"]["mean"],
