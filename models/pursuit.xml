@@ -1,7 +1,7 @@
 <mujoco model="pursuit_n3_m4">
   <compiler angle="radian"/>
 
-  <option timestep="0.1" gravity="0 0 0" integrator="RK4">
+  <option timestep="0.1" gravity="0 0 0" integrator="RK4" jacobian="sparse">
     <flag constraint="disable" contact="disable" gravity="disable"/>
   </option>
 

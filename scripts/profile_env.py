@@ -10,8 +10,11 @@ printed beside each time, so a piece that is memory- or launch-bound shows as su
                                   [--out outputs/profile_env.json] [--trace DIR]
 
 Pieces:
-  mjx_step         bare `mjx.step` of the scene as the env runs it (RK4, contacts,
-                   constraints and gravity disabled), controls changing every step
+  mjx_step         bare `mjx.step` of the scene as the env runs it (RK4, sparse
+                   Jacobian, contacts, constraints and gravity disabled), controls
+                   changing every step
+  mjx_step_dense   the same with the dense Jacobian (MJX's default for small models:
+                   a batched Cholesky factorises the mass matrix)
   mjx_step_lean    the same with every pipeline stage the scene does not use also
                    disabled (passive forces, sensors, equality, limits, clamping, ...)
   mjx_step_euler   the same model with the semi-implicit Euler integrator (one forward
@@ -60,10 +63,12 @@ LEAN_FLAGS = (
 )
 
 
-def _mjx_model(env: PursuitEnv, integrator=None, lean=False):
+def _mjx_model(env: PursuitEnv, integrator=None, lean=False, jacobian=None):
     m = env.mj_model.__copy__()
     if integrator is not None:
         m.opt.integrator = integrator
+    if jacobian is not None:
+        m.opt.jacobian = jacobian
     if lean:
         flags = 0
         for name in LEAN_FLAGS:
@@ -127,6 +132,7 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
 
     return {
         "mjx_step": mjx_piece(env.mjx_model),
+        "mjx_step_dense": mjx_piece(_mjx_model(env, jacobian=mujoco.mjtJacobian.mjJAC_DENSE)),
         "mjx_step_lean": mjx_piece(_mjx_model(env, lean=True)),
         "mjx_step_euler": mjx_piece(_mjx_model(env, integrator=mujoco.mjtIntegrator.mjINT_EULER)),
         "jax_integrate": env_piece(env_jax, integrate),

@@ -79,6 +79,19 @@ def _cap_norm(v: jax.Array, cap: jax.Array) -> jax.Array:
     return v * jnp.minimum(1.0, cap[..., None] / jnp.maximum(norm, 1e-9))
 
 
+def _sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
+    """values [R, M, F] reordered along M by ascending keys [R, M] (ties by index).
+    Ranks by pairwise comparison and a one-hot contraction: for the handful of obstacles
+    a scene has, cheaper under vmap than a sort or top_k (fused elementwise, no sort kernel)."""
+    m = keys.shape[-1]
+    idx = jnp.arange(m)
+    before = (keys[:, None, :] < keys[:, :, None]) | (
+        (keys[:, None, :] == keys[:, :, None]) & (idx[None, :] < idx[:, None]))  # [R, j, i]: i before j
+    rank = before.sum(-1)  # [R, M]
+    onehot = (rank[..., None] == idx).astype(values.dtype)  # [R, j, slot]
+    return (onehot[..., None] * values[:, :, None, :]).sum(axis=1)
+
+
 class PursuitEnv:
     """N pursuers, one evader, M cylinder obstacles; see the module docstring."""
 
@@ -232,12 +245,12 @@ class PursuitEnv:
         if self.k_obs:
             rel_o = obstacles[None, :, :2] - p[:, None]  # [N, M, 2]
             surface = jnp.linalg.norm(rel_o, axis=-1) - obstacles[None, :, 2]  # [N, M]
-            _, nearest = jax.lax.top_k(-surface, self.k_obs)  # [N, K]
-            seen = jnp.take_along_axis(surface, nearest, axis=1) <= self.config.sensing_range
             feat = jnp.concatenate(
-                [rel_o, jnp.broadcast_to(obstacles[None, :, 2:], (n, self.n_obstacles, 1))], axis=-1)
-            feat = jnp.take_along_axis(feat, nearest[..., None], axis=1)  # [N, K, 3]
-            parts.append((feat * seen[..., None]).reshape(n, -1))
+                [rel_o, jnp.broadcast_to(obstacles[None, :, 2:], (n, self.n_obstacles, 1)),
+                 surface[..., None]], axis=-1)  # [N, M, 4]
+            feat = _sort_rows(surface, feat)[:, :self.k_obs]  # nearest first, [N, K, 4]
+            seen = feat[..., 3:] <= self.config.sensing_range
+            parts.append((feat[..., :3] * seen).reshape(n, -1))
         parts.append(evader)
         return jnp.concatenate(parts, axis=1).astype(jnp.float32)
 

@@ -10,7 +10,9 @@ with two slide joints and two motors of gear 1, so a motor's control is the body
 acceleration. Contacts, constraints and gravity are disabled: collisions are detected
 from positions and the walls act in the env (see `env/pursuit.py`). The RK4 integrator
 makes one MuJoCo step of constant acceleration match the paper's discrete kinematics
-`p' = p + v dt + a dt^2 / 2` exactly.
+`p' = p + v dt + a dt^2 / 2` exactly. The sparse Jacobian setting makes MJX factor the
+(diagonal) mass matrix by its tree structure instead of a batched LAPACK/cuSOLVER
+Cholesky: the same numbers, measured 2.4x faster per step on the CPU (`scripts/profile_env.py`).
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ def build_spec(
     spec.modelname = f"pursuit_n{n_pursuers}_m{n_obstacles}"
     spec.option.timestep = dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
     spec.option.gravity = [0.0, 0.0, 0.0]
     spec.option.disableflags = (
         mujoco.mjtDisableBit.mjDSBL_CONTACT
