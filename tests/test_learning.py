@@ -66,6 +66,9 @@ def test_bc_loss_and_accuracy():
     loss, acc = losses.bc_loss(logits, jnp.array([0, 1]))
     assert float(acc) == 0.5
     assert float(loss) == pytest.approx(-(jax.nn.log_softmax(logits[0])[0] + jax.nn.log_softmax(logits[1])[1]) / 2)
+    # Smoothing 0.3 over 3 actions: target (0.8, 0.1, 0.1) for action 0.
+    smooth, _ = losses.bc_loss(logits[:1], jnp.array([0]), smoothing=0.3)
+    assert float(smooth) == pytest.approx(-(jnp.array([0.8, 0.1, 0.1]) * jax.nn.log_softmax(logits[0])).sum(), rel=1e-5)
 
 
 def test_behaviour_cloning_learns_the_expert(jax_env):
@@ -81,7 +84,11 @@ def test_behaviour_cloning_learns_the_expert(jax_env):
         a0, c0, jax.random.PRNGKey(1))
     h = jax.device_get(res.history)
     assert h["heldout_accuracy"][-1] > 0.9, h["heldout_accuracy"]
-    assert h["bc_loss"][-1] < 0.3 * h["bc_loss"][0]
+    # The smoothed target's own entropy is the loss's floor; most of the way down to it.
+    a, n = cfg.label_smoothing, env.n_actions
+    p = np.array([1 - a + a / n] + [a / n] * (n - 1))
+    floor = -(p * np.log(p)).sum()
+    assert h["bc_loss"][-1] - floor < 0.3 * (h["bc_loss"][0] - floor)
     assert h["value_loss"][-1] < h["value_loss"][0]  # the TD critic fits its targets
 
 

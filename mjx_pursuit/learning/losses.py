@@ -108,8 +108,11 @@ def value_loss(pred: jax.Array, old_pred: jax.Array, target: jax.Array, clip: fl
     return 0.5 * err.mean()
 
 
-def bc_loss(logits: jax.Array, expert_action: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Cross-entropy to the expert's actions and the accuracy of argmax. [..., A], [...]."""
-    loss = -categorical_log_prob(logits, expert_action).mean()
+def bc_loss(logits: jax.Array, expert_action: jax.Array, smoothing: float = 0.0) -> tuple[jax.Array, jax.Array]:
+    """Cross-entropy to the expert's actions, with the target spread by `smoothing` over
+    all actions (label smoothing), and the accuracy of argmax. [..., A], [...]."""
+    n = logits.shape[-1]
+    target = jax.nn.one_hot(expert_action, n) * (1.0 - smoothing) + smoothing / n
+    loss = -(target * jax.nn.log_softmax(logits)).sum(-1).mean()
     acc = (jnp.argmax(logits, -1) == expert_action).mean()
     return loss, acc
