@@ -4,11 +4,24 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB]
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C]   (C: A and B shortened to fit one call)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
 . scripts/device_setup.sh
+if [[ $part == C ]]; then
+  timeout 120 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
+    --only mjx_step,mjx_step_dense,mjx_step_euler,jax_integrate,observe,reset,env_noreset,env_pooled,env_fresh,env_pooled_jax \
+    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -12
+  timeout 140 python3 scripts/bench.py --skip runs --env-batches 4096,65536,262144 \
+    --train-batches 16384,65536 --out /tmp/bench > "$out/bench_a.log" 2>&1; tail -8 "$out/bench_a.log"
+  cp /tmp/bench/bench.json "$out/bench_a.json"
+  timeout 230 python3 scripts/bench.py --skip env,train --total-env-steps 6000000 --out /tmp/bench \
+    > "$out/bench_b.log" 2>&1; tail -4 "$out/bench_b.log"
+  cp /tmp/bench/bench.json "$out/bench_b.json"
+  cp /tmp/bench/run_bctd_mappo/metrics.jsonl "$out/bctd_mappo_metrics.jsonl"
+  cp /tmp/bench/run_mappo/metrics.jsonl "$out/mappo_metrics.jsonl"
+fi
 if [[ $part == *A* ]]; then
   timeout 200 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
     --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -16
