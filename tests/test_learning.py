@@ -68,7 +68,8 @@ def test_bc_loss_and_accuracy():
     assert float(loss) == pytest.approx(-(jax.nn.log_softmax(logits[0])[0] + jax.nn.log_softmax(logits[1])[1]) / 2)
     # Smoothing 0.3 over 3 actions: target (0.8, 0.1, 0.1) for action 0.
     smooth, _ = losses.bc_loss(logits[:1], jnp.array([0]), smoothing=0.3)
-    assert float(smooth) == pytest.approx(-(jnp.array([0.8, 0.1, 0.1]) * jax.nn.log_softmax(logits[0])).sum(), rel=1e-5)
+    expected = -(jnp.array([0.8, 0.1, 0.1]) * jax.nn.log_softmax(logits[0])).sum()
+    assert float(smooth) == pytest.approx(float(expected), rel=1e-5)
 
 
 def test_behaviour_cloning_learns_the_expert(jax_env):

@@ -12,7 +12,7 @@ from positions and the walls act in the env (see `env/pursuit.py`). The RK4 inte
 makes one MuJoCo step of constant acceleration match the paper's discrete kinematics
 `p' = p + v dt + a dt^2 / 2` exactly. The sparse Jacobian setting makes MJX factor the
 (diagonal) mass matrix by its tree structure instead of a batched LAPACK/cuSOLVER
-Cholesky: the same numbers, measured 2.4x faster per step on the CPU (`scripts/profile_env.py`).
+Cholesky: the same numbers, measured 1.6x faster per step on the CPU (`scripts/profile_env.py`).
 """
 
 from __future__ import annotations
