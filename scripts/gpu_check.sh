@@ -4,11 +4,16 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB|C]   (C: A and B shortened to fit one call)
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P]   (C: A and B shortened to fit one call; P: a short profile)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
 . scripts/device_setup.sh
+if [[ $part == P ]]; then  # the least that answers the profile's first question
+  timeout 110 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
+    --only mjx_step,mjx_step_euler,jax_integrate,env_pooled,env_fresh,env_pooled_jax \
+    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -8
+fi
 if [[ $part == C ]]; then
   timeout 120 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
     --only mjx_step,mjx_step_dense,mjx_step_euler,jax_integrate,observe,reset,env_noreset,env_pooled,env_fresh,env_pooled_jax \
