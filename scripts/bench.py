@@ -33,10 +33,10 @@ for path in (ROOT, ROOT / "scripts"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
-import jax  # noqa: E402
-
 import bench_env  # noqa: E402
 import bench_train  # noqa: E402
+import jax  # noqa: E402
+
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402

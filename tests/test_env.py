@@ -177,6 +177,32 @@ def test_capture_collisions_and_reward_terms(jax_env):
     np.testing.assert_array_equal(np.asarray(hits), [False, False, True])  # the wall
 
 
+def test_pooled_auto_reset_takes_a_pool_member(jax_env):
+    """With a pool of starts, a finished episode restarts from one of them (a fresh key,
+    this step's reward and totals carried); an unfinished one is stepped as without it."""
+    env = jax_env
+    far = [[0.8, 0.8, 0.05]] * 4
+    s = _state(env, [[0.3, 0.0], [-0.3, 0.0], [0.0, 0.3], [0.0, 0.0]], obstacles=far, t=9)
+    pool = env.sample_starts(jax.random.PRNGKey(3), 5)
+    a = jnp.zeros(3, jnp.int32)
+    nxt = jax.jit(lambda s, a, p: env.step(s, a, starts=p))(s, a, pool)
+    ref = jax.jit(env.step)(s, a)  # the same step, fresh start built inside
+    assert bool(nxt.done) and int(nxt.t) == 0
+    member = [k for k in range(5) if np.allclose(np.asarray(pool.pos[k]), np.asarray(nxt.pos))]
+    assert len(member) == 1
+    np.testing.assert_array_equal(np.asarray(nxt.obstacles), np.asarray(pool.obstacles[member[0]]))
+    np.testing.assert_array_equal(np.asarray(nxt.obs), np.asarray(pool.obs[member[0]]))
+    assert not np.array_equal(np.asarray(nxt.key), np.asarray(pool.key[member[0]]))
+    assert float(nxt.reward) == pytest.approx(float(ref.reward))
+    assert float(nxt.info.episode_return) == pytest.approx(float(ref.info.episode_return))
+    # Far from capture: identical to the step without a pool.
+    s2 = _state(env, [[0.9, 0.9], [-0.9, 0.9], [0.9, -0.9], [0.0, 0.0]], obstacles=far, t=3)
+    with_pool = jax.jit(lambda s, a, p: env.step(s, a, starts=p))(s2, a, pool)
+    without = jax.jit(env.step)(s2, a)
+    assert not bool(with_pool.done)
+    np.testing.assert_allclose(np.asarray(with_pool.pos), np.asarray(without.pos), atol=1e-6)
+
+
 def test_track_reward_hand_worked(jax_env):
     env, cfg = jax_env, jax_env.config
     # Evader far from all pursuers and walls, no force: it only wanders. Pursuer 0 at rest
