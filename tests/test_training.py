@@ -36,6 +36,10 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run, jax_env):
     assert [r["epoch"] for r in rows] == list(range(SMOKE.epochs + 1))
     for key in ["env_steps", "episodes", "wall_s", "success_rate", "episode_length", "reward", "policy_loss"]:
         assert key in rows[-1]
+    # "episodes" is the running total of training episodes, the sum of each epoch's count.
+    np.testing.assert_allclose([r["episodes"] for r in rows[1:]],
+                               np.cumsum([r["epoch_episodes"] for r in rows[1:]]))
+    assert rows[-1]["episodes"] > rows[1]["episodes"] > 0
     random = evaluate(jax_env, random_policy(jax_env), episodes=200)
     final = summary["final_eval"]
     assert final["episodes"] == SMOKE.final_eval_episodes

@@ -458,7 +458,8 @@ def _metrics_row(epoch, ts, res, m, wall, compile_s, pre_rows) -> dict:
         "reward": res["reward"]["mean"],
         "collisions_per_episode": res["collisions_per_episode"]["mean"],
     }
-    row.update({k: float(v) for k, v in m.items()})
+    # The epoch's own episode count is "epoch_episodes"; "episodes" stays the running total.
+    row.update({("epoch_episodes" if k == "episodes" else k): float(v) for k, v in m.items()})
     if pre_rows:
         row["pretrain_bc_loss"] = pre_rows[-1]["bc_loss"]
         row["pretrain_heldout_accuracy"] = pre_rows[-1]["heldout_accuracy"]
