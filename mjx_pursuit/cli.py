@@ -11,7 +11,6 @@ import argparse
 import json
 import logging
 import sys
-from pathlib import Path
 
 
 def _quiet_imports():
@@ -99,10 +98,9 @@ def _use_compile_cache(args):
 
     if args.no_compile_cache or (args.compile_cache is None and jax.default_backend() == "cpu"):
         return
-    path = Path(args.compile_cache or DEFAULT_COMPILE_CACHE).expanduser()
-    path.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from mjx_pursuit.runs.train import enable_compile_cache
+
+    enable_compile_cache(args.compile_cache or DEFAULT_COMPILE_CACHE)
 
 
 def _env(scene, base=None):

@@ -62,11 +62,10 @@ def parse_args(argv=None):
 
 
 def train_runs(args, out: Path) -> list[dict]:
-    from mjx_pursuit.runs.train import PRESETS, train
+    from mjx_pursuit.runs.train import PRESETS, enable_compile_cache, train
 
     if not args.no_compile_cache and jax.default_backend() != "cpu":
-        jax.config.update("jax_compilation_cache_dir", str((out / "xla_cache").resolve()))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        enable_compile_cache(out / "xla_cache")
     rows = []
     for method in args.methods.split(","):
         cfg = dataclasses.replace(PRESETS[args.preset], method=method)

@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjx_pursuit.env.pursuit import ObsLayout
 from mjx_pursuit.learning import losses
-from mjx_pursuit.learning.features import ObsLayout, inverse_distance_features
+from mjx_pursuit.learning.features import feature_size, inverse_distance_features
 
 
 def test_gae_hand_worked():
@@ -105,7 +106,7 @@ def test_raw_observation_actor_still_builds(jax_env):
     k_raw = p_raw["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
     k_feat = p_feat["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
     assert k_raw == jax_env.obs_size + jax_env.n_agents
-    assert k_feat == k_raw + ObsLayout.of(jax_env).feature_size
+    assert k_feat == k_raw + feature_size(jax_env.obs_layout)
 
 
 def test_inverse_distance_features_hand_worked():

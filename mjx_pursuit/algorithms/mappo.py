@@ -15,7 +15,6 @@ from flax import struct
 from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning import losses
-from mjx_pursuit.learning.features import ObsLayout
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
 
@@ -77,7 +76,7 @@ class TrainState:
 
 
 def make_networks(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True) -> Networks:
-    layout = ObsLayout.of(env) if obs_features else None
+    layout = env.obs_layout if obs_features else None
     return Networks(Actor(env.n_actions, tuple(hidden), layout), Critic(tuple(hidden)))
 
 

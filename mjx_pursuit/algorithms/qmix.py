@@ -21,7 +21,6 @@ from flax import struct
 
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning import losses, replay
-from mjx_pursuit.learning.features import ObsLayout
 from mjx_pursuit.learning.networks import MLP, QNetwork
 from mjx_pursuit.learning.replay import td_target
 from mjx_pursuit.learning.rollout import Act
@@ -95,7 +94,7 @@ TrainState = replay.OffPolicyState  # with a `Learner`
 
 
 def make_networks(env: PursuitEnv, cfg: QMIXConfig) -> Networks:
-    layout = ObsLayout.of(env) if cfg.obs_features else None
+    layout = env.obs_layout if cfg.obs_features else None
     return Networks(QNetwork(env.n_actions, cfg.hidden, layout), Mixer(env.n_agents, cfg.mixer_embed))
 
 

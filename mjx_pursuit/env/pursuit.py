@@ -23,6 +23,7 @@ a pool member within one rollout share their first state (not their evader's noi
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import io
 
@@ -92,6 +93,25 @@ def _sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
     return (onehot[..., None] * values[:, :, None, :]).sum(axis=1)
 
 
+@dataclasses.dataclass(frozen=True)
+class ObsLayout:
+    """Where each entity sits in a pursuer's observation (`PursuitEnv.observe`), for the
+    inverse-distance features of the per-agent networks (learning/features.py)."""
+
+    n_agents: int
+    k_obstacles: int
+    arena_half: float
+
+    @property
+    def obs_size(self) -> int:
+        return 6 + 5 * (self.n_agents - 1) + 3 * self.k_obstacles + 5
+
+    @property
+    def n_entities(self) -> int:
+        return (self.n_agents - 1) + self.k_obstacles + 1 + 4
+
+
+
 class PursuitEnv:
     """N pursuers, one evader, M cylinder obstacles; see the module docstring."""
 
@@ -110,7 +130,8 @@ class PursuitEnv:
         n = self.n_agents
         self.radius = jnp.asarray(lay.body_radius)  # [N + 1]
         self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed], jnp.float32)
-        self.obs_size = 6 + 5 * (n - 1) + 3 * self.k_obs + 5
+        self.obs_layout = ObsLayout(n, self.k_obs, float(self.half))
+        self.obs_size = self.obs_layout.obs_size
         self.state_size = 5 * (n + 1) + 3 * self.n_obstacles + 1
         self._check_geometry()
         if config.physics == "mjx":

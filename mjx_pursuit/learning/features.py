@@ -10,7 +10,8 @@ vector to it times the inverse first, second and third powers of its surface dis
 each compressed by sign(x) log(1 + |x|). No gain, range or cut-off of the expert is in
 them; the network still has to learn how the terms combine and when each matters.
 
-`ObsLayout` says where each entity sits in the observation (`PursuitEnv.observe`):
+`ObsLayout` (env/pursuit.py, `PursuitEnv.obs_layout`) says where each entity sits in the
+observation (`PursuitEnv.observe`):
 own pos, vel, radius, max speed (6); per other pursuer rel. pos, rel. vel, radius (5);
 per observed obstacle rel. pos, radius (3, zero-padded when unseen); the evader's rel.
 pos, rel. vel, radius (5).
@@ -18,37 +19,18 @@ pos, rel. vel, radius (5).
 
 from __future__ import annotations
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
+
+from mjx_pursuit.env.pursuit import ObsLayout
 
 POWERS = (1, 2, 3)
 MIN_DISTANCE = 0.01  # surface distances are clipped here, as the expert's are
 
 
-@dataclasses.dataclass(frozen=True)
-class ObsLayout:
-    n_agents: int
-    k_obstacles: int
-    arena_half: float
-
-    @classmethod
-    def of(cls, env) -> ObsLayout:
-        """The layout of a `PursuitEnv`'s observation."""
-        return cls(env.n_agents, env.k_obs, float(env.half))
-
-    @property
-    def obs_size(self) -> int:
-        return 6 + 5 * (self.n_agents - 1) + 3 * self.k_obstacles + 5
-
-    @property
-    def n_entities(self) -> int:
-        return (self.n_agents - 1) + self.k_obstacles + 1 + 4
-
-    @property
-    def feature_size(self) -> int:
-        return self.n_entities * 2 * len(POWERS)
+def feature_size(layout: ObsLayout) -> int:
+    """Features per observation: a unit vector times each inverse power, per entity."""
+    return layout.n_entities * 2 * len(POWERS)
 
 
 def entity_offsets(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -78,7 +60,7 @@ def entity_offsets(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Ar
 
 
 def inverse_distance_features(obs: jax.Array, layout: ObsLayout) -> jax.Array:
-    """[..., O] -> [..., layout.feature_size]: per entity, unit vector times surface
+    """[..., O] -> [..., feature_size(layout)]: per entity, unit vector times surface
     distance^-p for p in POWERS, sign-log compressed; zeros for absent entities."""
     offsets, radii, present = entity_offsets(obs, layout)
     dist = jnp.linalg.norm(offsets, axis=-1)
@@ -86,4 +68,4 @@ def inverse_distance_features(obs: jax.Array, layout: ObsLayout) -> jax.Array:
     surface = jnp.maximum(dist - radii, MIN_DISTANCE)[..., None]
     f = jnp.concatenate([unit * surface ** (-p) for p in POWERS], -1) * present[..., None]
     f = jnp.sign(f) * jnp.log1p(jnp.abs(f))
-    return f.reshape(obs.shape[:-1] + (layout.feature_size,))
+    return f.reshape(obs.shape[:-1] + (feature_size(layout),))

@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_pursuit.learning.features import ObsLayout, inverse_distance_features
+from mjx_pursuit.env.pursuit import ObsLayout
+from mjx_pursuit.learning.features import inverse_distance_features
 
 
 class MLP(nn.Module):

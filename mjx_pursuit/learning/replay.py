@@ -52,9 +52,9 @@ class OffPolicyConfig:
     max_grad_norm: float = 10.0
     """Gradients are clipped to this global norm (per optimiser)."""
     hidden: Sequence[int] = (100, 100, 100)
+    """Hidden layers of every network but QMIX's mixer (paper Table 1)."""
     obs_features: bool = True
     """Per-agent networks also see the observation's inverse-distance features."""
-    """Hidden layers of every network but QMIX's mixer (paper Table 1)."""
     updates_per_epoch: int = 10
     """Collection+gradient iterations compiled into one scanned call between logs."""
 

@@ -261,6 +261,17 @@ def policy_parts(cfg: TrainConfig, env: PursuitEnv):
     return nets, mappo.greedy_policy, lambda k: mappo.init_params(env, nets, k)[0]
 
 
+def enable_compile_cache(directory: str | Path) -> Path:
+    """Keep JAX's persistent compilation cache in `directory` (created): a later process
+    running the same programs loads them instead of compiling (programs compiled in at
+    least a second are kept)."""
+    path = Path(directory).expanduser().resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
 @functools.lru_cache(maxsize=4)
 def get_trainer(cfg: TrainConfig) -> Trainer:
     return Trainer(cfg)
