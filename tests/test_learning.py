@@ -74,7 +74,7 @@ def test_bc_loss_and_accuracy():
 
 
 def test_behaviour_cloning_learns_the_expert(jax_env):
-    """A short BC(+TD) run (about a minute on a 2-core CPU): the actor agrees with APF on
+    """A short BC(+TD) run (about 100 s on a 2-core CPU): the actor agrees with APF on
     more than 90 % of held-out expert states, and the TD critic fits its targets."""
     from mjx_pursuit.algorithms import bctd, mappo
 
