@@ -64,6 +64,7 @@ class BCTDResult(NamedTuple):
     critic_params: dict
     value_norm: losses.ValueNorm
     history: dict  # per sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss  [sweeps]
+    expert_episodes: jax.Array  # [] episodes the expert finished in the training data
 
 
 def expert_act(env: PursuitEnv):
@@ -139,4 +140,4 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
     params = (actor_params, critic_params)
     init = (params, opt.init(params), losses.ValueNorm.create())
     ((ap, cp), _, vn), history = jax.lax.scan(sweep, init, jax.random.split(k_train, cfg.sweeps))
-    return BCTDResult(ap, cp, vn, history)
+    return BCTDResult(ap, cp, vn, history, tr.done.sum())

@@ -242,8 +242,9 @@ class Trainer:
         if cfg.method == "mappo":
             return self._state_fn(keys[:, 2], a0, c0, vn), [[] for _ in self.seeds]
         res = self._pretrain_fn(a0, c0, keys[:, 1])
-        hist = jax.device_get(res.history)
-        rows = [[{k: float(v[i, j]) for k, v in hist.items()} | {"sweep": j + 1} for j in range(cfg.bctd.sweeps)]
+        hist, expert_episodes = jax.device_get((res.history, res.expert_episodes))
+        rows = [[{k: float(v[i, j]) for k, v in hist.items()}
+                 | {"sweep": j + 1, "expert_episodes": float(expert_episodes[i])} for j in range(cfg.bctd.sweeps)]
                 for i in range(cfg.seeds)]
         return self._state_fn(keys[:, 2], res.actor_params, res.critic_params, res.value_norm), rows
 
@@ -417,14 +418,16 @@ def mean_std(values) -> list[float] | None:
 def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: float, compile_s: float) -> dict:
     pretrain_episodes = 0
     if cfg.method in ("apf_mappo", "bctd_mappo"):
-        pretrain_episodes = int(cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps)
+        # The expert's finished episodes (runs from before this count: every episode at T_max).
+        pretrain_episodes = int(rows[0].get("pretrain_expert_episodes",
+                                            cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps))
     conv = episodes_to_converge(rows)
     return {
         "method": cfg.method,
         "seed": seed,
         "final_eval": final,
         "rl_episodes_to_converge": conv,
-        "pretrain_expert_episodes_approx": pretrain_episodes,
+        "pretrain_expert_episodes": pretrain_episodes,
         "episodes_to_converge": None if conv is None else conv + pretrain_episodes,
         "env_steps": rows[-1]["env_steps"],
         "wall_s": wall,
@@ -472,6 +475,7 @@ def _metrics_row(epoch, ts, res, m, wall, compile_s, pre_rows) -> dict:
     # The epoch's own episode count is "epoch_episodes"; "episodes" stays the running total.
     row.update({("epoch_episodes" if k == "episodes" else k): float(v) for k, v in m.items()})
     if pre_rows:
+        row["pretrain_expert_episodes"] = pre_rows[-1]["expert_episodes"]
         row["pretrain_bc_loss"] = pre_rows[-1]["bc_loss"]
         row["pretrain_heldout_accuracy"] = pre_rows[-1]["heldout_accuracy"]
     return row
