@@ -48,6 +48,45 @@ def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches:
             "env_steps_per_s_best": steps / best, "env_steps_per_s_median": steps / sorted(times)[len(times) // 2]}
 
 
+def _best_s(fn, args, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def measure_parts(env: PursuitEnv, batch: int, minibatches: int, repeats: int = 3,
+                  precision: str | None = None, obs_features: bool = True) -> dict:
+    """One PPO iteration split in two, each compiled and timed alone: the rollout
+    (policy and env, `collect`) and the update (GAE and 4 epochs of gradient steps,
+    `learn`) on that rollout's data; with `precision` as JAX's default matmul precision
+    while tracing ("bfloat16", "tensorfloat32", "float32"; None: JAX's default)."""
+    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=4, minibatches=minibatches,
+                          obs_features=obs_features)
+    collect, learn = mappo.make_update_parts(env, cfg)
+    ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
+    with jax.default_matmul_precision(precision):
+        t0 = time.perf_counter()
+        collect_c = jax.jit(collect).lower(ts).compile()
+        compile_collect = time.perf_counter() - t0
+        ts, tr, last_v, k = jax.block_until_ready(collect_c(ts))
+        t0 = time.perf_counter()
+        learn_c = jax.jit(learn).lower(ts, tr, last_v, k).compile()
+        compile_learn = time.perf_counter() - t0
+    jax.block_until_ready(learn_c(ts, tr, last_v, k))  # warm-up
+    collect_s = _best_s(lambda t: collect_c(t)[1].reward, (ts,), repeats)
+    learn_s = _best_s(learn_c, (ts, tr, last_v, k), repeats)
+    steps = cfg.env_steps_per_update
+    return {"batch": batch, "minibatches": minibatches, "precision": precision or "default",
+            "obs_features": obs_features, "env_steps": steps,
+            "compile_collect_s": compile_collect, "compile_learn_s": compile_learn,
+            "collect_s": collect_s, "learn_s": learn_s,
+            "collect_env_steps_per_s": steps / collect_s, "learn_env_steps_per_s": steps / learn_s,
+            "iteration_env_steps_per_s": steps / (collect_s + learn_s)}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     gpu = jax.devices()[0].platform != "cpu"
@@ -56,9 +95,33 @@ def main():
     p.add_argument("--updates", type=int, default=5)
     p.add_argument("--minibatches", type=int, default=4)
     p.add_argument("--physics", default="mjx", choices=["mjx", "jax"])
+    p.add_argument("--parts", default=None, metavar="P1,P2",
+                   help="instead: time rollout and update apart under these variants "
+                        "(default, bfloat16, tensorfloat32, float32: matmul precision; raw: no obs features)")
     p.add_argument("--out", default="outputs/bench_train.json")
     args = p.parse_args()
     env = PursuitEnv(EnvConfig(physics=args.physics), check_placement=False)
+    if args.parts:
+        rows = []
+        for b in [int(x) for x in args.batches.split(",")]:
+            for variant in args.parts.split(","):
+                kw = {"obs_features": False} if variant == "raw" else {
+                    "precision": None if variant == "default" else variant}
+                try:
+                    row = measure_parts(env, b, args.minibatches, **kw)
+                except jax.errors.JaxRuntimeError as e:
+                    row = {"batch": b, "variant": variant, "error": str(e)[:300]}
+                row["variant"] = variant
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({"device": jax.devices()[0].device_kind, "rows": rows}, indent=2))
+        print(f"{'batch':>8} {'variant':>14} {'rollout/s':>14} {'update/s':>14} {'iteration/s':>14}")
+        for r in rows:
+            if "error" not in r:
+                print(f"{r['batch']:>8} {r['variant']:>14} {r['collect_env_steps_per_s']:>14,.0f} "
+                      f"{r['learn_env_steps_per_s']:>14,.0f} {r['iteration_env_steps_per_s']:>14,.0f}")
+        return
     rows = []
     for b in [int(x) for x in args.batches.split(",")]:
         try:

@@ -4,7 +4,9 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P]   (C: A and B shortened to fit one call; P: a short profile)
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D]   (C: A and B shortened to fit one call; P: a short
+#   profile; D: where the time goes: the MJX pipeline's stages one by one, and a PPO iteration's
+#   rollout and update apart, under three matmul precisions and without the obs features)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -13,6 +15,15 @@ if [[ $part == P ]]; then  # the least that answers the profile's first question
   timeout 110 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
     --only mjx_step,mjx_step_euler,jax_integrate,env_pooled,env_fresh,env_pooled_jax \
     --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -8
+fi
+if [[ $part == D ]]; then
+  timeout 200 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
+    --only mjx_step,mjx_step_full,mjx_step_lean,mjx_step_euler,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_actuation,stage_fwd_acceleration,stage_kinematics,stage_com_pos,stage_crb,stage_factor_m,stage_transmission,stage_com_vel,stage_passive,stage_rne,env_noreset,env_pooled \
+    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -22
+  timeout 60 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 --unroll 5 --only env_pooled \
+    --out "$out/profile_env_unroll5.json" 2>&1 | grep -v -i warp | tail -2
+  timeout 230 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16,float32,raw \
+    --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
 fi
 if [[ $part == C ]]; then
   timeout 120 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \

@@ -11,14 +11,20 @@ printed beside each time, so a piece that is memory- or launch-bound shows as su
 
 Pieces:
   mjx_step         bare `mjx.step` of the scene as the env runs it (RK4, sparse
-                   Jacobian, contacts, constraints and gravity disabled), controls
+                   Jacobian, contacts, constraints and gravity disabled; the physics
+                   copy of the scene, `scene.layout.physics_model`), controls
                    changing every step
+  mjx_step_full    the same on the complete scene model (with the world's geoms,
+                   camera and light, which the physics copy leaves out)
   mjx_step_dense   the same with the dense Jacobian (MJX's default for small models:
                    a batched Cholesky factorises the mass matrix)
   mjx_step_lean    the same with every pipeline stage the scene does not use also
                    disabled (passive forces, sensors, equality, limits, clamping, ...)
   mjx_step_euler   the same model with the semi-implicit Euler integrator (one forward
                    pass instead of RK4's four; NOT what the env uses: inexact here)
+  stage_NAME       one MJX pipeline stage alone (forward, fwd_position, fwd_velocity,
+                   fwd_actuation, fwd_acceleration, kinematics, com_pos, crb, factor_m,
+                   transmission, com_vel, passive, rne); RK4 runs `forward` four times
   jax_integrate    the closed-form constant-acceleration step (physics="jax")
   observe          the pursuers' observations and the critic's global state
   evader           the evader's flee force and wandering
@@ -63,8 +69,13 @@ LEAN_FLAGS = (
 )
 
 
-def _mjx_model(env: PursuitEnv, integrator=None, lean=False, jacobian=None):
-    m = env.mj_model.__copy__()
+STAGES = (mjx.forward, mjx.fwd_position, mjx.fwd_velocity, mjx.fwd_actuation, mjx.fwd_acceleration,
+          mjx.kinematics, mjx.com_pos, mjx.crb, mjx.factor_m, mjx.transmission, mjx.com_vel, mjx.passive,
+          mjx.rne)
+
+
+def _mjx_model(env: PursuitEnv, integrator=None, lean=False, jacobian=None, full=False):
+    m = (env.mj_model if full else env.physics_mj_model).__copy__()
     if integrator is not None:
         m.opt.integrator = integrator
     if jacobian is not None:
@@ -82,8 +93,8 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
     except where the piece is inherently batch-level (the pools)."""
     lay, n = env.layout, env.n_agents
 
-    def mjx_piece(model):
-        d0 = mjx.make_data(model)
+    def mjx_piece(model, fn=mjx.step):
+        d0 = mjx.forward(model, mjx.make_data(model))
 
         def init(k):
             return d0
@@ -91,7 +102,11 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
         def body(d, k):
             accel = jax.random.uniform(k, (n + 1, 2), minval=-1.0, maxval=1.0)
             ctrl = d.ctrl.at[lay.ctrl_adr].set(accel * jnp.asarray(lay.ctrl_per_accel))
-            return mjx.step(model, d.replace(ctrl=ctrl))
+            if fn is not mjx.step:  # a stage alone: new positions and velocities each call,
+                # so XLA cannot hoist it out of the loop as invariant
+                jitter = 1e-3 * accel.ravel()[: model.nq]
+                d = d.replace(qpos=d.qpos + jitter, qvel=d.qvel - jitter)
+            return fn(model, d.replace(ctrl=ctrl))
         return init, body
 
     def env_piece(e, fn):
@@ -132,9 +147,11 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
 
     return {
         "mjx_step": mjx_piece(env.mjx_model),
+        "mjx_step_full": mjx_piece(_mjx_model(env, full=True)),
         "mjx_step_dense": mjx_piece(_mjx_model(env, jacobian=mujoco.mjtJacobian.mjJAC_DENSE)),
         "mjx_step_lean": mjx_piece(_mjx_model(env, lean=True)),
         "mjx_step_euler": mjx_piece(_mjx_model(env, integrator=mujoco.mjtIntegrator.mjINT_EULER)),
+        **{f"stage_{f.__name__}": mjx_piece(env.mjx_model, f) for f in STAGES},
         "jax_integrate": env_piece(env_jax, integrate),
         "observe": env_piece(env, observe),
         "evader": env_piece(env, evader),
@@ -148,7 +165,7 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
     }
 
 
-def make_program(env, spec, batch: int, steps: int):
+def make_program(env, spec, batch: int, steps: int, unroll: int = 1):
     """(init(key) -> carry, run(carry, key) -> carry) for one piece."""
     if spec == "pool":
         def pick(s, k, starts):
@@ -165,7 +182,7 @@ def make_program(env, spec, batch: int, steps: int):
 
             def loop(c, k):
                 return step(c, jax.random.split(k, batch)), None
-            return jax.lax.scan(loop, carry, jax.random.split(key, steps))[0]
+            return jax.lax.scan(loop, carry, jax.random.split(key, steps), unroll=unroll)[0]
         return jax.vmap(e.reset), run
     init, body = spec
     step = jax.vmap(body)
@@ -173,12 +190,12 @@ def make_program(env, spec, batch: int, steps: int):
     def run(carry, key):
         def loop(c, k):
             return step(c, jax.random.split(k, batch)), None
-        return jax.lax.scan(loop, carry, jax.random.split(key, steps))[0]
+        return jax.lax.scan(loop, carry, jax.random.split(key, steps), unroll=unroll)[0]
     return jax.vmap(init), run
 
 
-def time_piece(env, spec, batch, steps, repeats):
-    init, run = make_program(env, spec, batch, steps)
+def time_piece(env, spec, batch, steps, repeats, unroll=1):
+    init, run = make_program(env, spec, batch, steps, unroll)
     key = jax.random.PRNGKey(0)
     carry = jax.block_until_ready(jax.jit(init)(jax.random.split(key, batch)))
     t0 = time.perf_counter()
@@ -213,6 +230,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--only", default=None, help="comma-separated piece names")
+    p.add_argument("--unroll", type=int, default=1, help="steps per iteration of the timed lax.scan")
     p.add_argument("--out", default="outputs/profile_env.json")
     p.add_argument("--trace", default=None, help="also write a jax.profiler trace of env_pooled here")
     args = p.parse_args(argv)
@@ -229,12 +247,12 @@ def main(argv=None):
           flush=True)
     print(f"{'piece':>15} {'ns/env-step':>12} {'env-steps/s':>14} {'flop/step':>10} {'bytes/step':>11} "
           f"{'fusions':>8} {'compile':>8}", flush=True)
-    report = {**info, "batch": batch, "steps": args.steps, "pieces": {}}
+    report = {**info, "batch": batch, "steps": args.steps, "unroll": args.unroll, "pieces": {}}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     for name in names:
         try:
-            r = time_piece(env, specs[name], batch, args.steps, args.repeats)
+            r = time_piece(env, specs[name], batch, args.steps, args.repeats, args.unroll)
         except Exception as err:  # noqa: BLE001 - an OOM at one piece leaves the others
             r = {"error": f"{type(err).__name__}: {str(err)[:500]}"}
             print(f"{name:>15} ERROR {r['error'][:100]}", flush=True)

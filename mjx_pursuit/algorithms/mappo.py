@@ -131,9 +131,12 @@ def greedy_policy(nets: Networks, actor_params):
     return lambda states, key: jnp.argmax(nets.actor.apply(actor_params, states.obs), -1).astype(jnp.int32)
 
 
-def make_update(env: PursuitEnv, cfg: PPOConfig):
-    """One PPO iteration: rollout, GAE, `epochs` x `minibatches` gradient steps.
-    TrainState -> (TrainState, metrics)."""
+def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
+    """The two halves of a PPO iteration, for `make_update` and for timing each alone:
+    collect(ts) -> (ts, tr, last_v, k_perm), the rollout under the current policy (the
+    TrainState gets the new env states and key; k_perm is the key that shuffles the
+    minibatches), and learn(ts, tr, last_v, k_perm) -> (ts, metrics): GAE, value
+    normalisation and `epochs` x `minibatches` gradient steps."""
     nets = make_networks(env, cfg.hidden, cfg.obs_features)
     opt_a, opt_c = make_optimizers(cfg)
     n_samples = cfg.num_envs * cfg.rollout_steps
@@ -151,11 +154,14 @@ def make_update(env: PursuitEnv, cfg: PPOConfig):
 
     grad_fn = jax.grad(loss_fn, has_aux=True)
 
-    def update(ts: TrainState, _):
+    def collect(ts: TrainState):
         key, k_roll, k_perm = jax.random.split(ts.key, 3)
         act = sample_act(nets, ts.actor_params, ts.critic_params, ts.value_norm, cfg.value_norm)
         env_states, tr = rollout(env, act, ts.env_states, k_roll, cfg.rollout_steps)
         last_v = act(env_states, k_roll).value
+        return ts.replace(env_states=env_states, key=key), tr, last_v, k_perm
+
+    def learn(ts: TrainState, tr: Transition, last_v: jax.Array, k_perm: jax.Array):
         adv, target = losses.compute_gae(tr.reward, tr.value, tr.done, last_v, cfg.gamma, cfg.gae_lambda)
         vn = ts.value_norm.update(target) if cfg.value_norm else ts.value_norm
         norm = vn.normalize if cfg.value_norm else (lambda x: x)
@@ -182,10 +188,20 @@ def make_update(env: PursuitEnv, cfg: PPOConfig):
         metrics = jax.tree.map(jnp.mean, m)
         metrics.update(episode_summary(tr))
         ts = ts.replace(actor_params=ap, critic_params=cp, actor_opt=oa, critic_opt=oc, value_norm=vn,
-                        env_states=env_states, key=key,
                         env_steps=ts.env_steps + n_samples,
                         episodes=ts.episodes + tr.done.sum())
         return ts, metrics
+
+    return collect, learn
+
+
+def make_update(env: PursuitEnv, cfg: PPOConfig):
+    """One PPO iteration: rollout, GAE, `epochs` x `minibatches` gradient steps.
+    TrainState -> (TrainState, metrics)."""
+    collect, learn = make_update_parts(env, cfg)
+
+    def update(ts: TrainState, _):
+        return learn(*collect(ts))
 
     return update
 
