@@ -86,6 +86,23 @@ def collect_expert_data(env: PursuitEnv, num_envs: int, steps: int, key: jax.Arr
     return ExpertData(tr, last.global_state)
 
 
+def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[ExpertData, ExpertData]:
+    """One expert rollout of num_envs + heldout_envs envs (one program to compile, not
+    two): the first num_envs envs' first rollout_steps steps are the training data, the
+    other envs' first max_steps steps (one episode's worth) the held-out data. The two
+    sets share no env, so held-out states come from episodes BC never sees."""
+    n, steps = cfg.num_envs, cfg.rollout_steps
+    total = max(steps, env.config.max_steps)
+    both = collect_expert_data(env, n + cfg.heldout_envs, total, key)
+    tr = both.tr
+    # The state after step `steps`: the next step's input, or the rollout's last state.
+    last = both.last_global_state if steps == total else tr.global_state[steps]
+    data = ExpertData(jax.tree.map(lambda x: x[:steps, :n], tr), last[:n])
+    held = ExpertData(jax.tree.map(lambda x: x[:env.config.max_steps, n:], tr),
+                      jax.tree.map(lambda x: x[n:], both.last_global_state))
+    return data, held
+
+
 def heldout_accuracy(actor: Actor, params, data: ExpertData) -> jax.Array:
     logits = actor.apply(params, data.tr.obs)
     return (jnp.argmax(logits, -1) == data.tr.action).mean()
@@ -94,9 +111,8 @@ def heldout_accuracy(actor: Actor, params, data: ExpertData) -> jax.Array:
 def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, actor_params, critic_params,
              key: jax.Array, td: bool = True) -> BCTDResult:
     """Collect expert data and run BC (+ TD when td) for cfg.sweeps sweeps; jit-able."""
-    k_data, k_held, k_train = jax.random.split(key, 3)
-    data = collect_expert_data(env, cfg.num_envs, cfg.rollout_steps, k_data)
-    held = collect_expert_data(env, cfg.heldout_envs, env.config.max_steps, k_held)
+    k_data, k_train = jax.random.split(key)
+    data, held = split_heldout(env, cfg, k_data)
     lr = optax.cosine_decay_schedule(cfg.lr, cfg.sweeps * cfg.minibatches)
     opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
     n = cfg.num_envs * cfg.rollout_steps
