@@ -6,7 +6,10 @@
 # Each step has its own deadline so one slow step leaves the others' results.
 #   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D]   (C: A and B shortened to fit one call; P: a short
 #   profile; D: where the time goes: the MJX pipeline's stages one by one, and a PPO iteration's
-#   rollout and update apart, under three matmul precisions and without the obs features)
+#   rollout and update apart, under three matmul precisions and without the obs features;
+#   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`
+#   runs as a scripts/sweep.py of the variants in $SWEEP (arguments for sweep.py, e.g.
+#   SWEEP="--variant base: --variant mappo:method=mappo"), the first compiled cold)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -24,6 +27,18 @@ if [[ $part == D ]]; then
     --out "$out/profile_env_unroll5.json" 2>&1 | grep -v -i warp | tail -2
   timeout 230 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16,float32,raw \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
+fi
+if [[ $part == F ]]; then
+  timeout 100 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
+    --only mjx_step,mjx_step_full,mjx_step_lean,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_acceleration,stage_rne,stage_kinematics,stage_crb,env_pooled,env_pooled_jax \
+    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -13
+  timeout 80 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16 \
+    --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -3 "$out/bench_train_parts.log"
+  timeout 90 python3 scripts/bench.py --skip runs --env-batches 65536,262144 --train-batches 65536 \
+    --out /tmp/bench > "$out/bench_a.log" 2>&1; tail -4 "$out/bench_a.log"; cp /tmp/bench/bench.json "$out/bench_a.json"
+  eval "timeout 260 python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 4096000 \
+    --compile-cache /tmp/xla_cache --out /tmp/sweep $SWEEP" > "$out/sweep.log" 2>&1; tail -8 "$out/sweep.log"
+  cp /tmp/sweep/sweep.json "$out/sweep.json"
 fi
 if [[ $part == C ]]; then
   timeout 120 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
