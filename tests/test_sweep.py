@@ -13,9 +13,9 @@ from mjx_pursuit.runs.train import PRESETS  # noqa: E402
 
 def test_overrides_replace_nested_fields_and_keep_the_rest():
     base = PRESETS["paper"]
-    cfg = sweep.apply_overrides(base, ["bctd.label_smoothing=0.5", "ppo.num_envs=1024", "total_env_steps=3e6",
+    cfg = sweep.apply_overrides(base, ["bctd.label_smoothing=0.5", "ppo.num_envs=512", "total_env_steps=3e6",
                                        "ppo.hidden=64/64", "method=mappo"])
-    assert cfg.bctd.label_smoothing == 0.5 and cfg.ppo.num_envs == 1024 and cfg.total_env_steps == 3_000_000
+    assert cfg.bctd.label_smoothing == 0.5 and cfg.ppo.num_envs == 512 and cfg.total_env_steps == 3_000_000
     assert cfg.ppo.hidden == (64, 64) and cfg.method == "mappo"
     assert cfg.bctd.sweeps == base.bctd.sweeps and cfg.ppo.epochs == base.ppo.epochs and cfg.env == base.env
 

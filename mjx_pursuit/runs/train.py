@@ -117,11 +117,13 @@ PRESETS: dict[str, TrainConfig] = {
     # One GPU: large batches.
     "paper": TrainConfig(
         total_env_steps=20_000_000, eval_episodes=1000,
-        # 2048 envs, evaluated every 2 updates (205k env steps): fewer episodes to converge
-        # than large batches, and a finer measure of when; throughput at 65536 envs is
-        # what scripts/bench.py measures.
-        ppo=mappo.PPOConfig(num_envs=2048, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=2),
-        bctd=bctd.BCTDConfig(num_envs=4096, rollout_steps=100, sweeps=40, minibatches=100),
+        # 1024 envs, evaluated every 2 updates (102k env steps), actor lr 1e-3, BC on 2048 x 100
+        # expert steps: the fewest episodes to converge of the configs compared (README,
+        # "Episodes to converge"; scripts/sweep.py); throughput at 65536 envs is what
+        # scripts/bench.py measures.
+        ppo=mappo.PPOConfig(num_envs=1024, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=2,
+                            actor_lr=1e-3),
+        bctd=bctd.BCTDConfig(num_envs=2048, rollout_steps=100, sweeps=40, minibatches=100),
         qmix=qmix.QMIXConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
                              batch_size=1024, buffer_capacity=1_000_000, eps_decay_steps=2_000_000),
         maddpg=maddpg.MADDPGConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
