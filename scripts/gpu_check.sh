@@ -34,9 +34,11 @@ if [[ $part == F ]]; then
     --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -13
   timeout 80 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16 \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -3 "$out/bench_train_parts.log"
-  timeout 90 python3 scripts/bench.py --skip runs --env-batches 65536,262144 --train-batches 65536 \
-    --out /tmp/bench > "$out/bench_a.log" 2>&1; tail -4 "$out/bench_a.log"; cp /tmp/bench/bench.json "$out/bench_a.json"
-  eval "timeout 260 python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 4096000 \
+  if [[ ${BENCH:-1} == 1 ]]; then  # BENCH=0 leaves out bench.py's env and training part
+    timeout 90 python3 scripts/bench.py --skip runs --env-batches 65536,262144 --train-batches 65536 \
+      --out /tmp/bench > "$out/bench_a.log" 2>&1; tail -4 "$out/bench_a.log"; cp /tmp/bench/bench.json "$out/bench_a.json"
+  fi
+  eval "timeout ${SWEEP_S:-260} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 4096000 \
     --compile-cache /tmp/xla_cache --out /tmp/sweep $SWEEP" > "$out/sweep.log" 2>&1; tail -8 "$out/sweep.log"
   cp /tmp/sweep/sweep.json "$out/sweep.json"
 fi
