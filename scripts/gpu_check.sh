@@ -9,7 +9,8 @@
 #   rollout and update apart, under three matmul precisions and without the obs features;
 #   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`
 #   runs as a scripts/sweep.py of the variants in $SWEEP (arguments for sweep.py, e.g.
-#   SWEEP="--variant base: --variant mappo:method=mappo"), the first compiled cold)
+#   SWEEP="--variant base: --variant mappo:method=mappo"), the first compiled cold;
+#   G: the sweep, the training parts and the stages, in that order, for little device time)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -27,6 +28,17 @@ if [[ $part == D ]]; then
     --out "$out/profile_env_unroll5.json" 2>&1 | grep -v -i warp | tail -2
   timeout 230 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16,float32,raw \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
+fi
+if [[ $part == G ]]; then  # F's parts, most needed first, for little device time left
+  eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper \
+    --compile-cache /tmp/xla_cache --out /tmp/sweep $SWEEP" > "$out/sweep.log" 2>&1; tail -5 "$out/sweep.log"
+  cp /tmp/sweep/sweep.json "$out/sweep.json"
+  for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done
+  timeout 80 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16 \
+    --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -3 "$out/bench_train_parts.log"
+  timeout 100 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
+    --only mjx_step,mjx_step_full,mjx_step_lean,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_acceleration,stage_rne,stage_kinematics,stage_crb,env_pooled \
+    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -12
 fi
 if [[ $part == F ]]; then
   timeout 100 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
