@@ -4,7 +4,7 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D]   (C: A and B shortened to fit one call; P: a short
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G]   (C: A and B shortened to fit one call; P: a short
 #   profile; D: where the time goes: the MJX pipeline's stages one by one, and a PPO iteration's
 #   rollout and update apart, under three matmul precisions and without the obs features;
 #   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`

@@ -1,10 +1,10 @@
 """Train one method under several config variants and compare what they reach.
 
 Each variant is a name and a list of overrides of the preset's TrainConfig, written as
-dotted field paths (`bctd.label_smoothing=0.5`, `ppo.ent_coef=0.02`, `total_env_steps=3e6`).
-The task itself (the `env.` fields) cannot be overridden here: SPEC §1a freezes it, and
-a sweep exists to compare ways of learning it. Variants run one after another in this
-process, each into OUT/NAME; a table and OUT/sweep.json report, per variant, the
+dotted field paths (`bctd.label_smoothing=0.5`, `ppo.ent_coef=0.02`, `total_env_steps=3e6`;
+`mjx_pursuit/runs/overrides.py`). The task itself (the `env.` fields) cannot be
+overridden: SPEC §1a freezes it, and a sweep exists to compare ways of learning it.
+Variants run one after another in this process, each into OUT/NAME; a table and OUT/sweep.json report, per variant, the
 episodes to converge (SPEC §4), the wall-clock to 0.95 and 0.99 success and the final
 success rate.
 
@@ -30,55 +30,6 @@ FIELDS = ("episodes_to_converge", "rl_episodes_to_converge", "pretrain_expert_ep
           "compile_s", "wall_s", "env_steps", "train_env_steps_per_s")
 
 
-def _parse_value(text: str, current):
-    """A value of the type the field has now (ints accept 3e6; tuples take 'a/b/c')."""
-    if isinstance(current, bool):
-        if text.lower() not in ("true", "false", "1", "0"):
-            raise ValueError(f"expected true or false, got {text!r}")
-        return text.lower() in ("true", "1")
-    if isinstance(current, int):
-        value = float(text)
-        if value != int(value):
-            raise ValueError(f"expected an integer, got {text!r}")
-        return int(value)
-    if isinstance(current, float) or current is None:
-        return None if text.lower() == "none" else float(text)
-    if isinstance(current, tuple):
-        return tuple(int(x) for x in text.split("/"))
-    return text
-
-
-def apply_overrides(cfg, overrides: list[str]):
-    """cfg with each 'a.b=value' override applied (dataclasses.replace, nested)."""
-    for item in overrides:
-        path, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r}: expected FIELD=VALUE")
-        names = path.strip().split(".")
-        if names[0] == "env":
-            raise ValueError(f"override {item!r}: the task (env.*) is frozen (SPEC §1a); sweep the learning only")
-        chain = [cfg]
-        for name in names[:-1]:
-            if not hasattr(chain[-1], name):
-                raise ValueError(f"override {item!r}: {type(chain[-1]).__name__} has no field {name!r}")
-            chain.append(getattr(chain[-1], name))
-        last = names[-1]
-        if last not in {f.name for f in dataclasses.fields(chain[-1])}:
-            raise ValueError(f"override {item!r}: {type(chain[-1]).__name__} has no field {last!r}")
-        value = _parse_value(text.strip(), getattr(chain[-1], last))
-        for obj, name in zip(reversed(chain), reversed(names), strict=True):
-            value = dataclasses.replace(obj, **{name: value})
-        cfg = value
-    return cfg
-
-
-def parse_variant(text: str) -> tuple[str, list[str]]:
-    name, sep, rest = text.partition(":")
-    if not sep or not name or not all(c.isalnum() or c in "_-." for c in name):
-        raise ValueError(f"--variant {text!r}: expected NAME:FIELD=VALUE,... (NAME in letters, digits, _-.)")
-    return name, [s for s in rest.split(",") if s.strip()]
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--method", default="bctd_mappo")
@@ -91,6 +42,7 @@ def main(argv=None) -> dict:
     p.add_argument("--out", default="outputs/sweep")
     args = p.parse_args(argv)
 
+    from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
     from mjx_pursuit.runs.train import PRESETS, enable_compile_cache, train
 
     if args.compile_cache:
@@ -98,8 +50,14 @@ def main(argv=None) -> dict:
     base = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds)
     if args.total_env_steps:
         base = dataclasses.replace(base, total_env_steps=int(args.total_env_steps))
-    variants = [parse_variant(v) for v in args.variant]
-    configs = {name: apply_overrides(base, ov) for name, ov in variants}  # every error before any run
+    try:  # every error before any run
+        variants = [parse_variant(v) for v in args.variant]
+        names = [name for name, _ in variants]
+        if len(set(names)) < len(names):
+            raise ValueError(f"variant names must differ, got {names}")
+        configs = {name: apply_overrides(base, ov) for name, ov in variants}
+    except ValueError as err:
+        p.error(str(err))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     report = {"method": args.method, "preset": args.preset, "variants": []}

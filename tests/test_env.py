@@ -91,6 +91,10 @@ def test_physics_copy_leaves_out_only_what_cannot_act(tmp_path):
     contacts_on.write_text(DEFAULT_SCENE.read_text().replace('contact="disable"', "").replace(
         'constraint="disable"', ""))
     assert physics_model(contacts_on).ngeom == full.ngeom
+    paired = tmp_path / "pair.xml"  # a contact pair names a world geom: the scene is stepped whole
+    paired.write_text(DEFAULT_SCENE.read_text().replace(
+        "<actuator>", '<contact><pair geom1="obstacle0" geom2="pursuer0"/></contact>\n  <actuator>'))
+    assert physics_model(paired).ngeom == full.ngeom
 
 
 def _np_rep(offset, dist, gain, d0):

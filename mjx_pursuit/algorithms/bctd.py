@@ -29,7 +29,8 @@ class BCTDConfig:
     rollout_steps: int = 100
     """Steps per env of expert data (episodes auto-reset inside)."""
     heldout_envs: int = 64
-    """Envs of a separate expert rollout, for accuracy on unseen states."""
+    """Extra envs in the same expert rollout whose states are held out, for accuracy on
+    unseen states."""
     sweeps: int = 25
     """Each sweep recomputes the TD targets, then takes `minibatches` gradient steps."""
     minibatches: int = 100
@@ -90,16 +91,19 @@ def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[Exp
     """One expert rollout of num_envs + heldout_envs envs (one program to compile, not
     two): the first num_envs envs' first rollout_steps steps are the training data, the
     other envs' first max_steps steps (one episode's worth) the held-out data. The two
-    sets share no env, so held-out states come from episodes BC never sees."""
-    n, steps = cfg.num_envs, cfg.rollout_steps
-    total = max(steps, env.config.max_steps)
+    sets share no env. (Envs that finish take new starts from one pool per rollout, so a
+    held-out env's later episode can share its first state with a training episode;
+    its first episode, most of the held-out states, is its own.)"""
+    n, steps, held_steps = cfg.num_envs, cfg.rollout_steps, env.config.max_steps
+    total = max(steps, held_steps)
     both = collect_expert_data(env, n + cfg.heldout_envs, total, key)
     tr = both.tr
-    # The state after step `steps`: the next step's input, or the rollout's last state.
-    last = both.last_global_state if steps == total else tr.global_state[steps]
-    data = ExpertData(jax.tree.map(lambda x: x[:steps, :n], tr), last[:n])
-    held = ExpertData(jax.tree.map(lambda x: x[:env.config.max_steps, n:], tr),
-                      jax.tree.map(lambda x: x[n:], both.last_global_state))
+
+    def after(k):  # the global state after step k: the next step's input, or the last state
+        return both.last_global_state if k == total else tr.global_state[k]
+
+    data = ExpertData(jax.tree.map(lambda x: x[:steps, :n], tr), after(steps)[:n])
+    held = ExpertData(jax.tree.map(lambda x: x[:held_steps, n:], tr), after(held_steps)[n:])
     return data, held
 
 

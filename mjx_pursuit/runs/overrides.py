@@ -1,0 +1,82 @@
+"""Overrides of a TrainConfig written as dotted paths, for comparing learning configs
+(`scripts/sweep.py`): `bctd.label_smoothing=0.5`, `ppo.num_envs=1024`, `method=mappo`.
+
+The task itself (`env.*`) cannot be overridden: SPEC §1a freezes it, and a sweep exists
+to compare ways of learning it. Values are read as the type the field has now: ints
+accept `3e6`, floats `none` only where the field may be None, tuples of ints as `a/b/c`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+
+
+def _accepts_none(obj, name: str) -> bool:
+    hint = typing.get_type_hints(type(obj)).get(name)
+    return hint is not None and type(None) in typing.get_args(hint) and (
+        typing.get_origin(hint) in (typing.Union, types.UnionType))
+
+
+def _parse_value(text: str, obj, name: str):
+    current = getattr(obj, name)
+    where = f"{type(obj).__name__}.{name}"
+    if text.lower() == "none" and (current is None or _accepts_none(obj, name)):
+        return None
+    if dataclasses.is_dataclass(current):
+        raise ValueError(f"{where} is a config of its own: override its fields ({name}.FIELD=VALUE)")
+    if isinstance(current, bool):
+        if text.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"{where}: expected true or false, got {text!r}")
+        return text.lower() in ("true", "1")
+    try:
+        if isinstance(current, int):
+            try:
+                return int(text)
+            except ValueError:
+                value = float(text)
+                if value != int(value):
+                    raise ValueError from None
+                return int(value)
+        if isinstance(current, float) or current is None:
+            return float(text)
+        if isinstance(current, tuple):
+            return tuple(int(x) for x in text.split("/"))
+    except (ValueError, OverflowError):
+        kind = ("ints a/b/c" if isinstance(current, tuple) else
+                "an integer" if isinstance(current, int) else "a number")
+        raise ValueError(f"{where}: expected {kind}, got {text!r}") from None
+    return text
+
+
+def apply_overrides(cfg, overrides: list[str]):
+    """cfg with each 'a.b=value' override applied (nested `dataclasses.replace`)."""
+    for item in overrides:
+        path, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r}: expected FIELD=VALUE")
+        names = path.strip().split(".")
+        if names[0] == "env":
+            raise ValueError(f"override {item!r}: the task (env.*) is frozen (SPEC §1a); sweep the learning only")
+        chain = [cfg]  # cfg and the configs down to the one holding the last name
+        for i, name in enumerate(names):
+            obj = chain[-1]
+            if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
+                raise ValueError(f"override {item!r}: {type(obj).__name__} has no field {name!r}")
+            if i < len(names) - 1:
+                chain.append(getattr(obj, name))
+        value = _parse_value(text.strip(), chain[-1], names[-1])
+        for obj, name in zip(reversed(chain), reversed(names), strict=True):
+            value = dataclasses.replace(obj, **{name: value})
+        cfg = value
+    return cfg
+
+
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """'NAME:FIELD=VALUE,...' -> (NAME, [overrides]); NAME becomes a folder name."""
+    name, sep, rest = text.partition(":")
+    if not sep or not name or name.startswith(".") or not all(c.isalnum() or c in "_-." for c in name):
+        raise ValueError(f"variant {text!r}: expected NAME:FIELD=VALUE,... (NAME in letters, digits, _-., "
+                         "not starting with '.')")
+    return name, [s for s in rest.split(",") if s.strip()]

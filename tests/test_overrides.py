@@ -1,0 +1,43 @@
+"""Config overrides for sweeps (mjx_pursuit/runs/overrides.py); nothing is compiled here."""
+
+import pytest
+
+from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
+from mjx_pursuit.runs.train import PRESETS
+
+
+def test_overrides_replace_nested_fields_and_keep_the_rest():
+    base = PRESETS["paper"]
+    cfg = apply_overrides(base, ["bctd.label_smoothing=0.5", "ppo.num_envs=512", "total_env_steps=3e6",
+                                 "ppo.hidden=64/64", "method=mappo", "ppo.value_clip=none", "ppo.value_norm=false"])
+    assert cfg.bctd.label_smoothing == 0.5 and cfg.ppo.num_envs == 512 and cfg.total_env_steps == 3_000_000
+    assert cfg.ppo.hidden == (64, 64) and cfg.method == "mappo"
+    assert cfg.ppo.value_clip is None and cfg.ppo.value_norm is False
+    assert cfg.bctd.sweeps == base.bctd.sweeps and cfg.ppo.epochs == base.ppo.epochs and cfg.env == base.env
+    assert base.ppo.num_envs == 1024  # the preset itself is untouched
+
+
+@pytest.mark.parametrize("item,message", [
+    ("env.capture_radius=0.3", "frozen"),
+    ("bctd.no_such_field=1", "no field 'no_such_field'"),
+    ("nosuch.lr=1", "no field 'nosuch'"),
+    ("seed.x=1", "no field 'x'"),
+    ("ppo=3", "config of its own"),
+    ("ppo.num_envs=1.5", "integer"),
+    ("ppo.num_envs=inf", "integer"),
+    ("ppo.clip=none", "a number"),
+    ("ppo.value_norm=maybe", "true or false"),
+    ("bctd.label_smoothing", "FIELD=VALUE"),
+    ("bctd.label_smoothing=1.5", "label_smoothing"),  # the config's own validation
+])
+def test_bad_overrides_are_refused_with_the_reason(item, message):
+    with pytest.raises(ValueError, match=message):
+        apply_overrides(PRESETS["paper"], [item])
+
+
+def test_variant_names_are_checked():
+    assert parse_variant("base:") == ("base", [])
+    assert parse_variant("a:ppo.epochs=8,bctd.sweeps=5") == ("a", ["ppo.epochs=8", "bctd.sweeps=5"])
+    for bad in ("no colon", "bad/name:ppo.epochs=8", "..:ppo.epochs=8", ":ppo.epochs=8"):
+        with pytest.raises(ValueError, match="NAME"):
+            parse_variant(bad)
