@@ -22,7 +22,7 @@ if [[ $part == P ]]; then  # the least that answers the profile's first question
 fi
 if [[ $part == D ]]; then
   timeout 200 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
-    --only mjx_step,mjx_step_full,mjx_step_lean,mjx_step_euler,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_actuation,stage_fwd_acceleration,stage_kinematics,stage_com_pos,stage_crb,stage_factor_m,stage_transmission,stage_com_vel,stage_passive,stage_rne,env_noreset,env_pooled \
+    --only mjx_step,mjx_step_lean,mjx_step_euler,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_actuation,stage_fwd_acceleration,stage_kinematics,stage_com_pos,stage_crb,stage_factor_m,stage_transmission,stage_com_vel,stage_passive,stage_rne,env_noreset,env_pooled \
     --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -22
   timeout 60 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 --unroll 5 --only env_pooled \
     --out "$out/profile_env_unroll5.json" 2>&1 | grep -v -i warp | tail -2
@@ -37,12 +37,12 @@ if [[ $part == G ]]; then  # F's parts, most needed first, for little device tim
   timeout 80 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16 \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -3 "$out/bench_train_parts.log"
   timeout 100 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
-    --only mjx_step,mjx_step_full,mjx_step_lean,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_acceleration,stage_rne,stage_kinematics,stage_crb,env_pooled \
+    --only mjx_step,mjx_step_lean,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_acceleration,stage_rne,stage_kinematics,stage_crb,env_pooled \
     --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -12
 fi
 if [[ $part == F ]]; then
   timeout 100 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
-    --only mjx_step,mjx_step_full,mjx_step_lean,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_acceleration,stage_rne,stage_kinematics,stage_crb,env_pooled,env_pooled_jax \
+    --only mjx_step,mjx_step_lean,stage_forward,stage_fwd_position,stage_fwd_velocity,stage_fwd_acceleration,stage_rne,stage_kinematics,stage_crb,env_pooled,env_pooled_jax \
     --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -13
   timeout 80 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16 \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -3 "$out/bench_train_parts.log"

@@ -11,11 +11,8 @@ printed beside each time, so a piece that is memory- or launch-bound shows as su
 
 Pieces:
   mjx_step         bare `mjx.step` of the scene as the env runs it (RK4, sparse
-                   Jacobian, contacts, constraints and gravity disabled; the physics
-                   copy of the scene, `scene.layout.physics_model`), controls
+                   Jacobian, contacts, constraints and gravity disabled), controls
                    changing every step
-  mjx_step_full    the same on the complete scene model (with the world's geoms,
-                   camera and light, which the physics copy leaves out)
   mjx_step_dense   the same with the dense Jacobian (MJX's default for small models:
                    a batched Cholesky factorises the mass matrix)
   mjx_step_lean    the same with every pipeline stage the scene does not use also
@@ -74,8 +71,8 @@ STAGES = (mjx.forward, mjx.fwd_position, mjx.fwd_velocity, mjx.fwd_actuation, mj
           mjx.rne)
 
 
-def _mjx_model(env: PursuitEnv, integrator=None, lean=False, jacobian=None, full=False):
-    m = (env.mj_model if full else env.physics_mj_model).__copy__()
+def _mjx_model(env: PursuitEnv, integrator=None, lean=False, jacobian=None):
+    m = env.mj_model.__copy__()
     if integrator is not None:
         m.opt.integrator = integrator
     if jacobian is not None:
@@ -147,7 +144,6 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
 
     return {
         "mjx_step": mjx_piece(env.mjx_model),
-        "mjx_step_full": mjx_piece(_mjx_model(env, full=True)),
         "mjx_step_dense": mjx_piece(_mjx_model(env, jacobian=mujoco.mjtJacobian.mjJAC_DENSE)),
         "mjx_step_lean": mjx_piece(_mjx_model(env, lean=True)),
         "mjx_step_euler": mjx_piece(_mjx_model(env, integrator=mujoco.mjtIntegrator.mjINT_EULER)),

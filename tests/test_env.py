@@ -53,8 +53,7 @@ def test_speed_cap_and_arena_bounds(jax_env):
 
 
 def test_mjx_matches_c_mujoco_over_many_steps(env):
-    """The MJX physics (RK4 under the acceleration actuators, on the physics copy of the
-    scene) against mj_step on the complete scene model."""
+    """The MJX physics (RK4 under the acceleration actuators) against mj_step."""
     lay = env.layout
     model = env.mj_model
     data = mujoco.MjData(model)
@@ -71,30 +70,6 @@ def test_mjx_matches_c_mujoco_over_many_steps(env):
         p, v = integrate(p, v, jnp.asarray(acc))
         np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-5)
         np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-5)
-
-
-def test_physics_copy_leaves_out_only_what_cannot_act(tmp_path):
-    """The model MJX steps: no camera, light or world geom (contacts are off), the same
-    joints, actuators and masses; with contacts on, the world's geoms stay."""
-    from mjx_pursuit.scene.layout import DEFAULT_SCENE, physics_model
-
-    full = mujoco.MjModel.from_xml_path(str(DEFAULT_SCENE))
-    phys = physics_model(DEFAULT_SCENE)
-    assert (phys.ncam, phys.nlight) == (0, 0)
-    assert phys.ngeom == full.nbody - 1  # one geom per moving body
-    assert (phys.nq, phys.nv, phys.nu, phys.nbody) == (full.nq, full.nv, full.nu, full.nbody)
-    for obj, count in ((mujoco.mjtObj.mjOBJ_JOINT, full.njnt), (mujoco.mjtObj.mjOBJ_ACTUATOR, full.nu)):
-        for i in range(count):
-            assert mujoco.mj_id2name(phys, obj, i) == mujoco.mj_id2name(full, obj, i)
-    np.testing.assert_array_equal(phys.body_mass, full.body_mass)
-    contacts_on = tmp_path / "contacts.xml"
-    contacts_on.write_text(DEFAULT_SCENE.read_text().replace('contact="disable"', "").replace(
-        'constraint="disable"', ""))
-    assert physics_model(contacts_on).ngeom == full.ngeom
-    paired = tmp_path / "pair.xml"  # a contact pair names a world geom: the scene is stepped whole
-    paired.write_text(DEFAULT_SCENE.read_text().replace(
-        "<actuator>", '<contact><pair geom1="obstacle0" geom2="pursuer0"/></contact>\n  <actuator>'))
-    assert physics_model(paired).ngeom == full.ngeom
 
 
 def _np_rep(offset, dist, gain, d0):

@@ -37,7 +37,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional 
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.scene.layout import SceneLayout, load_model, physics_model, read_layout
+from mjx_pursuit.scene.layout import SceneLayout, load_model, read_layout
 
 
 @struct.dataclass
@@ -135,8 +135,7 @@ class PursuitEnv:
         self.state_size = 5 * (n + 1) + 3 * self.n_obstacles + 1
         self._check_geometry()
         if config.physics == "mjx":
-            self.physics_mj_model = physics_model(path)
-            self.mjx_model = mjx.put_model(self.physics_mj_model)
+            self.mjx_model = mjx.put_model(self.mj_model)
             self._mjx_data = mjx.make_data(self.mjx_model)
         if check_placement:
             self.check_placement()

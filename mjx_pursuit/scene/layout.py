@@ -68,28 +68,6 @@ def load_model(path: str | Path | None = None) -> tuple[mujoco.MjModel, str]:
     return model, str(path)
 
 
-def physics_model(path: str | Path) -> mujoco.MjModel:
-    """The scene at `path` as MJX steps it: the same bodies, joints, actuators and options,
-    less the cameras and lights (they act on nothing) and, when contacts or all
-    constraints are disabled (the default scene: collisions are detected from positions),
-    less the world body's geoms (arena, walls, obstacles): static and touching nothing,
-    they would only be re-posed in each of RK4's four forward passes. Rendering and
-    `read_layout` use the full model; the dynamics are the same (tests/test_env.py steps
-    both). An edited scene in which something refers to one of those (a sensor on a
-    camera, a contact pair, a tendon wrapping a world geom) is stepped whole. Measured on
-    an H100 the copy saves under 1 % (README, "Performance")."""
-    spec = mujoco.MjSpec.from_file(str(path))
-    for item in list(spec.cameras) + list(spec.lights):
-        spec.delete(item)
-    if spec.option.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
-        for geom in list(spec.worldbody.geoms):
-            spec.delete(geom)
-    try:
-        return spec.compile()
-    except ValueError:  # something refers to a deleted element: step the scene as it is
-        return load_model(path)[0]
-
-
 def _find(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, path: str) -> int:
     idx = mujoco.mj_name2id(model, obj, name)
     if idx < 0:
