@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from mjx_pursuit.runs.train import episodes_to_converge  # noqa: E402
+from mjx_pursuit.runs.train import episodes_to_converge, pretrain_expert_episodes  # noqa: E402
 
 
 def running_rows(path: Path) -> list[dict]:
@@ -41,14 +41,14 @@ def running_rows(path: Path) -> list[dict]:
 def recount(run: Path) -> dict:
     cfg = json.loads((run / "config.json").read_text()) if (run / "config.json").exists() else \
         json.loads((run.parent / "config.json").read_text())
+    rows = running_rows(run / "metrics.jsonl")
     pretrain = 0
     if cfg["method"] in ("apf_mappo", "bctd_mappo"):
         b = cfg["bctd"]
-        pretrain = int(b["num_envs"] * b["rollout_steps"] / cfg["env"]["max_steps"])
-    rows = running_rows(run / "metrics.jsonl")
+        pretrain = pretrain_expert_episodes(rows[0], b["num_envs"], b["rollout_steps"], cfg["env"]["max_steps"])
     rl = episodes_to_converge(rows)
     return {"run": str(run), "method": cfg["method"], "rl_episodes_to_converge": rl,
-            "pretrain_expert_episodes_approx": pretrain,
+            "pretrain_expert_episodes": pretrain,
             "episodes_to_converge": None if rl is None else rl + pretrain}
 
 

@@ -111,7 +111,6 @@ class ObsLayout:
         return (self.n_agents - 1) + self.k_obstacles + 1 + 4
 
 
-
 class PursuitEnv:
     """N pursuers, one evader, M cylinder obstacles; see the module docstring."""
 

@@ -417,12 +417,19 @@ def mean_std(values) -> list[float] | None:
     return [float(np.mean(values)), float(np.std(values))]
 
 
+def pretrain_expert_episodes(first_row: dict, bctd_num_envs: int, rollout_steps: int, max_steps: int) -> int:
+    """The expert's finished episodes as the run's first metrics row counts them; for runs
+    written before they were counted, the estimate those runs used (every expert episode
+    run to T_max)."""
+    counted = first_row.get("pretrain_expert_episodes")
+    return int(counted) if counted is not None else int(bctd_num_envs * rollout_steps / max_steps)
+
+
 def _summary(cfg: TrainConfig, seed: int, rows: list[dict], final: dict, wall: float, compile_s: float) -> dict:
     pretrain_episodes = 0
     if cfg.method in ("apf_mappo", "bctd_mappo"):
-        # The expert's finished episodes (runs from before this count: every episode at T_max).
-        pretrain_episodes = int(rows[0].get("pretrain_expert_episodes",
-                                            cfg.bctd.num_envs * cfg.bctd.rollout_steps / cfg.env.max_steps))
+        pretrain_episodes = pretrain_expert_episodes(rows[0], cfg.bctd.num_envs, cfg.bctd.rollout_steps,
+                                                     cfg.env.max_steps)
     conv = episodes_to_converge(rows)
     return {
         "method": cfg.method,
