@@ -1,5 +1,9 @@
 """Env-steps per second of the full pursuit env step, physics="mjx" against physics="jax".
 
+--physics names: mjx (MJX as the env runs it: one `mjx.forward` and the closed-form update
+where the scene allows it, see EnvConfig.mjx_integration), mjx_rk4 (`mjx.step` with the
+scene's RK4 integrator, mjx_integration="model"), jax (the plain-JAX reference).
+
 Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps steps on
 --batches envs (physics, evader, observation, reward, collisions, auto-reset), with the
 pursuers' actions drawn inside the loop: uniform random actions (the env alone) by
@@ -9,7 +13,7 @@ best and the median of --repeats calls are reported. Out-of-memory at a batch is
 in the JSON and the larger batches of that (physics, policy) are skipped.
 
     python scripts/bench_env.py [--batches 256,1024,4096] [--steps 100] [--repeats 3]
-                                [--physics mjx,jax] [--policy random[,apf]]
+                                [--physics mjx,mjx_rk4,jax] [--policy random[,apf]]
                                 [--out outputs/bench_env.json]
 
 Default batches: CPU 256,1024,4096; GPU 1024,4096,16384,65536,262144. Runs on JAX's
@@ -33,6 +37,11 @@ from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
 
 
+PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_rk4": {"physics": "mjx", "mjx_integration": "model"},
+           "jax": {"physics": "jax"}}
+"""--physics name -> EnvConfig fields."""
+
+
 def _csv(kind):
     def parse(text: str):
         items = [kind(x) for x in text.split(",") if x.strip()]
@@ -50,7 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=100, help="scan length (env steps) per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per configuration")
     p.add_argument("--warmup", type=int, default=1, help="untimed calls after compiling")
-    p.add_argument("--physics", type=_csv(str), default=["mjx", "jax"], help="comma-separated: mjx,jax")
+    p.add_argument("--physics", type=_csv(str), default=["mjx", "jax"], help="comma-separated: " + ",".join(PHYSICS))
     p.add_argument("--policy", type=_csv(str), default=["random"],
                    help="comma-separated: random (env only), apf (env + APF expert)")
     p.add_argument("--scene", default=None, help="MJCF path (default models/pursuit.xml)")
@@ -58,8 +67,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--out", default="outputs/bench_env.json")
     args = p.parse_args(argv)
     for ph in args.physics:
-        if ph not in ("mjx", "jax"):
-            p.error(f"--physics: unknown {ph!r} (mjx, jax)")
+        if ph not in PHYSICS:
+            p.error(f"--physics: unknown {ph!r} ({', '.join(PHYSICS)})")
     for po in args.policy:
         if po not in bench.POLICIES:
             p.error(f"--policy: unknown {po!r} ({', '.join(bench.POLICIES)})")
@@ -141,15 +150,17 @@ def main(argv=None) -> dict:
 
     def save():
         report["table"] = bench.ratio_table(report["results"])
+        if "mjx_rk4" in args.physics:
+            report["table_rk4"] = bench.ratio_table(report["results"], num="mjx_rk4")
         out_path.write_text(json.dumps(report, indent=2))
 
     t_start = time.perf_counter()
     envs = {}
     for ph in args.physics:
         t0 = time.perf_counter()
-        envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, physics=ph), check_placement=False)
+        envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **PHYSICS[ph]), check_placement=False)
         print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
-              f"M={envs[ph].n_obstacles} obstacles", flush=True)
+              f"M={envs[ph].n_obstacles} obstacles, closed-form MJX update {envs[ph].closed_form}", flush=True)
 
     failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped
     for batch in batches:
@@ -158,19 +169,20 @@ def main(argv=None) -> dict:
                 if (ph, policy) in failed:
                     rec = {"status": "skipped", "physics": ph, "policy": policy, "batch": batch,
                            "reason": "a smaller batch ran out of memory"}
-                    print(f"[{ph:>3} {policy:>6} B={batch:>7}] skipped (smaller batch ran out of memory)",
+                    print(f"[{ph:>7} {policy:>6} B={batch:>7}] skipped (smaller batch ran out of memory)",
                           flush=True)
                 else:
-                    print(f"[{ph:>3} {policy:>6} B={batch:>7}] compiling and timing ...", flush=True)
+                    print(f"[{ph:>7} {policy:>6} B={batch:>7}] compiling and timing ...", flush=True)
                     rec = bench.safe_time_env(envs[ph], batch, args.steps, args.repeats, policy=policy,
                                               seed=args.seed, warmup=args.warmup)
+                    rec["physics"] = ph
                     if rec["status"] == "ok":
-                        print(f"[{ph:>3} {policy:>6} B={batch:>7}] compile {rec['compile_s']:.1f}s, "
+                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] compile {rec['compile_s']:.1f}s, "
                               f"calls {', '.join(f'{t:.3f}' for t in rec['call_s'])}s -> "
                               f"{rec['env_steps_per_s_best']:,.0f} env-steps/s (best), "
                               f"{rec['env_steps_per_s_median']:,.0f} (median)", flush=True)
                     else:
-                        print(f"[{ph:>3} {policy:>6} B={batch:>7}] {rec['status'].upper()}: "
+                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] {rec['status'].upper()}: "
                               f"{rec['error'].splitlines()[0][:300]}", flush=True)
                         if rec["status"] == "oom":
                             failed.add((ph, policy))

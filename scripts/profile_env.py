@@ -29,7 +29,9 @@ Pieces:
   reset            building one fresh episode start (placement scan), per env
   pool_pick        taking a start from a pool of B starts (the pooled auto-reset)
   env_noreset      the whole `PursuitEnv.step` without auto-reset
-  env_pooled       the whole step with the pooled auto-reset training uses
+  env_pooled       the whole step with the pooled auto-reset training uses (MJX as the
+                   env runs it: one `mjx.forward`, closed-form update; EnvConfig.mjx_integration)
+  env_pooled_rk4   env_pooled stepping `mjx.step` (RK4, mjx_integration="model")
   env_fresh        the whole step building each fresh start inside the step
   env_pooled_jax   env_pooled with physics="jax"
 
@@ -85,7 +87,7 @@ def _mjx_model(env: PursuitEnv, integrator=None, lean=False, jacobian=None):
     return mjx.put_model(m)
 
 
-def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
+def pieces(env: PursuitEnv, env_jax: PursuitEnv, env_rk4: PursuitEnv, batch: int):
     """name -> (init(key) -> carry [B...], body(carry, key) -> carry), both unbatched per env
     except where the piece is inherently batch-level (the pools)."""
     lay, n = env.layout, env.n_agents
@@ -157,6 +159,7 @@ def pieces(env: PursuitEnv, env_jax: PursuitEnv, batch: int):
         "env_noreset": env_piece(env, full(env, "noreset")),
         "env_pooled": ("pooled", env, full(env, "pooled")),
         "env_fresh": env_piece(env, full(env, "fresh")),
+        "env_pooled_rk4": ("pooled", env_rk4, full(env_rk4, "pooled")),
         "env_pooled_jax": ("pooled", env_jax, full(env_jax, "pooled")),
     }
 
@@ -234,7 +237,8 @@ def main(argv=None):
     batch = args.batch or (1024 if info["backend"] == "cpu" else 65536)
     env = PursuitEnv(EnvConfig(physics="mjx"), check_placement=False)
     env_jax = PursuitEnv(EnvConfig(physics="jax"), check_placement=False)
-    specs = pieces(env, env_jax, batch)
+    env_rk4 = PursuitEnv(EnvConfig(physics="mjx", mjx_integration="model"), check_placement=False)
+    specs = pieces(env, env_jax, env_rk4, batch)
     names = args.only.split(",") if args.only else list(specs)
     unknown = [n for n in names if n not in specs]
     if unknown:

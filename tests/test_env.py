@@ -9,7 +9,7 @@ import pytest
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.env.pursuit import PursuitEnv, closed_form_blocker
 from mjx_pursuit.scene.builder import build_xml, write_scene
 from mjx_pursuit.scene.layout import SceneError
 
@@ -53,7 +53,8 @@ def test_speed_cap_and_arena_bounds(jax_env):
 
 
 def test_mjx_matches_c_mujoco_over_many_steps(env):
-    """The MJX physics (RK4 under the acceleration actuators) against mj_step."""
+    """The MJX physics as the env steps it (one forward pass, closed-form update) against
+    mj_step (RK4 under the acceleration actuators)."""
     lay = env.layout
     model = env.mj_model
     data = mujoco.MjData(model)
@@ -70,6 +71,44 @@ def test_mjx_matches_c_mujoco_over_many_steps(env):
         p, v = integrate(p, v, jnp.asarray(acc))
         np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-5)
         np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-5)
+
+
+def test_closed_form_mjx_update_equals_rk4_step(env):
+    """The default scene takes one `mjx.forward` and the closed-form update; it agrees with
+    `mjx.step` (RK4) on the same inputs."""
+    assert env.closed_form and closed_form_blocker(env.mj_model) is None
+    rk4 = PursuitEnv(EnvConfig(mjx_integration="model"), check_placement=False)
+    assert not rk4.closed_form
+    rng = np.random.default_rng(3)
+    fast, slow = jax.jit(env._integrate), jax.jit(rk4._integrate)
+    for _ in range(5):
+        pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (0.9, 1.0, 2.0))
+        for a, b in zip(fast(pos, vel, acc), slow(pos, vel, acc)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+
+
+def test_scene_with_damping_steps_rk4_and_matches_c_mujoco(tmp_path):
+    """An edited scene whose accelerations depend on velocity (joint damping) falls back
+    to `mjx.step` and still follows C MuJoCo; the closed form would not."""
+    xml = build_xml(3, 4).replace('<joint name="pursuer0_x" type="slide"',
+                                  '<joint name="pursuer0_x" type="slide" damping="3"')
+    assert 'damping="3"' in xml
+    path = tmp_path / "damped.xml"
+    path.write_text(xml)
+    env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
+    assert not env.closed_form and "damping" in closed_form_blocker(env.mj_model)
+    lay, model = env.layout, env.mj_model
+    data = mujoco.MjData(model)
+    vel = np.full((lay.n_pursuers + 1, 2), 0.5)
+    acc = np.full_like(vel, 1.0)
+    data.qvel[lay.qvel_adr] = vel
+    data.ctrl[lay.ctrl_adr] = acc * lay.ctrl_per_accel
+    mujoco.mj_step(model, data)
+    pos, new_vel = jax.jit(env._integrate)(jnp.zeros(vel.shape), jnp.asarray(vel, jnp.float32),
+                                           jnp.asarray(acc, jnp.float32))
+    np.testing.assert_allclose(np.asarray(new_vel), data.qvel[lay.qvel_adr], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(pos), data.qpos[lay.qpos_adr], atol=1e-5)
+    assert abs(float(new_vel[0, 0]) - (0.5 + 1.0 * env.dt)) > 0.05  # damping acted
 
 
 def _np_rep(offset, dist, gain, d0):

@@ -30,6 +30,7 @@ import io
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from flax import struct
 
 with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
@@ -111,6 +112,28 @@ class ObsLayout:
         return (self.n_agents - 1) + self.k_obstacles + 1 + 4
 
 
+def closed_form_blocker(model: mujoco.MjModel) -> str | None:
+    """What in `model` can make its accelerations depend on position, velocity or time,
+    or None when nothing can: then one integration step of the model under a held control
+    is exactly p + v dt + a dt^2 / 2, v + a dt (what RK4 computes for it), with `a` from a
+    single forward pass. Checked: joint types, springs, damping, fluid forces, gravity
+    compensation, tendons, flexes, plugins, constraints and the actuators' gain, bias,
+    dynamics and transmission."""
+    checks = [
+        (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE), "a joint other than slide"),
+        (np.any(model.jnt_stiffness) or np.any(model.dof_damping), "joint springs or damping"),
+        (model.opt.density > 0 or model.opt.viscosity > 0, "fluid forces (density or viscosity)"),
+        (np.any(model.body_gravcomp), "gravity compensation"),
+        (model.ntendon > 0 or model.nflex > 0 or model.nplugin > 0, "tendons, flexes or plugins"),
+        (not model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT, "constraints are enabled"),
+        (np.any(model.actuator_dyntype != mujoco.mjtDyn.mjDYN_NONE), "actuator dynamics"),
+        (np.any(model.actuator_gaintype != mujoco.mjtGain.mjGAIN_FIXED), "a non-fixed actuator gain"),
+        (np.any(model.actuator_biastype != mujoco.mjtBias.mjBIAS_NONE), "an actuator bias"),
+        (np.any(model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT), "a non-joint transmission"),
+    ]
+    return next((why for bad, why in checks if bad), None)
+
+
 class PursuitEnv:
     """N pursuers, one evader, M cylinder obstacles; see the module docstring."""
 
@@ -136,6 +159,9 @@ class PursuitEnv:
         if config.physics == "mjx":
             self.mjx_model = mjx.put_model(self.mj_model)
             self._mjx_data = mjx.make_data(self.mjx_model)
+        blocker = closed_form_blocker(self.mj_model)
+        self.closed_form = config.physics == "mjx" and config.mjx_integration == "auto" and blocker is None
+        """Whether `mjx.forward` plus the closed-form update advances MJX steps (else `mjx.step`)."""
         if check_placement:
             self.check_placement()
 
@@ -292,7 +318,11 @@ class PursuitEnv:
         qpos = d.qpos.at[lay.qpos_adr].set(pos)
         qvel = d.qvel.at[lay.qvel_adr].set(vel)
         ctrl = d.ctrl.at[lay.ctrl_adr].set(accel * jnp.asarray(lay.ctrl_per_accel))
-        d = mjx.step(self.mjx_model, d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl))
+        d = d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+        if self.closed_form:  # accelerations from MJX, held over the step (exact; see EnvConfig)
+            qacc = mjx.forward(self.mjx_model, d).qacc[lay.qvel_adr]
+            return pos + vel * self.dt + 0.5 * qacc * self.dt**2, vel + qacc * self.dt
+        d = mjx.step(self.mjx_model, d)
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
 
     def move(self, pos, vel, accel):

@@ -157,6 +157,7 @@ def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: s
     return {
         "status": "ok",
         "physics": env.config.physics,
+        "closed_form": env.closed_form,
         "policy": policy,
         "batch": batch,
         "steps": steps,
