@@ -109,7 +109,8 @@ def main(argv=None) -> dict:
         rows = []
         for b in [int(x) for x in args.train_batches.split(",")]:
             try:
-                rows.append(bench_train.measure(env, b, epochs=2, updates=5, minibatches=4))
+                rows.append(bench_train.measure(env, b, epochs=2, updates=5, minibatches=4,
+                                                compute_dtype=PRESETS[args.preset].ppo.compute_dtype))
             except jax.errors.JaxRuntimeError as err:
                 rows.append({"batch": b, "error": str(err)[:300]})
             print(json.dumps(rows[-1]), flush=True)

@@ -1,6 +1,7 @@
 """Training throughput: MAPPO rollout + PPO update together, in env-steps per second.
 
-    python scripts/bench_train.py [--batches 512,4096] [--epochs 3] [--physics mjx] [--out PATH]
+    python scripts/bench_train.py [--batches 512,4096] [--epochs 3] [--physics mjx]
+                                  [--compute-dtype float32] [--parts default,bf16act] [--out PATH]
 
 For each batch size it compiles one training epoch (`updates_per_epoch` rollout+update
 iterations scanned together, as `mjx-pursuit train` runs them), reports the compile
@@ -27,9 +28,10 @@ from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 
-def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches: int) -> dict:
+def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches: int,
+            compute_dtype: str = "float32") -> dict:
     cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=4, minibatches=minibatches,
-                          updates_per_epoch=updates)
+                          updates_per_epoch=updates, compute_dtype=compute_dtype)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
     epoch = mappo.make_train_epoch(env, cfg)
     t0 = time.perf_counter()
@@ -44,7 +46,7 @@ def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches:
     steps = cfg.env_steps_per_update * updates
     best = min(times)
     return {"batch": batch, "minibatches": minibatches, "updates_per_epoch": updates,
-            "env_steps_per_epoch": steps, "compile_s": compile_s, "epoch_s": times,
+            "compute_dtype": compute_dtype, "env_steps_per_epoch": steps, "compile_s": compile_s, "epoch_s": times,
             "env_steps_per_s_best": steps / best, "env_steps_per_s_median": steps / sorted(times)[len(times) // 2]}
 
 
@@ -57,14 +59,37 @@ def _best_s(fn, args, repeats: int) -> float:
     return min(times)
 
 
+def parse_part_variant(variant: str) -> dict:
+    """A --parts variant, '+'-joined tokens -> measure_parts keywords: default; bfloat16,
+    tensorfloat32, float32 (JAX's default matmul precision); raw (no obs features);
+    bf16act (networks compute in bfloat16, PPOConfig.compute_dtype); epochsN."""
+    kw = {}
+    for token in variant.split("+"):
+        if token == "default":
+            continue
+        if token in ("bfloat16", "tensorfloat32", "float32"):
+            kw["precision"] = token
+        elif token == "raw":
+            kw["obs_features"] = False
+        elif token == "bf16act":
+            kw["compute_dtype"] = "bfloat16"
+        elif token.startswith("epochs") and token[6:].isdigit():
+            kw["epochs"] = int(token[6:])
+        else:
+            raise ValueError(f"--parts: unknown token {token!r} in {variant!r} (default, bfloat16, "
+                             "tensorfloat32, float32, raw, bf16act, epochsN)")
+    return kw
+
+
 def measure_parts(env: PursuitEnv, batch: int, minibatches: int, repeats: int = 3,
-                  precision: str | None = None, obs_features: bool = True) -> dict:
+                  precision: str | None = None, obs_features: bool = True,
+                  compute_dtype: str = "float32", epochs: int = 4) -> dict:
     """One PPO iteration split in two, each compiled and timed alone: the rollout
-    (policy and env, `collect`) and the update (GAE and 4 epochs of gradient steps,
+    (policy and env, `collect`) and the update (GAE and `epochs` epochs of gradient steps,
     `learn`) on that rollout's data; with `precision` as JAX's default matmul precision
     while tracing ("bfloat16", "tensorfloat32", "float32"; None: JAX's default)."""
-    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=4, minibatches=minibatches,
-                          obs_features=obs_features)
+    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=epochs, minibatches=minibatches,
+                          obs_features=obs_features, compute_dtype=compute_dtype)
     collect, learn = mappo.make_update_parts(env, cfg)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
     with jax.default_matmul_precision(precision):
@@ -80,7 +105,7 @@ def measure_parts(env: PursuitEnv, batch: int, minibatches: int, repeats: int = 
     learn_s = _best_s(learn_c, (ts, tr, last_v, k), repeats)
     steps = cfg.env_steps_per_update
     return {"batch": batch, "minibatches": minibatches, "precision": precision or "default",
-            "obs_features": obs_features, "env_steps": steps,
+            "obs_features": obs_features, "compute_dtype": compute_dtype, "epochs": epochs, "env_steps": steps,
             "compile_collect_s": compile_collect, "compile_learn_s": compile_learn,
             "collect_s": collect_s, "learn_s": learn_s,
             "collect_env_steps_per_s": steps / collect_s, "learn_env_steps_per_s": steps / learn_s,
@@ -96,8 +121,11 @@ def main():
     p.add_argument("--minibatches", type=int, default=4)
     p.add_argument("--physics", default="mjx", choices=["mjx", "jax"])
     p.add_argument("--parts", default=None, metavar="P1,P2",
-                   help="instead: time rollout and update apart under these variants "
-                        "(default, bfloat16, tensorfloat32, float32: matmul precision; raw: no obs features)")
+                   help="instead: time rollout and update apart under these variants, each "
+                        "'+'-joined tokens (default; bfloat16, tensorfloat32, float32: matmul precision; "
+                        "raw: no obs features; bf16act: bfloat16 networks; epochsN)")
+    p.add_argument("--compute-dtype", default="float32", choices=sorted(mappo.COMPUTE_DTYPES),
+                   help="PPOConfig.compute_dtype of the timed training")
     p.add_argument("--out", default="outputs/bench_train.json")
     args = p.parse_args()
     env = PursuitEnv(EnvConfig(physics=args.physics), check_placement=False)
@@ -105,8 +133,10 @@ def main():
         rows = []
         for b in [int(x) for x in args.batches.split(",")]:
             for variant in args.parts.split(","):
-                kw = {"obs_features": False} if variant == "raw" else {
-                    "precision": None if variant == "default" else variant}
+                try:
+                    kw = parse_part_variant(variant)
+                except ValueError as e:
+                    p.error(str(e))
                 try:
                     row = measure_parts(env, b, args.minibatches, **kw)
                 except jax.errors.JaxRuntimeError as e:
@@ -125,14 +155,14 @@ def main():
     rows = []
     for b in [int(x) for x in args.batches.split(",")]:
         try:
-            row = measure(env, b, args.epochs, args.updates, args.minibatches)
+            row = measure(env, b, args.epochs, args.updates, args.minibatches, args.compute_dtype)
         except jax.errors.JaxRuntimeError as e:  # out of memory at large batches
             row = {"batch": b, "error": str(e)[:300]}
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
            "jax": jax.__version__, "physics": args.physics, "rows": rows,
-           "ppo": dataclasses.asdict(mappo.PPOConfig())}
+           "ppo": dataclasses.asdict(mappo.PPOConfig(compute_dtype=args.compute_dtype))}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")

@@ -10,7 +10,10 @@
 #   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`
 #   runs as a scripts/sweep.py of the variants in $SWEEP (arguments for sweep.py, e.g.
 #   SWEEP="--variant base: --variant mappo:method=mappo"), the first compiled cold;
-#   G: the sweep, the training parts and the stages, in that order, for little device time)
+#   G: the sweep, the training parts and the stages, in that order, for little device time;
+#   H: the env with the closed-form MJX update against mjx.step's RK4 and plain JAX, and the
+#   kernel profile of a PPO iteration's rollout and update under $VARIANTS, default
+#   "default,bf16act,bf16act+epochs2" (scripts/profile_train.py))
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -28,6 +31,16 @@ if [[ $part == D ]]; then
     --out "$out/profile_env_unroll5.json" 2>&1 | grep -v -i warp | tail -2
   timeout 230 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16,float32,raw \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
+fi
+if [[ $part == H ]]; then
+  timeout 110 python3 scripts/bench_env.py --batches 65536,262144 --steps 100 --repeats 2 \
+    --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; tail -6 "$out/bench_env.log"
+  timeout 80 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
+    --only mjx_step,stage_forward,env_pooled,env_pooled_rk4,env_pooled_jax \
+    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -7
+  timeout ${PROFILE_S:-330} python3 scripts/profile_train.py --batch 65536 --top 14 \
+    --variants "${VARIANTS:-default,bf16act,bf16act+epochs2}" --out "$out/profile_train.json" \
+    --trace-dir /tmp/traces > "$out/profile_train.log" 2>&1; grep -v -i warp "$out/profile_train.log" | tail -100
 fi
 if [[ $part == G ]]; then  # F's parts, most needed first, for little device time left
   eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper \

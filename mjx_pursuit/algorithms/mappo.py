@@ -19,6 +19,9 @@ from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
 
 
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     num_envs: int = 256
@@ -40,11 +43,17 @@ class PPOConfig:
     hidden: Sequence[int] = (100, 100, 100)
     obs_features: bool = True
     """The actor also sees the observation's inverse-distance features (learning/features)."""
+    compute_dtype: str = "float32"
+    """What the networks compute in ('float32' or 'bfloat16'; parameters, losses and
+    optimiser stay float32), in BC / BCTD pretraining, the rollout and the update alike."""
     updates_per_epoch: int = 10
     """Rollout+update iterations compiled into one scanned call between logs."""
 
     def __post_init__(self):
         require_at_least_1(self, ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"])
+        if self.compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"PPOConfig.compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, "
+                             f"got {self.compute_dtype!r}")
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
                 f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "
@@ -75,9 +84,10 @@ class TrainState:
     episodes: jax.Array  # [] float32, training episodes finished
 
 
-def make_networks(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True) -> Networks:
-    layout = env.obs_layout if obs_features else None
-    return Networks(Actor(env.n_actions, tuple(hidden), layout), Critic(tuple(hidden)))
+def make_networks(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True,
+                  compute_dtype: str = "float32") -> Networks:
+    layout, dtype = (env.obs_layout if obs_features else None), COMPUTE_DTYPES[compute_dtype]
+    return Networks(Actor(env.n_actions, tuple(hidden), layout, dtype), Critic(tuple(hidden), dtype))
 
 
 def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
@@ -95,7 +105,7 @@ def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> tuple[dict, 
 def init_train_state(env: PursuitEnv, cfg: PPOConfig, key: jax.Array, actor_params=None,
                      critic_params=None, value_norm: losses.ValueNorm | None = None) -> TrainState:
     """A fresh TrainState; pretrained parameters (BC / BCTD) may be passed in."""
-    nets = make_networks(env, cfg.hidden, cfg.obs_features)
+    nets = make_networks(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype)
     k_init, k_env, key = jax.random.split(key, 3)
     a0, c0 = init_params(env, nets, k_init)
     actor_params = a0 if actor_params is None else actor_params
@@ -137,7 +147,7 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
     TrainState gets the new env states and key; k_perm is the key that shuffles the
     minibatches), and learn(ts, tr, last_v, k_perm) -> (ts, metrics): GAE, value
     normalisation and `epochs` x `minibatches` gradient steps."""
-    nets = make_networks(env, cfg.hidden, cfg.obs_features)
+    nets = make_networks(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype)
     opt_a, opt_c = make_optimizers(cfg)
     n_samples = cfg.num_envs * cfg.rollout_steps
     mb_size = n_samples // cfg.minibatches

@@ -3,11 +3,16 @@
 Per-agent networks (the actor, QMIX's agent network) see the observation plus the agent's
 one-hot id and, when given the observation's `ObsLayout`, its inverse-distance features
 (`learning/features.py`); the critic sees the global state.
+
+`dtype` is the dtype the layers compute and keep activations in (parameters stay float32,
+outputs are float32): bfloat16 halves the activation traffic that bounds a PPO update on a
+GPU.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -22,12 +27,14 @@ class MLP(nn.Module):
     hidden: Sequence[int]
     out: int
     out_scale: float = 1.0  # orthogonal gain of the last layer
+    dtype: Any = jnp.float32  # computation and activations; parameters are float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x))
-        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale))(x)
+            x = nn.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), dtype=self.dtype)(x))
+        out = nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale), dtype=self.dtype)(x)
+        return out.astype(jnp.float32)
 
 
 def with_agent_id(obs: jax.Array) -> jax.Array:
@@ -51,20 +58,22 @@ class Actor(nn.Module):
     n_actions: int
     hidden: Sequence[int] = (100, 100, 100)
     layout: ObsLayout | None = None  # None: raw observation only
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP(self.hidden, self.n_actions, out_scale=0.01)(agent_input(obs, self.layout))
+        return MLP(self.hidden, self.n_actions, out_scale=0.01, dtype=self.dtype)(agent_input(obs, self.layout))
 
 
 class Critic(nn.Module):
     """Centralised value on the global state: [..., S] -> [...] (normalised scale)."""
 
     hidden: Sequence[int] = (100, 100, 100)
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
-        return MLP(self.hidden, 1)(state)[..., 0]
+        return MLP(self.hidden, 1, dtype=self.dtype)(state)[..., 0]
 
 
 class QNetwork(nn.Module):

@@ -214,3 +214,60 @@ def ratio_table(results: list[dict], num: str = "mjx", den: str = "jax",
             f"ratio_{num}_over_{den}": (a[metric] / b[metric]) if a and b else None,
         })
     return rows
+
+
+def kernel_kind(name: str) -> str:
+    """A rough class of a GPU kernel by its name: matmul, fusion, sort, copy, rng or other."""
+    low = name.lower()
+    if any(s in low for s in ("gemm", "cutlass", "cublas", "xmma", "sm90_", "dot", "matmul")):
+        return "matmul"
+    if "sort" in low or "radix" in low:
+        return "sort"
+    if "copy" in low or "memcpy" in low or "memset" in low or "transpose" in low:
+        return "copy"
+    if "rng" in low or "threefry" in low or "philox" in low:
+        return "rng"
+    if "fusion" in low or "reduce" in low or "scatter" in low or "gather" in low or "loop" in low:
+        return "fusion"
+    return "other"
+
+
+def trace_summary(trace_dir: str, top: int = 25) -> dict:
+    """Sum a `jax.profiler` trace's device events by name: the kernels that took the most
+    time, and the time per `kernel_kind`. Reads the newest *.xplane.pb under trace_dir
+    with jax.profiler.ProfileData; on a CPU-only trace (no device plane) the host's XLA
+    ops are summed instead."""
+    import glob
+
+    files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True), key=os.path.getmtime)
+    if not files:
+        raise FileNotFoundError(f"no *.xplane.pb under {trace_dir}: was a jax.profiler trace written there?")
+    data = jax.profiler.ProfileData.from_file(files[-1])
+    planes = [p for p in data.planes if p.name.startswith("/device:")] or [
+        p for p in data.planes if p.name.startswith("/host:CPU")]
+    totals: dict[str, list] = {}
+    for plane in planes:
+        for line in plane.lines:
+            if not plane.name.startswith("/device:") and not line.name.startswith("tf_XLA"):
+                continue
+            if plane.name.startswith("/device:") and "stream" not in line.name.lower():
+                continue  # the per-stream lines hold the kernels; others repeat them
+            for ev in line.events:
+                if ev.name.startswith("ThunkExecutor"):  # CPU: containers of the ops below
+                    continue
+                t = totals.setdefault(ev.name, [0.0, 0])
+                t[0] += ev.duration_ns
+                t[1] += 1
+    total = sum(t for t, _ in totals.values()) or 1.0
+    by_kind: dict[str, float] = {}
+    for name, (t, _) in totals.items():
+        by_kind[kernel_kind(name)] = by_kind.get(kernel_kind(name), 0.0) + t
+    rows = sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]
+    return {
+        "file": files[-1],
+        "planes": [p.name for p in planes],
+        "total_ms": total / 1e6,
+        "by_kind_ms": {k: v / 1e6 for k, v in sorted(by_kind.items(), key=lambda kv: -kv[1])},
+        "top": [{"name": n[:160], "ms": t / 1e6, "count": c, "share": t / total, "kind": kernel_kind(n)}
+                for n, (t, c) in rows],
+    }

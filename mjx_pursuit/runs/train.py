@@ -260,7 +260,7 @@ def policy_parts(cfg: TrainConfig, env: PursuitEnv):
     if cfg.method == "maddpg":
         nets = maddpg.make_networks(env, cfg.maddpg)
         return nets, maddpg.greedy_policy, lambda k: maddpg.init_params(env, nets, k)[0]
-    nets = mappo.make_networks(env, cfg.ppo.hidden, cfg.ppo.obs_features)
+    nets = mappo.make_networks(env, cfg.ppo.hidden, cfg.ppo.obs_features, cfg.ppo.compute_dtype)
     return nets, mappo.greedy_policy, lambda k: mappo.init_params(env, nets, k)[0]
 
 
