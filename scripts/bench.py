@@ -40,6 +40,7 @@ import jax  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
+from mjx_pursuit.runs.train import PRESETS, enable_compile_cache, train  # noqa: E402
 
 RUN_FIELDS = ("wall_s", "compile_s", "wall_s_to_0.95", "wall_s_to_0.99", "wall_s_to_0.95_excl_compile",
               "wall_s_to_0.99_excl_compile", "episodes_to_converge", "rl_episodes_to_converge",
@@ -62,8 +63,6 @@ def parse_args(argv=None):
 
 
 def train_runs(args, out: Path) -> list[dict]:
-    from mjx_pursuit.runs.train import PRESETS, enable_compile_cache, train
-
     if not args.no_compile_cache and jax.default_backend() != "cpu":
         enable_compile_cache(out / "xla_cache")
     rows = []

@@ -36,7 +36,6 @@ from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
 
-
 PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_rk4": {"physics": "mjx", "mjx_integration": "model"},
            "jax": {"physics": "jax"}}
 """--physics name -> EnvConfig fields."""

@@ -26,9 +26,9 @@ for path in (ROOT, ROOT / "scripts"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
+import bench_train  # noqa: E402
 import jax  # noqa: E402
 
-import bench_train  # noqa: E402
 from mjx_pursuit.algorithms import mappo  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402

@@ -83,7 +83,7 @@ def test_closed_form_mjx_update_equals_rk4_step(env):
     fast, slow = jax.jit(env._integrate), jax.jit(rk4._integrate)
     for _ in range(5):
         pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (0.9, 1.0, 2.0))
-        for a, b in zip(fast(pos, vel, acc), slow(pos, vel, acc)):
+        for a, b in zip(fast(pos, vel, acc), slow(pos, vel, acc), strict=True):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
 
 

@@ -18,7 +18,6 @@ from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
 
-
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
