@@ -109,6 +109,26 @@ def test_raw_observation_actor_still_builds(jax_env):
     assert k_feat == k_raw + feature_size(jax_env.obs_layout)
 
 
+def test_bfloat16_networks_keep_float32_parameters_and_outputs(jax_env):
+    """compute_dtype="bfloat16": the same parameters (float32) give float32 outputs that
+    agree with the float32 networks to bfloat16's precision; a bad dtype is refused."""
+    from mjx_pursuit.algorithms import mappo
+
+    f32 = mappo.make_networks(jax_env, (32, 32))
+    bf16 = mappo.make_networks(jax_env, (32, 32), compute_dtype="bfloat16")
+    s = jax_env.reset(jax.random.PRNGKey(0))
+    a, c = mappo.init_params(jax_env, f32, jax.random.PRNGKey(1))
+    assert all(x.dtype == jnp.float32 for x in jax.tree.leaves((a, c)))
+    for net, params, x in ((f32.actor, a, s.obs), (f32.critic, c, s.global_state)):
+        other = bf16.actor if net is f32.actor else bf16.critic
+        hi, lo = net.apply(params, x), other.apply(params, x)
+        assert lo.dtype == jnp.float32
+        np.testing.assert_allclose(np.asarray(lo), np.asarray(hi), atol=0.05 * float(jnp.abs(hi).max()) + 1e-3)
+        assert not np.array_equal(np.asarray(lo), np.asarray(hi))  # it did compute in bfloat16
+    with pytest.raises(ValueError, match="compute_dtype"):
+        mappo.PPOConfig(compute_dtype="float16")
+
+
 def test_inverse_distance_features_hand_worked():
     """One pursuer alone (N = 1, no obstacles) at (0.5, 0) in a half-side-1 arena: the
     east wall is 0.5 away (unit +x), the west wall 1.5 (unit -x); the evader at offset

@@ -1,0 +1,46 @@
+"""The profiling helpers the benchmark scripts share: the trace summary and the variant
+grammar of `bench_train.py --parts` / `profile_train.py`."""
+
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from mjx_pursuit.runs import bench
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import bench_train  # noqa: E402
+
+
+def test_trace_summary_sums_the_traced_ops(tmp_path):
+    f = jax.jit(lambda x: jnp.tanh(x @ x).sum())
+    x = jnp.ones((256, 256))
+    f(x).block_until_ready()
+    with jax.profiler.trace(str(tmp_path)):
+        f(x).block_until_ready()
+    s = bench.trace_summary(str(tmp_path), top=5)
+    assert s["total_ms"] > 0 and 0 < len(s["top"]) <= 5
+    assert abs(sum(s["by_kind_ms"].values()) - s["total_ms"]) < 1e-6 * max(1.0, s["total_ms"])
+    assert all(0 <= r["share"] <= 1 for r in s["top"])
+
+
+def test_trace_summary_names_a_missing_trace(tmp_path):
+    with pytest.raises(FileNotFoundError, match="xplane"):
+        bench.trace_summary(str(tmp_path))
+
+
+def test_kernel_kinds():
+    assert bench.kernel_kind("sm90_xmma_gemm_f32f32_tf32f32") == "matmul"
+    assert bench.kernel_kind("loop_add_fusion_3") == "fusion"
+    assert bench.kernel_kind("cub::DeviceRadixSortOnesweepKernel") == "sort"
+
+
+def test_part_variants_parse_and_refuse_unknown_tokens():
+    assert bench_train.parse_part_variant("default") == {}
+    assert bench_train.parse_part_variant("bf16act+epochs2+raw") == {
+        "compute_dtype": "bfloat16", "epochs": 2, "obs_features": False}
+    assert bench_train.parse_part_variant("tensorfloat32") == {"precision": "tensorfloat32"}
+    with pytest.raises(ValueError, match="fp8"):
+        bench_train.parse_part_variant("default+fp8")
