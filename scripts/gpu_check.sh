@@ -47,9 +47,9 @@ if [[ $part == H ]]; then
     --trace-dir /tmp/traces > "$out/profile_train.log" 2>&1; grep -v -i warp "$out/profile_train.log" | tail -100
 fi
 if [[ $part == I ]]; then
-  timeout 100 python3 scripts/bench_env.py --batches 65536,262144 --steps 100 --repeats 2 \
+  timeout 90 python3 scripts/bench_env.py --batches 65536,262144 --steps 50 --repeats 2 \
     --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
-  timeout 130 python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
+  timeout 120 python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
     --out "$out/profile_train.json" --trace-dir /tmp/traces > /tmp/profile_train.log 2>&1
   grep -v -i warp /tmp/profile_train.log | tail -30
   eval "timeout ${SWEEP_S:-200} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3100000 \
