@@ -111,6 +111,19 @@ def test_scene_with_damping_steps_rk4_and_matches_c_mujoco(tmp_path):
     assert abs(float(new_vel[0, 0]) - (0.5 + 1.0 * env.dt)) > 0.05  # damping acted
 
 
+@pytest.mark.parametrize("edit,why", [
+    (('integrator="RK4"', 'integrator="Euler"'), "integrator"),
+    (('<joint name="pursuer1_y" type="slide"', '<joint name="pursuer1_y" type="hinge"'), "slide"),
+    (('<general name="evader_ax" joint="evader_x"', '<general name="evader_ax" joint="evader_x" biastype="affine"'),
+     "bias"),
+])
+def test_closed_form_blockers_name_the_edit(edit, why):
+    xml = build_xml(3, 4)
+    assert edit[0] in xml
+    model = mujoco.MjModel.from_xml_string(xml.replace(*edit))
+    assert why in closed_form_blocker(model)
+
+
 def _np_rep(offset, dist, gain, d0):
     d = np.maximum(dist, 1e-2)
     mag = np.where(dist < d0, gain * (1 / d - 1 / d0) / d**2, 0.0)

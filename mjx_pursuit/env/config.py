@@ -34,11 +34,12 @@ class EnvConfig:
     (the closed-form reference that benchmarks compare against)."""
     mjx_integration: Literal["auto", "model"] = "auto"
     """How MJX advances a step. 'model': `mjx.step` with the scene's integrator (RK4).
-    'auto': where the scene's accelerations cannot depend on position or velocity (slide
-    joints, fixed-gain actuators without bias or dynamics, no springs, damping, fluid or
-    constraints; `pursuit.closed_form_blocker` checks), `mjx.forward` computes them and the
-    step is integrated in closed form, which is what RK4 gives for a constant acceleration,
-    at one forward pass instead of four; any other scene falls back to 'model'."""
+    'auto': where the scene selects RK4 and its accelerations cannot depend on position or
+    velocity (slide joints, fixed-gain actuators without bias or dynamics, no springs,
+    damping, fluid or constraints; `pursuit.closed_form_blocker` checks), `mjx.forward`
+    computes them and the step is integrated in closed form, which is what RK4 gives for a
+    constant acceleration, at one forward pass instead of four; any other scene falls back
+    to 'model'."""
 
     # --- bodies (SPEC §1) ---
     pursuer_max_speed: float = 1.0

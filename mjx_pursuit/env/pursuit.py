@@ -113,13 +113,14 @@ class ObsLayout:
 
 
 def closed_form_blocker(model: mujoco.MjModel) -> str | None:
-    """What in `model` can make its accelerations depend on position, velocity or time,
-    or None when nothing can: then one integration step of the model under a held control
-    is exactly p + v dt + a dt^2 / 2, v + a dt (what RK4 computes for it), with `a` from a
-    single forward pass. Checked: joint types, springs, damping, fluid forces, gravity
-    compensation, tendons, flexes, plugins, constraints and the actuators' gain, bias,
-    dynamics and transmission."""
+    """Why `model`'s step may differ from the closed form, or None: with RK4 selected and
+    nothing that can make the accelerations depend on position, velocity or time, one RK4
+    step under a held control is exactly p + v dt + a dt^2 / 2, v + a dt, with `a` from a
+    single forward pass. Checked: the integrator, joint types, springs, damping, fluid
+    forces, gravity compensation, tendons, flexes, plugins, constraints and the actuators'
+    gain, bias, dynamics and transmission."""
     checks = [
+        (model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4, "the scene's integrator is not RK4"),
         (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE), "a joint other than slide"),
         (np.any(model.jnt_stiffness) or np.any(model.dof_damping), "joint springs or damping"),
         (model.opt.density > 0 or model.opt.viscosity > 0, "fluid forces (density or viscosity)"),
