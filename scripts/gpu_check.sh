@@ -17,7 +17,8 @@
 #   I: everything in one call: H's env benchmark and kernel profile (default and bf16act),
 #   the paper runs as a sweep of $SWEEP (default: the preset, and the preset with bfloat16
 #   networks), and training throughput at 65,536 envs in both dtypes; logs stay in /tmp,
-#   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time)
+#   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time;
+#   K: only the env benchmark and the training throughput in both dtypes, for the least)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -46,7 +47,7 @@ if [[ $part == H ]]; then
     --variants "${VARIANTS:-default,bf16act,bf16act+epochs2}" --out "$out/profile_train.json" \
     --trace-dir /tmp/traces > "$out/profile_train.log" 2>&1; grep -v -i warp "$out/profile_train.log" | tail -100
 fi
-if [[ $part == I || $part == J ]]; then  # quickest and most needed first: a call cut short keeps what ran
+if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most needed first: a call cut short keeps what ran
   timeout 60 python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
     --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
   for dt in float32 bfloat16; do
@@ -63,7 +64,7 @@ if [[ $part == I || $part == J ]]; then  # quickest and most needed first: a cal
     --variants "${VARIANTS:-default,bf16act,bf16act+epochs2}" --out "$out/profile_train.json" \
     --trace-dir /tmp/traces > "$out/profile_train.log" 2>&1; grep -v -i warp "$out/profile_train.log" | tail -100
 fi
-if [[ $part == I || $part == J ]]; then  # quickest and most needed first: a call cut short keeps what ran
+if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most needed first: a call cut short keeps what ran
   timeout 60 python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
     --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
   for dt in float32 bfloat16; do
@@ -74,7 +75,7 @@ if [[ $part == I || $part == J ]]; then  # quickest and most needed first: a cal
     --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant paper: --variant bf16:ppo.compute_dtype=bfloat16}" \
     > /tmp/sweep.log 2>&1; tail -5 /tmp/sweep.log; cp /tmp/sweep/sweep.json "$out/sweep.json"
   [[ $part == I ]] && for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done
-  timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
+  [[ $part == K ]] || timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
     --out "$out/profile_train.json" --trace-dir /tmp/traces > /tmp/profile_train.log 2>&1
   grep -v -i warp /tmp/profile_train.log | tail -30
 fi
