@@ -4,8 +4,11 @@ One env's functions are pure JAX on `EnvState`; `jax.vmap` batches them and `jax
 compiles them. Axis order: bodies are `[N + 1, ...]` (pursuers in order, then the evader),
 agents (pursuers) `[N, ...]`; a batch adds a leading `[B, ...]`.
 
-Physics: MJX steps the scene under the acceleration actuators (`physics="mjx"`), or the
-same kinematics in closed form (`physics="jax"`, the reference). Speed caps act through
+Physics: MJX steps the scene under the acceleration actuators (`physics="mjx"`): one
+`mjx.forward` gives the accelerations and the step is integrated in closed form, which is
+RK4's result for them, unless `closed_form_blocker` finds something in the scene that can
+make them depend on the state (then `mjx.step`; see `EnvConfig.mjx_integration`). Or the
+same kinematics in plain JAX (`physics="jax"`, the reference). Speed caps act through
 the control: the commanded acceleration is cut so the velocity at the end of the step is
 within the body's max speed (the speed is then within it throughout the step, as velocity
 is linear in time). Walls act after the physics step: a body's centre is clamped to the
