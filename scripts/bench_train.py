@@ -68,6 +68,8 @@ def parse_part_variant(variant: str) -> dict:
         if token == "default":
             continue
         if token in ("bfloat16", "tensorfloat32", "float32"):
+            if "precision" in kw:
+                raise ValueError(f"--parts: two matmul precisions in {variant!r}")
             kw["precision"] = token
         elif token == "raw":
             kw["obs_features"] = False

@@ -55,32 +55,20 @@ if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most neede
       --out "$out/bench_train_$dt.json" 2>&1 | grep -v -i warp | tail -1
   done
   if [[ $part == I ]]; then
+    rm -rf /tmp/sweep
     eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3100000 \
       --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant paper: --variant bf16:ppo.compute_dtype=bfloat16}" \
       > /tmp/sweep.log 2>&1; tail -5 /tmp/sweep.log; cp /tmp/sweep/sweep.json "$out/sweep.json"
     for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done
   fi
-  timeout ${PROFILE_S:-330} python3 scripts/profile_train.py --batch 65536 --top 14 \
-    --variants "${VARIANTS:-default,bf16act,bf16act+epochs2}" --out "$out/profile_train.json" \
-    --trace-dir /tmp/traces > "$out/profile_train.log" 2>&1; grep -v -i warp "$out/profile_train.log" | tail -100
-fi
-if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most needed first: a call cut short keeps what ran
-  timeout 60 python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
-    --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
-  for dt in float32 bfloat16; do
-    timeout 50 python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
-      --out "$out/bench_train_$dt.json" 2>&1 | grep -v -i warp | tail -1
-  done
-  [[ $part == I ]] && eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3100000 \
-    --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant paper: --variant bf16:ppo.compute_dtype=bfloat16}" \
-    > /tmp/sweep.log 2>&1; tail -5 /tmp/sweep.log; cp /tmp/sweep/sweep.json "$out/sweep.json"
-  [[ $part == I ]] && for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done
-  [[ $part == K ]] || timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
-    --out "$out/profile_train.json" --trace-dir /tmp/traces > /tmp/profile_train.log 2>&1
-  grep -v -i warp /tmp/profile_train.log | tail -30
+  if [[ $part != K ]]; then
+    timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
+      --out "$out/profile_train.json" --trace-dir /tmp/traces > /tmp/profile_train.log 2>&1
+    grep -v -i warp /tmp/profile_train.log | tail -30
+  fi
 fi
 if [[ $part == G ]]; then  # F's parts, most needed first, for little device time left
-  [[ $part == I ]] && eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper \
+  eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper \
     --compile-cache /tmp/xla_cache --out /tmp/sweep $SWEEP" > "$out/sweep.log" 2>&1; tail -5 "$out/sweep.log"
   cp /tmp/sweep/sweep.json "$out/sweep.json"
   for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done

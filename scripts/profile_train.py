@@ -104,9 +104,11 @@ def main(argv=None):
     variants = args.variants.split(",")
     for v in variants:
         try:
-            bench_train.parse_part_variant(v)
+            kw = bench_train.parse_part_variant(v)
+            kw.pop("precision", None)
+            mappo.PPOConfig(num_envs=args.batch, rollout_steps=50, minibatches=args.minibatches, **kw)
         except ValueError as e:
-            p.error(str(e))
+            p.error(f"variant {v!r}: {e}")
     info = bench.environment_info()
     env = PursuitEnv(EnvConfig(physics=args.physics), check_placement=False)
     print(f"device: {info['device_kind']}; batch {args.batch}, physics {args.physics}", flush=True)

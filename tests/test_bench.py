@@ -33,6 +33,7 @@ def test_trace_summary_names_a_missing_trace(tmp_path):
 
 def test_kernel_kinds():
     assert bench.kernel_kind("sm90_xmma_gemm_f32f32_tf32f32") == "matmul"
+    assert bench.kernel_kind("nvjet_tst_128x64_64x6_1x2_h_bz_coopA_NTT") == "matmul"
     assert bench.kernel_kind("loop_add_fusion_3") == "fusion"
     assert bench.kernel_kind("cub::DeviceRadixSortOnesweepKernel") == "sort"
 
@@ -44,3 +45,5 @@ def test_part_variants_parse_and_refuse_unknown_tokens():
     assert bench_train.parse_part_variant("tensorfloat32") == {"precision": "tensorfloat32"}
     with pytest.raises(ValueError, match="fp8"):
         bench_train.parse_part_variant("default+fp8")
+    with pytest.raises(ValueError, match="two matmul precisions"):
+        bench_train.parse_part_variant("bfloat16+float32")

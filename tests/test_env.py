@@ -116,6 +116,9 @@ def test_scene_with_damping_steps_rk4_and_matches_c_mujoco(tmp_path):
     (('<joint name="pursuer1_y" type="slide"', '<joint name="pursuer1_y" type="hinge"'), "slide"),
     (('<general name="evader_ax" joint="evader_x"', '<general name="evader_ax" joint="evader_x" biastype="affine"'),
      "bias"),
+    (('<general name="evader_ax" joint="evader_x"', '<general name="evader_ax" joint="evader_x" damping="2"'),
+     "actuator damping"),
+    (('<joint name="pursuer0_x" type="slide"', '<joint name="pursuer0_x" type="slide" damping="0 3"'), "damping"),
 ])
 def test_closed_form_blockers_name_the_edit(edit, why):
     xml = build_xml(3, 4)

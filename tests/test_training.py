@@ -101,6 +101,23 @@ def test_resume_needs_the_same_config(smoke_run):
         train_mod.train(dataclasses.replace(SMOKE, seed=5), out, resume=True, progress=False)
 
 
+def test_resume_reads_a_config_from_before_newer_fields(tmp_path):
+    """A run whose config.json predates fields added later (they take their defaults)
+    can be resumed; one that cannot be read is refused by name."""
+    import json
+
+    out = tmp_path / "old"
+    train_mod.prepare_out_dir(SMOKE, out, resume=False)
+    saved = json.loads((out / "config.json").read_text())
+    del saved["ppo"]["compute_dtype"], saved["env"]["mjx_integration"]
+    (out / "config.json").write_text(json.dumps(saved))
+    train_mod.prepare_out_dir(SMOKE, out, resume=True)  # no error
+    saved["ppo"]["no_such_field"] = 1
+    (out / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match="cannot read|not a config"):
+        train_mod.prepare_out_dir(SMOKE, out, resume=True)
+
+
 def test_incompatible_scene_and_missing_checkpoint_are_refused(smoke_run, tmp_path):
     from mjx_pursuit.scene.builder import write_scene
 

@@ -125,7 +125,10 @@ def closed_form_blocker(model: mujoco.MjModel) -> str | None:
     checks = [
         (model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4, "the scene's integrator is not RK4"),
         (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE), "a joint other than slide"),
-        (np.any(model.jnt_stiffness) or np.any(model.dof_damping), "joint springs or damping"),
+        (any(np.any(getattr(model, f, 0)) for f in (
+            "jnt_stiffness", "jnt_stiffnesspoly", "dof_damping", "dof_dampingpoly")), "joint springs or damping"),
+        (any(np.any(getattr(model, f, 0)) for f in ("actuator_damping", "actuator_dampingpoly")),
+         "actuator damping"),
         (model.opt.density > 0 or model.opt.viscosity > 0, "fluid forces (density or viscosity)"),
         (np.any(model.body_gravcomp), "gravity compensation"),
         (model.ntendon > 0 or model.nflex > 0 or model.nplugin > 0, "tendons, flexes or plugins"),

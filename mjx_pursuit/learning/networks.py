@@ -4,9 +4,9 @@ Per-agent networks (the actor, QMIX's agent network) see the observation plus th
 one-hot id and, when given the observation's `ObsLayout`, its inverse-distance features
 (`learning/features.py`); the critic sees the global state.
 
-`dtype` is the dtype the layers compute and keep activations in (parameters stay float32,
-outputs are float32): bfloat16 halves the activation traffic that bounds a PPO update on a
-GPU.
+`dtype` is the dtype the hidden layers compute and keep activations in (parameters stay
+float32; the output layer computes in float32): bfloat16 halves the activation traffic
+that bounds a PPO update on a GPU.
 """
 
 from __future__ import annotations
@@ -27,14 +27,15 @@ class MLP(nn.Module):
     hidden: Sequence[int]
     out: int
     out_scale: float = 1.0  # orthogonal gain of the last layer
-    dtype: Any = jnp.float32  # computation and activations; parameters are float32
+    dtype: Any = jnp.float32  # hidden layers' computation and activations; parameters are float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
             x = nn.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), dtype=self.dtype)(x))
-        out = nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale), dtype=self.dtype)(x)
-        return out.astype(jnp.float32)
+        # The head computes in float32: logits and values keep their precision (PPO ratios,
+        # greedy ties, value targets), at the cost of one small layer.
+        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale), dtype=jnp.float32)(x)
 
 
 def with_agent_id(obs: jax.Array) -> jax.Array:

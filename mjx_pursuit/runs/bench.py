@@ -188,6 +188,7 @@ def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -
         return {
             "status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
             "physics": env.config.physics,
+            "closed_form": env.closed_form,
             "policy": kw.get("policy", "random"),
             "batch": batch,
             "steps": steps,
@@ -219,7 +220,7 @@ def ratio_table(results: list[dict], num: str = "mjx", den: str = "jax",
 def kernel_kind(name: str) -> str:
     """A rough class of a GPU kernel by its name: matmul, fusion, sort, copy, rng or other."""
     low = name.lower()
-    if any(s in low for s in ("gemm", "cutlass", "cublas", "xmma", "sm90_", "dot", "matmul")):
+    if any(s in low for s in ("gemm", "cutlass", "cublas", "xmma", "nvjet", "dot", "matmul")):
         return "matmul"
     if "sort" in low or "radix" in low:
         return "sort"

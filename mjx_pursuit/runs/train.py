@@ -298,7 +298,11 @@ def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
     if resume:
         if not config_path.exists():
             raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
-        saved = json.loads(config_path.read_text())
+        try:  # through from_dict, so fields added since the run started take their defaults
+            saved = json.loads(json.dumps(TrainConfig.from_dict(json.loads(config_path.read_text())).to_dict()))
+        except (ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"--resume: {config_path} is not a config this version can read ({err}); "
+                             "use another --out") from err
         asked = json.loads(json.dumps(cfg.to_dict()))
         saved.pop("devices", None), asked.pop("devices", None)  # a run may resume on other devices
         if saved != asked:
