@@ -120,9 +120,9 @@ def main(argv=None) -> dict:
         save()
 
     print(f"\n== {report['device_kind']}: summary", flush=True)
+    rk4 = {r["batch"]: r.get("mjx_rk4_env_steps_per_s_best") for r in report.get("env", {}).get("table_rk4", [])}
     for row in report.get("env", {}).get("table", []):
         mjx_, jax_ = row.get("mjx_env_steps_per_s_best"), row.get("jax_env_steps_per_s_best")
-        rk4 = {r["batch"]: r.get("mjx_rk4_env_steps_per_s_best") for r in report["env"]["table_rk4"]}
         print(f"env   B={row['batch']:>7}: mjx {mjx_ or 0:>14,.0f}  (mjx_rk4 {rk4.get(row['batch']) or 0:>13,.0f})  "
               f"jax {jax_ or 0:>14,.0f}  ratio {row.get('ratio_mjx_over_jax') or 0:.3f} env-steps/s", flush=True)
     for row in report.get("train", []):

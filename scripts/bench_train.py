@@ -83,15 +83,26 @@ def parse_part_variant(variant: str) -> dict:
     return kw
 
 
-def measure_parts(env: PursuitEnv, batch: int, minibatches: int, repeats: int = 3,
-                  precision: str | None = None, obs_features: bool = True,
-                  compute_dtype: str = "float32", epochs: int = 4) -> dict:
-    """One PPO iteration split in two, each compiled and timed alone: the rollout
-    (policy and env, `collect`) and the update (GAE and `epochs` epochs of gradient steps,
-    `learn`) on that rollout's data; with `precision` as JAX's default matmul precision
-    while tracing ("bfloat16", "tensorfloat32", "float32"; None: JAX's default)."""
-    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=epochs, minibatches=minibatches,
-                          obs_features=obs_features, compute_dtype=compute_dtype)
+@dataclasses.dataclass(frozen=True)
+class CompiledParts:
+    """A PPO iteration's two halves compiled apart, with what each takes as input:
+    collect(ts), learn(*learn_args) on the data of one collect call (see `compile_parts`)."""
+
+    cfg: mappo.PPOConfig
+    collect: object
+    learn: object
+    ts: mappo.TrainState
+    learn_args: tuple
+    compile_collect_s: float
+    compile_learn_s: float
+
+
+def compile_parts(env: PursuitEnv, batch: int, minibatches: int, precision: str | None = None,
+                  **ppo) -> CompiledParts:
+    """Compile `mappo.make_update_parts` for a PPOConfig of `batch` envs x 50 steps and
+    the `ppo` fields, under `precision` as JAX's default matmul precision ("bfloat16",
+    "tensorfloat32", "float32"; None: JAX's default); both halves run once (warm-up)."""
+    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, minibatches=minibatches, **ppo)
     collect, learn = mappo.make_update_parts(env, cfg)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
     with jax.default_matmul_precision(precision):
@@ -103,8 +114,20 @@ def measure_parts(env: PursuitEnv, batch: int, minibatches: int, repeats: int = 
         learn_c = jax.jit(learn).lower(ts, tr, last_v, k).compile()
         compile_learn = time.perf_counter() - t0
     jax.block_until_ready(learn_c(ts, tr, last_v, k))  # warm-up
-    collect_s = _best_s(lambda t: collect_c(t)[1].reward, (ts,), repeats)
-    learn_s = _best_s(learn_c, (ts, tr, last_v, k), repeats)
+    return CompiledParts(cfg, collect_c, learn_c, ts, (ts, tr, last_v, k), compile_collect, compile_learn)
+
+
+def measure_parts(env: PursuitEnv, batch: int, minibatches: int, repeats: int = 3,
+                  precision: str | None = None, obs_features: bool = True,
+                  compute_dtype: str = "float32", epochs: int = 4) -> dict:
+    """One PPO iteration split in two, each compiled and timed alone: the rollout
+    (policy and env, `collect`) and the update (GAE and `epochs` epochs of gradient steps,
+    `learn`) on that rollout's data; `precision` as in `compile_parts`."""
+    parts = compile_parts(env, batch, minibatches, precision, epochs=epochs, obs_features=obs_features,
+                          compute_dtype=compute_dtype)
+    cfg, compile_collect, compile_learn = parts.cfg, parts.compile_collect_s, parts.compile_learn_s
+    collect_s = _best_s(lambda t: parts.collect(t)[1].reward, (parts.ts,), repeats)
+    learn_s = _best_s(parts.learn, parts.learn_args, repeats)
     steps = cfg.env_steps_per_update
     return {"batch": batch, "minibatches": minibatches, "precision": precision or "default",
             "obs_features": obs_features, "compute_dtype": compute_dtype, "epochs": epochs, "env_steps": steps,

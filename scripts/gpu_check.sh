@@ -4,18 +4,16 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G]   (C: A and B shortened to fit one call; P: a short
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G|I|J|K]   (C: A and B shortened to fit one call; P: a short
 #   profile; D: where the time goes: the MJX pipeline's stages one by one, and a PPO iteration's
 #   rollout and update apart, under three matmul precisions and without the obs features;
 #   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`
 #   runs as a scripts/sweep.py of the variants in $SWEEP (arguments for sweep.py, e.g.
 #   SWEEP="--variant base: --variant mappo:method=mappo"), the first compiled cold;
 #   G: the sweep, the training parts and the stages, in that order, for little device time;
-#   H: the env with the closed-form MJX update against mjx.step's RK4 and plain JAX, and the
-#   kernel profile of a PPO iteration's rollout and update under $VARIANTS, default
-#   "default,bf16act,bf16act+epochs2" (scripts/profile_train.py);
-#   I: everything in one call: H's env benchmark and kernel profile (default and bf16act),
-#   the paper runs as a sweep of $SWEEP (default: the preset, and the preset with bfloat16
+#   I: everything in one call: the env with the closed-form MJX update against mjx.step's
+#   RK4 and plain JAX, the kernel profile of a PPO iteration's rollout and update (default
+#   and bf16act, scripts/profile_train.py), the paper runs as a sweep of $SWEEP (default: the preset, and the preset with bfloat16
 #   networks), and training throughput at 65,536 envs in both dtypes; logs stay in /tmp,
 #   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time;
 #   K: only the env benchmark and the training throughput in both dtypes, for the least)
@@ -36,16 +34,6 @@ if [[ $part == D ]]; then
     --out "$out/profile_env_unroll5.json" 2>&1 | grep -v -i warp | tail -2
   timeout 230 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16,float32,raw \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
-fi
-if [[ $part == H ]]; then
-  timeout 110 python3 scripts/bench_env.py --batches 65536,262144 --steps 100 --repeats 2 \
-    --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; tail -6 "$out/bench_env.log"
-  timeout 80 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
-    --only mjx_step,stage_forward,env_pooled,env_pooled_rk4,env_pooled_jax \
-    --out "$out/profile_env.json" > "$out/profile.log" 2>&1; grep -v -i warp "$out/profile.log" | tail -7
-  timeout ${PROFILE_S:-330} python3 scripts/profile_train.py --batch 65536 --top 14 \
-    --variants "${VARIANTS:-default,bf16act,bf16act+epochs2}" --out "$out/profile_train.json" \
-    --trace-dir /tmp/traces > "$out/profile_train.log" 2>&1; grep -v -i warp "$out/profile_train.log" | tail -100
 fi
 if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most needed first: a call cut short keeps what ran
   timeout 60 python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \

@@ -200,8 +200,6 @@ def time_piece(env, spec, batch, steps, repeats, unroll=1):
     t0 = time.perf_counter()
     compiled = jax.jit(run, donate_argnums=0).lower(carry, key).compile()
     compile_s = time.perf_counter() - t0
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else (cost or {})
     text = compiled.as_text() or ""
     carry = jax.block_until_ready(compiled(carry, key))
     times = []
@@ -215,8 +213,7 @@ def time_piece(env, spec, batch, steps, repeats, unroll=1):
         "batch": batch, "steps": steps, "compile_s": compile_s, "call_s": times,
         "ns_per_env_step": best / work * 1e9,
         "env_steps_per_s": work / best,
-        "flops_per_env_step": float(cost.get("flops", 0.0)) / work,
-        "bytes_per_env_step": float(cost.get("bytes accessed", 0.0)) / work,
+        **bench.cost_per_env_step(compiled, work),
         # Kernels per call, roughly: fusion and custom-call instructions in the optimised HLO.
         "fusions_in_hlo": len(re.findall(r"\sfusion\(", text)),
         "custom_calls_in_hlo": len(re.findall(r"\scustom-call\(", text)),

@@ -35,13 +35,6 @@ from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
 
 
-def _cost(compiled, work: int) -> dict:
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else (cost or {})
-    return {"flops_per_env_step": float(cost.get("flops", 0.0)) / work,
-            "bytes_per_env_step": float(cost.get("bytes accessed", 0.0)) / work}
-
-
 def _traced(fn, args, trace_dir: Path, top: int) -> dict:
     shutil.rmtree(trace_dir, ignore_errors=True)
     with jax.profiler.trace(str(trace_dir)):
@@ -53,23 +46,15 @@ def profile_variant(env: PursuitEnv, batch: int, minibatches: int, variant: str,
                     trace_dir: Path, top: int) -> dict:
     kw = bench_train.parse_part_variant(variant)
     precision = kw.pop("precision", None)
-    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, minibatches=minibatches, **kw)
-    collect, learn = mappo.make_update_parts(env, cfg)
-    ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
-    with jax.default_matmul_precision(precision):
-        collect_c = jax.jit(collect).lower(ts).compile()
-        ts, tr, last_v, k = jax.block_until_ready(collect_c(ts))
-        learn_c = jax.jit(learn).lower(ts, tr, last_v, k).compile()
-    jax.block_until_ready(learn_c(ts, tr, last_v, k))
-    work = cfg.env_steps_per_update
+    parts = bench_train.compile_parts(env, batch, minibatches, precision, **kw)
+    cfg, work = parts.cfg, parts.cfg.env_steps_per_update
     out = {"variant": variant, "batch": batch, "minibatches": minibatches, "epochs": cfg.epochs,
            "compute_dtype": cfg.compute_dtype, "precision": precision or "default", "env_steps": work}
-    for name, fn, args in (("collect", lambda t: collect_c(t)[1].reward, (ts,)),
-                           ("learn", learn_c, (ts, tr, last_v, k))):
+    for name, compiled, fn, args in (("collect", parts.collect, lambda t: parts.collect(t)[1].reward, (parts.ts,)),
+                                     ("learn", parts.learn, parts.learn, parts.learn_args)):
         best = bench_train._best_s(fn, args, repeats)
-        compiled = collect_c if name == "collect" else learn_c
         out[name] = {"best_s": best, "env_steps_per_s": work / best, "ns_per_env_step": best / work * 1e9,
-                     **_cost(compiled, work),
+                     **bench.cost_per_env_step(compiled, work),
                      "trace": _traced(fn, args, trace_dir / f"{variant}_{name}", top)}
     return out
 

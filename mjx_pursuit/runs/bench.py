@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import gc
+import glob
 import importlib.metadata
 import os
 import platform
@@ -217,6 +218,15 @@ def ratio_table(results: list[dict], num: str = "mjx", den: str = "jax",
     return rows
 
 
+def cost_per_env_step(compiled, work: int) -> dict:
+    """XLA's cost analysis of a compiled program per env step (`work` env steps per call):
+    flops and bytes accessed. XLA counts a loop's body once, whatever its trip count."""
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else (cost or {})
+    return {"flops_per_env_step": float(cost.get("flops", 0.0)) / work,
+            "bytes_per_env_step": float(cost.get("bytes accessed", 0.0)) / work}
+
+
 def kernel_kind(name: str) -> str:
     """A rough class of a GPU kernel by its name: matmul, fusion, sort, copy, rng or other."""
     low = name.lower()
@@ -238,8 +248,6 @@ def trace_summary(trace_dir: str, top: int = 25) -> dict:
     time, and the time per `kernel_kind`. Reads the newest *.xplane.pb under trace_dir
     with jax.profiler.ProfileData; on a CPU-only trace (no device plane) the host's XLA
     ops are summed instead."""
-    import glob
-
     files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.xplane.pb"), recursive=True), key=os.path.getmtime)
     if not files:
         raise FileNotFoundError(f"no *.xplane.pb under {trace_dir}: was a jax.profiler trace written there?")
@@ -248,11 +256,11 @@ def trace_summary(trace_dir: str, top: int = 25) -> dict:
         p for p in data.planes if p.name.startswith("/host:CPU")]
     totals: dict[str, list] = {}
     for plane in planes:
+        device = plane.name.startswith("/device:")
         for line in plane.lines:
-            if not plane.name.startswith("/device:") and not line.name.startswith("tf_XLA"):
+            # GPU: the per-stream lines hold the kernels (others repeat them); CPU: XLA's threads
+            if not ("stream" in line.name.lower() if device else line.name.startswith("tf_XLA")):
                 continue
-            if plane.name.startswith("/device:") and "stream" not in line.name.lower():
-                continue  # the per-stream lines hold the kernels; others repeat them
             for ev in line.events:
                 if ev.name.startswith("ThunkExecutor"):  # CPU: containers of the ops below
                     continue
@@ -262,7 +270,8 @@ def trace_summary(trace_dir: str, top: int = 25) -> dict:
     total = sum(t for t, _ in totals.values()) or 1.0
     by_kind: dict[str, float] = {}
     for name, (t, _) in totals.items():
-        by_kind[kernel_kind(name)] = by_kind.get(kernel_kind(name), 0.0) + t
+        kind = kernel_kind(name)
+        by_kind[kind] = by_kind.get(kind, 0.0) + t
     rows = sorted(totals.items(), key=lambda kv: -kv[1][0])[:top]
     return {
         "file": files[-1],
