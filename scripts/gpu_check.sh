@@ -16,7 +16,8 @@
 #   and bf16act, scripts/profile_train.py), the paper runs as a sweep of $SWEEP (default: the preset, and the preset with bfloat16
 #   networks), and training throughput at 65,536 envs in both dtypes; logs stay in /tmp,
 #   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time;
-#   K: only the env benchmark and the training throughput in both dtypes, for the least)
+#   K: only the env benchmark and the training throughput in both dtypes, for the least;
+#   ENV_BATCHES and ENV_S set the env benchmark's batches and deadline)
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -36,7 +37,7 @@ if [[ $part == D ]]; then
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
 fi
 if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most needed first: a call cut short keeps what ran
-  timeout 60 python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
+  timeout ${ENV_S:-60} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
     --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
   for dt in float32 bfloat16; do
     timeout 50 python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
