@@ -17,7 +17,8 @@
 #   networks), and training throughput at 65,536 envs in both dtypes; logs stay in /tmp,
 #   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time;
 #   K: only the env benchmark and the training throughput in both dtypes, for the least;
-#   ENV_BATCHES and ENV_S set the env benchmark's batches and deadline)
+#   ENV_BATCHES and ENV_S set the env benchmark's batches and deadline, TRAIN_S each training
+#   benchmark's (80 s: 50 s was too short for one at 65,536 envs on an H100 in session 5))
 set -u
 out=${1:?output folder}
 part=${2:-AB}
@@ -40,8 +41,8 @@ if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most neede
   timeout ${ENV_S:-60} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
     --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
   for dt in float32 bfloat16; do
-    timeout 50 python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
-      --out "$out/bench_train_$dt.json" 2>&1 | grep -v -i warp | tail -1
+    timeout ${TRAIN_S:-80} python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
+      --out "$out/bench_train_$dt.json" > /tmp/bench_train_$dt.log 2>&1; grep -v -i warp /tmp/bench_train_$dt.log | tail -2
   done
   if [[ $part == I ]]; then
     rm -rf /tmp/sweep
