@@ -27,11 +27,18 @@ from mjx_pursuit.algorithms import mappo  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
+ROLLOUT_STEPS = 50  # steps per env per update in every timed config, as in the default and paper presets
+
+
+def part_config(batch: int, minibatches: int, **ppo) -> mappo.PPOConfig:
+    """The PPOConfig this script times: `batch` envs x ROLLOUT_STEPS steps, `minibatches`
+    and the `ppo` fields (PPOConfig's checks refuse an impossible one)."""
+    return mappo.PPOConfig(num_envs=batch, rollout_steps=ROLLOUT_STEPS, minibatches=minibatches, **ppo)
+
 
 def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches: int,
             compute_dtype: str = "float32") -> dict:
-    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, epochs=4, minibatches=minibatches,
-                          updates_per_epoch=updates, compute_dtype=compute_dtype)
+    cfg = part_config(batch, minibatches, epochs=4, updates_per_epoch=updates, compute_dtype=compute_dtype)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
     epoch = mappo.make_train_epoch(env, cfg)
     t0 = time.perf_counter()
@@ -99,10 +106,10 @@ class CompiledParts:
 
 def compile_parts(env: PursuitEnv, batch: int, minibatches: int, precision: str | None = None,
                   **ppo) -> CompiledParts:
-    """Compile `mappo.make_update_parts` for a PPOConfig of `batch` envs x 50 steps and
-    the `ppo` fields, under `precision` as JAX's default matmul precision ("bfloat16",
-    "tensorfloat32", "float32"; None: JAX's default); both halves run once (warm-up)."""
-    cfg = mappo.PPOConfig(num_envs=batch, rollout_steps=50, minibatches=minibatches, **ppo)
+    """Compile `mappo.make_update_parts` for `part_config(batch, minibatches, **ppo)`,
+    under `precision` as JAX's default matmul precision ("bfloat16", "tensorfloat32",
+    "float32"; None: JAX's default); both halves run once (warm-up)."""
+    cfg = part_config(batch, minibatches, **ppo)
     collect, learn = mappo.make_update_parts(env, cfg)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
     with jax.default_matmul_precision(precision):

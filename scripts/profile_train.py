@@ -29,7 +29,6 @@ for path in (ROOT, ROOT / "scripts"):
 import bench_train  # noqa: E402
 import jax  # noqa: E402
 
-from mjx_pursuit.algorithms import mappo  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
@@ -91,7 +90,7 @@ def main(argv=None):
         try:
             kw = bench_train.parse_part_variant(v)
             kw.pop("precision", None)
-            mappo.PPOConfig(num_envs=args.batch, rollout_steps=50, minibatches=args.minibatches, **kw)
+            bench_train.part_config(args.batch, args.minibatches, **kw)
         except ValueError as e:
             p.error(f"variant {v!r}: {e}")
     info = bench.environment_info()

@@ -114,7 +114,7 @@ def test_resume_reads_a_config_from_before_newer_fields(tmp_path):
     train_mod.prepare_out_dir(SMOKE, out, resume=True)  # no error
     saved["ppo"]["no_such_field"] = 1
     (out / "config.json").write_text(json.dumps(saved))
-    with pytest.raises(ValueError, match="cannot read|not a config"):
+    with pytest.raises(ValueError, match="not a config this version can read"):
         train_mod.prepare_out_dir(SMOKE, out, resume=True)
 
 
