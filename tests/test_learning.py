@@ -129,6 +129,23 @@ def test_bfloat16_networks_keep_float32_parameters_and_outputs(jax_env):
         mappo.PPOConfig(compute_dtype="float16")
 
 
+def test_actor_on_its_prebuilt_input_is_the_actor(jax_env):
+    """The update and BC build the actor's input once and pass it with built=True: in
+    both compute dtypes the logits are exactly the actor's on the observation, and the
+    stored input is in the compute dtype (bfloat16 halves what an update gathers)."""
+    from mjx_pursuit.algorithms import mappo
+
+    obs = jax.vmap(jax_env.reset)(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
+    for dtype in ("float32", "bfloat16"):
+        actor = mappo.make_networks(jax_env, (16, 16), compute_dtype=dtype).actor
+        params = actor.init(jax.random.PRNGKey(1), obs[0])
+        x = actor.input(obs)
+        assert x.dtype == mappo.COMPUTE_DTYPES[dtype]
+        assert x.shape[:-1] == obs.shape[:-1] and x.shape[-1] > obs.shape[-1]
+        np.testing.assert_array_equal(np.asarray(actor.apply(params, x, built=True)),
+                                      np.asarray(actor.apply(params, obs)))
+
+
 def test_inverse_distance_features_hand_worked():
     """One pursuer alone (N = 1, no obstacles) at (0.5, 0) in a half-side-1 arena: the
     east wall is 0.5 away (unit +x), the west wall 1.5 (unit -x); the evader at offset

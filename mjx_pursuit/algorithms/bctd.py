@@ -107,9 +107,10 @@ def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[Exp
     return data, held
 
 
-def heldout_accuracy(actor: Actor, params, data: ExpertData) -> jax.Array:
-    logits = actor.apply(params, data.tr.obs)
-    return (jnp.argmax(logits, -1) == data.tr.action).mean()
+def heldout_accuracy(actor: Actor, params, actor_in: jax.Array, expert_action: jax.Array) -> jax.Array:
+    """How often the greedy actor, on `actor_in` (`actor.input` of the observations), picks
+    the expert's action."""
+    return (jnp.argmax(actor.apply(params, actor_in, built=True), -1) == expert_action).mean()
 
 
 def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, actor_params, critic_params,
@@ -123,9 +124,12 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
     mb = n // cfg.minibatches
     tr = data.tr
 
-    def loss_fn(params, obs, expert_action, gstate, target):
+    # The actor's inputs are built once, not in every minibatch of every sweep.
+    actor_in, held_in = actor.input(tr.obs), actor.input(held.tr.obs)
+
+    def loss_fn(params, actor_in, expert_action, gstate, target):
         ap, cp = params
-        bc, acc = losses.bc_loss(actor.apply(ap, obs), expert_action, cfg.label_smoothing)
+        bc, acc = losses.bc_loss(actor.apply(ap, actor_in, built=True), expert_action, cfg.label_smoothing)
         vl = losses.value_loss(critic.apply(cp, gstate), None, target, None) if td else jnp.zeros(())
         return bc + vl, (bc, acc, vl)
 
@@ -142,7 +146,7 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
         else:
             target = jnp.zeros_like(tr.reward)
         flat = jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]),
-                            (tr.obs, tr.action, tr.global_state, target))
+                            (actor_in, tr.action, tr.global_state, target))
 
         def step(carry, idx):
             params, opt_state = carry
@@ -154,7 +158,7 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
         perm = jax.random.permutation(k, n).reshape(cfg.minibatches, mb)
         (params, opt_state), (bc, acc, vl) = jax.lax.scan(step, (params, opt_state), perm)
         out = {"bc_loss": bc.mean(), "bc_accuracy": acc.mean(), "value_loss": vl.mean(),
-               "heldout_accuracy": heldout_accuracy(actor, params[0], held)}
+               "heldout_accuracy": heldout_accuracy(actor, params[0], held_in, held.tr.action)}
         return (params, opt_state, vn), out
 
     params = (actor_params, critic_params)

@@ -151,9 +151,9 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
     n_samples = cfg.num_envs * cfg.rollout_steps
     mb_size = n_samples // cfg.minibatches
 
-    def loss_fn(params, batch: Transition, adv, target, old_v_norm):
+    def loss_fn(params, batch: Transition, actor_in, adv, target, old_v_norm):
         actor_params, critic_params = params
-        logits = nets.actor.apply(actor_params, batch.obs)  # [M, N, A]
+        logits = nets.actor.apply(actor_params, actor_in, built=True)  # [M, N, A]
         adv_agents = jnp.broadcast_to(adv[:, None], batch.action.shape)
         pl, metrics = losses.ppo_policy_loss(logits, batch.action, batch.log_prob, adv_agents,
                                              cfg.clip, cfg.ent_coef)
@@ -177,13 +177,15 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
         target_n, old_v_n = norm(target), norm(tr.value)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
 
-        flat = jax.tree.map(lambda x: x.reshape((n_samples,) + x.shape[2:]), (tr, adv, target_n, old_v_n))
+        # The actor's input is built once here, not in each of the epochs x minibatches steps.
+        actor_in = nets.actor.input(tr.obs)
+        flat = jax.tree.map(lambda x: x.reshape((n_samples,) + x.shape[2:]),
+                            (tr, actor_in, adv, target_n, old_v_n))
 
         def epoch(carry, k):
             def minibatch(carry, idx):
                 params, opts = carry
-                batch, a, tg, ov = jax.tree.map(lambda x: x[idx], flat)
-                grads, m = grad_fn(params, batch, a, tg, ov)
+                grads, m = grad_fn(params, *jax.tree.map(lambda x: x[idx], flat))
                 ua, oa = opt_a.update(grads[0], opts[0], params[0])
                 uc, oc = opt_c.update(grads[1], opts[1], params[1])
                 params = (optax.apply_updates(params[0], ua), optax.apply_updates(params[1], uc))

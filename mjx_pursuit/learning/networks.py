@@ -54,16 +54,26 @@ def agent_input(obs: jax.Array, layout: ObsLayout | None) -> jax.Array:
 
 
 class Actor(nn.Module):
-    """One policy shared by all pursuers: obs [..., N, O] -> logits [..., N, A]."""
+    """One policy shared by all pursuers: obs [..., N, O] -> logits [..., N, A].
+
+    `input(obs)` is what the MLP sees ([..., N, I]: `agent_input` in the compute dtype, which
+    is what the first layer casts it to anyway); `__call__(x, built=True)` takes it ready
+    made. An update that passes over the same samples epoch after epoch builds it once: built
+    in every minibatch, it was a tenth of a PPO update's time on an H100 (README, "Performance").
+    """
 
     n_actions: int
     hidden: Sequence[int] = (100, 100, 100)
     layout: ObsLayout | None = None  # None: raw observation only
     dtype: Any = jnp.float32
 
+    def input(self, obs: jax.Array) -> jax.Array:
+        return agent_input(obs, self.layout).astype(self.dtype)
+
     @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
-        return MLP(self.hidden, self.n_actions, out_scale=0.01, dtype=self.dtype)(agent_input(obs, self.layout))
+    def __call__(self, obs: jax.Array, built: bool = False) -> jax.Array:
+        x = obs if built else self.input(obs)
+        return MLP(self.hidden, self.n_actions, out_scale=0.01, dtype=self.dtype)(x)
 
 
 class Critic(nn.Module):
