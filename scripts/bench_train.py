@@ -54,7 +54,8 @@ def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches:
     best = min(times)
     return {"batch": batch, "minibatches": minibatches, "updates_per_epoch": updates,
             "compute_dtype": compute_dtype, "env_steps_per_epoch": steps, "compile_s": compile_s, "epoch_s": times,
-            "env_steps_per_s_best": steps / best, "env_steps_per_s_median": steps / sorted(times)[len(times) // 2]}
+            "env_steps_per_s_best": steps / best, "env_steps_per_s_median": steps / sorted(times)[len(times) // 2],
+            "ppo": dataclasses.asdict(cfg)}
 
 
 def _best_s(fn, args, repeats: int) -> float:
@@ -193,8 +194,7 @@ def main():
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-           "jax": jax.__version__, "physics": args.physics, "rows": rows,
-           "ppo": dataclasses.asdict(mappo.PPOConfig(compute_dtype=args.compute_dtype))}
+           "jax": jax.__version__, "physics": args.physics, "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")

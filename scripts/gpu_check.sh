@@ -17,6 +17,8 @@
 #   networks), and training throughput at 65,536 envs in both dtypes; logs stay in /tmp,
 #   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time;
 #   K: only the env benchmark and the training throughput in both dtypes, for the least;
+#   L: I without the env benchmark (the env is measured), SWEEP's default there being the
+#   preset in both dtypes, three seeds each (seeds 1-3: seed 0 ran in I);
 #   ENV_BATCHES and ENV_S set the env benchmark's batches and deadline, TRAIN_S each training
 #   benchmark's (80 s: 50 s was too short for one at 65,536 envs on an H100 in session 5))
 set -u
@@ -37,14 +39,19 @@ if [[ $part == D ]]; then
   timeout 230 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16,float32,raw \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -6 "$out/bench_train_parts.log"
 fi
-if [[ $part == I || $part == J || $part == K ]]; then  # quickest and most needed first: a call cut short keeps what ran
-  timeout ${ENV_S:-60} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
-    --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
+if [[ $part == L ]]; then
+  SWEEP=${SWEEP:---seeds 3 --seed 1 --variant f32:ppo.compute_dtype=float32 --variant bf16:ppo.compute_dtype=bfloat16}
+fi
+if [[ $part == [IJKL] ]]; then  # quickest and most needed first: a call cut short keeps what ran
+  if [[ $part != L ]]; then
+    timeout ${ENV_S:-60} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
+      --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
+  fi
   for dt in float32 bfloat16; do
     timeout ${TRAIN_S:-80} python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
       --out "$out/bench_train_$dt.json" > /tmp/bench_train_$dt.log 2>&1; grep -v -i warp /tmp/bench_train_$dt.log | tail -2
   done
-  if [[ $part == I ]]; then
+  if [[ $part == [IL] ]]; then
     rm -rf /tmp/sweep
     eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3100000 \
       --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant paper: --variant bf16:ppo.compute_dtype=bfloat16}" \

@@ -71,12 +71,18 @@ def main(argv=None) -> dict:
         report["variants"].append(row)
         (out / "sweep.json").write_text(json.dumps(report, indent=2))
         print(json.dumps(row), flush=True)
-    print(f"\n{'variant':>14} {'episodes':>18} {'to 0.95 s':>10} {'to 0.99 s':>10} {'final':>6}")
+    print(f"\n{'variant':>14} {'episodes to converge':>24} {'to 0.95 s':>18} {'to 0.99 s':>18} {'final (min)':>11}")
     for r in report["variants"]:
-        print(f"{r['name']:>14} {str(r['episodes_to_converge']):>18} {str(r['wall_s_to_0.95']):>10.10} "
-              f"{str(r['wall_s_to_0.99']):>10.10} {min(r['final_success_rate']):>6.3f}")
+        print(f"{r['name']:>14} {per_seed_text(r['episodes_to_converge'], '{:.0f}'):>24} "
+              f"{per_seed_text(r['wall_s_to_0.95'], '{:.1f}'):>18} {per_seed_text(r['wall_s_to_0.99'], '{:.1f}'):>18} "
+              f"{min(r['final_success_rate']):>11.3f}")
     print(f"wrote {out / 'sweep.json'}")
     return report
+
+
+def per_seed_text(values: list, fmt: str) -> str:
+    """One figure per seed, '/'-joined; '-' for a seed that never got there."""
+    return "/".join("-" if v is None else fmt.format(v) for v in values)
 
 
 if __name__ == "__main__":
