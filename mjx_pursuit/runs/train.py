@@ -120,9 +120,11 @@ PRESETS: dict[str, TrainConfig] = {
         # 1024 envs, evaluated every 2 updates (102k env steps), actor lr 1e-3, BC on 2048 x 100
         # expert steps: the fewest episodes to converge of the configs compared (README,
         # "Episodes to converge"; scripts/sweep.py); throughput at 65536 envs is what
-        # scripts/bench.py measures.
+        # scripts/bench.py measures. bfloat16 networks: on an H100, 1.37x the training
+        # throughput, and over four seeds as many episodes to converge as float32 (README,
+        # "Performance"); on a CPU they are slower.
         ppo=mappo.PPOConfig(num_envs=1024, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=2,
-                            actor_lr=1e-3),
+                            actor_lr=1e-3, compute_dtype="bfloat16"),
         bctd=bctd.BCTDConfig(num_envs=2048, rollout_steps=100, sweeps=40, minibatches=100),
         qmix=qmix.QMIXConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
                              batch_size=1024, buffer_capacity=1_000_000, eps_decay_steps=2_000_000),
