@@ -57,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--scene", metavar="PATH")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     t.add_argument("--total-env-steps", type=_positive, help="override the preset's MAPPO env-step budget")
+    t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a learning field of the preset, e.g. ppo.compute_dtype=float32 or "
+                        "ppo.actor_lr=3e-4 (repeatable; the task, env.*, is frozen)")
     t.add_argument("--no-progress", action="store_true")
     _cache_flags(t)
 
@@ -129,6 +132,7 @@ def cmd_eval(args) -> dict:
 def cmd_train(args) -> dict:
     import dataclasses
 
+    from mjx_pursuit.runs.overrides import apply_overrides
     from mjx_pursuit.runs.train import PRESETS, train
 
     if args.distributed:
@@ -142,6 +146,10 @@ def cmd_train(args) -> dict:
         cfg = dataclasses.replace(cfg, env=cfg.env.replace(scene=args.scene))
     if args.total_env_steps:
         cfg = dataclasses.replace(cfg, total_env_steps=args.total_env_steps)
+    try:
+        cfg = apply_overrides(cfg, args.set)
+    except ValueError as err:
+        raise ValueError(f"--set: {err}") from err
     summary = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
     print(json.dumps(summary))
     return summary

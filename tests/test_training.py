@@ -97,8 +97,11 @@ def test_resume_after_a_kill(tmp_path, monkeypatch):
 
 def test_resume_needs_the_same_config(smoke_run):
     out, _ = smoke_run
-    with pytest.raises(ValueError, match="differs"):
+    with pytest.raises(ValueError, match=r"differs .* in seed \(run: 0, asked: 5\)"):
         train_mod.train(dataclasses.replace(SMOKE, seed=5), out, resume=True, progress=False)
+    other = dataclasses.replace(SMOKE, ppo=dataclasses.replace(SMOKE.ppo, compute_dtype="bfloat16"))
+    with pytest.raises(ValueError, match=r"ppo.compute_dtype \(run: 'float32', asked: 'bfloat16'\).*--set"):
+        train_mod.train(other, out, resume=True, progress=False)
 
 
 def test_resume_reads_a_config_from_before_newer_fields(tmp_path):

@@ -294,6 +294,18 @@ def _write_jsonl(path: Path, rows: list[dict]):
     tmp.replace(path)
 
 
+def config_differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """The dotted fields where two config dicts (`TrainConfig.to_dict`) differ, with both values."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += config_differences(x, y, f"{prefix}{k}.")
+        elif x != y:
+            out.append((f"{prefix}{k}", x, y))
+    return out
+
+
 def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
     """Create `out` or check it for --resume; never overwrite a finished or foreign run."""
     config_path = out / "config.json"
@@ -308,8 +320,11 @@ def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
         asked = json.loads(json.dumps(cfg.to_dict()))
         saved.pop("devices", None), asked.pop("devices", None)  # a run may resume on other devices
         if saved != asked:
-            raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for; "
-                             "resume with the same --method/--preset/--seed/--scene or use another --out")
+            diff = ", ".join(f"{k} (run: {a!r}, asked: {b!r})" for k, a, b in config_differences(saved, asked))
+            raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for in {diff}; "
+                             "resume with the same --method/--preset/--seed/--scene, ask for the run's "
+                             "values with `train --set FIELD=VALUE` (a preset may have changed since the "
+                             "run started), or use another --out")
         return
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; pass --resume to continue that run, "
