@@ -4,7 +4,7 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G|I|J|K]   (C: A and B shortened to fit one call; P: a short
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G|I|J|K|L]   (C: A and B shortened to fit one call; P: a short
 #   profile; D: where the time goes: the MJX pipeline's stages one by one, and a PPO iteration's
 #   rollout and update apart, under three matmul precisions and without the obs features;
 #   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`
@@ -13,9 +13,10 @@
 #   G: the sweep, the training parts and the stages, in that order, for little device time;
 #   I: everything in one call: the env with the closed-form MJX update against mjx.step's
 #   RK4 and plain JAX, the kernel profile of a PPO iteration's rollout and update (default
-#   and bf16act, scripts/profile_train.py), the paper runs as a sweep of $SWEEP (default: the preset, and the preset with bfloat16
-#   networks), and training throughput at 65,536 envs in both dtypes; logs stay in /tmp,
-#   the JSON comes back: at most 8 files; J: I without the paper runs, for little device time;
+#   and bf16act, scripts/profile_train.py), the paper runs as a sweep of $SWEEP (default: the preset
+#   with float32 networks and with bfloat16 ones), and training throughput at 65,536 envs in both
+#   dtypes; logs stay in /tmp, the JSON comes back (the runs' metrics in one sweep_metrics.tgz):
+#   at most 8 files; J: I without the paper runs, for little device time;
 #   K: only the env benchmark and the training throughput in both dtypes, for the least;
 #   L: I without the env benchmark (the env is measured), SWEEP's default there being the
 #   preset in both dtypes, three seeds each (seeds 1-3: seed 0 ran in I);
@@ -54,9 +55,9 @@ if [[ $part == [IJKL] ]]; then  # quickest and most needed first: a call cut sho
   if [[ $part == [IL] ]]; then
     rm -rf /tmp/sweep
     eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3100000 \
-      --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant paper: --variant bf16:ppo.compute_dtype=bfloat16}" \
+      --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant f32:ppo.compute_dtype=float32 --variant bf16:ppo.compute_dtype=bfloat16}" \
       > /tmp/sweep.log 2>&1; tail -5 /tmp/sweep.log; cp /tmp/sweep/sweep.json "$out/sweep.json"
-    for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done
+    (cd /tmp/sweep && find . -name metrics.jsonl | tar czf "$out/sweep_metrics.tgz" -T -)  # one file: seeds have folders of their own
   fi
   if [[ $part != K ]]; then
     timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \

@@ -131,19 +131,26 @@ def test_bfloat16_networks_keep_float32_parameters_and_outputs(jax_env):
 
 def test_actor_on_its_prebuilt_input_is_the_actor(jax_env):
     """The update and BC build the actor's input once and pass it with built=True: in
-    both compute dtypes the logits are exactly the actor's on the observation, and the
-    stored input is in the compute dtype (bfloat16 halves what an update gathers)."""
+    both compute dtypes the logits are exactly those of the MLP on the float32 input built
+    per call (the actor before the change), the parameters keep their names (checkpoints
+    still load), and the stored input is observation, features and id, in the compute
+    dtype (bfloat16 halves what an update gathers)."""
     from mjx_pursuit.algorithms import mappo
+    from mjx_pursuit.learning.networks import MLP, agent_input
 
     obs = jax.vmap(jax_env.reset)(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
+    n, o = obs.shape[-2:]
     for dtype in ("float32", "bfloat16"):
         actor = mappo.make_networks(jax_env, (16, 16), compute_dtype=dtype).actor
         params = actor.init(jax.random.PRNGKey(1), obs[0])
+        assert set(params["params"]) == {"MLP_0"}
         x = actor.input(obs)
         assert x.dtype == mappo.COMPUTE_DTYPES[dtype]
-        assert x.shape[:-1] == obs.shape[:-1] and x.shape[-1] > obs.shape[-1]
-        np.testing.assert_array_equal(np.asarray(actor.apply(params, x, built=True)),
-                                      np.asarray(actor.apply(params, obs)))
+        assert x.shape == obs.shape[:-1] + (o + feature_size(jax_env.obs_layout) + n,)
+        per_call = MLP((16, 16), jax_env.n_actions, out_scale=0.01, dtype=actor.dtype).apply(
+            {"params": params["params"]["MLP_0"]}, agent_input(obs, jax_env.obs_layout))
+        for logits in (actor.apply(params, x, built=True), actor.apply(params, obs)):
+            np.testing.assert_array_equal(np.asarray(logits), np.asarray(per_call))
 
 
 def test_inverse_distance_features_hand_worked():

@@ -56,10 +56,10 @@ def agent_input(obs: jax.Array, layout: ObsLayout | None) -> jax.Array:
 class Actor(nn.Module):
     """One policy shared by all pursuers: obs [..., N, O] -> logits [..., N, A].
 
-    `input(obs)` is what the MLP sees ([..., N, I]: `agent_input` in the compute dtype, which
-    is what the first layer casts it to anyway); `__call__(x, built=True)` takes it ready
-    made. An update that passes over the same samples epoch after epoch builds it once: built
-    in every minibatch, it was a tenth of a PPO update's time on an H100 (README, "Performance").
+    `input(obs)` is what the MLP sees ([..., N, I]: `agent_input` in the dtype the first layer
+    casts it to anyway); `__call__(x, built=True)` takes it ready made. An update that passes
+    over the same samples epoch after epoch builds it once: built in every minibatch, it took
+    7 to 10 % of a PPO update's time on an H100 (README, "Performance").
     """
 
     n_actions: int
@@ -68,7 +68,8 @@ class Actor(nn.Module):
     dtype: Any = jnp.float32
 
     def input(self, obs: jax.Array) -> jax.Array:
-        return agent_input(obs, self.layout).astype(self.dtype)
+        first = self.dtype if self.hidden else jnp.float32  # without hidden layers the float32 head comes first
+        return agent_input(obs, self.layout).astype(first)
 
     @nn.compact
     def __call__(self, obs: jax.Array, built: bool = False) -> jax.Array:
