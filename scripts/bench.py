@@ -97,9 +97,10 @@ def main(argv=None) -> dict:
 
     if "env" not in skip:
         env_report = bench_env.main(["--batches", args.env_batches, "--steps", str(args.env_steps),
-                                     "--repeats", "2", "--physics", "mjx,mjx_rk4,jax", "--policy", "random",
+                                     "--repeats", "2", "--physics", "mjx,mjx_forward,mjx_rk4,jax", "--policy", "random",
                                      "--out", str(out / "bench_env.json")])
-        report["env"] = {"table": env_report["table"], "table_rk4": env_report.get("table_rk4", []),
+        report["env"] = {"table": env_report["table"], "table_forward": env_report.get("table_forward", []),
+                         "table_rk4": env_report.get("table_rk4", []),
                          "compile_s": {f"{r['physics']}@{r['batch']}": r.get("compile_s")
                                        for r in env_report["results"]}}
         save()
@@ -121,9 +122,12 @@ def main(argv=None) -> dict:
 
     print(f"\n== {report['device_kind']}: summary", flush=True)
     rk4 = {r["batch"]: r.get("mjx_rk4_env_steps_per_s_best") for r in report.get("env", {}).get("table_rk4", [])}
+    fwd = {r["batch"]: r.get("mjx_forward_env_steps_per_s_best")
+           for r in report.get("env", {}).get("table_forward", [])}
     for row in report.get("env", {}).get("table", []):
         mjx_, jax_ = row.get("mjx_env_steps_per_s_best"), row.get("jax_env_steps_per_s_best")
-        print(f"env   B={row['batch']:>7}: mjx {mjx_ or 0:>14,.0f}  (mjx_rk4 {rk4.get(row['batch']) or 0:>13,.0f})  "
+        print(f"env   B={row['batch']:>7}: mjx {mjx_ or 0:>14,.0f}  (mjx_forward {fwd.get(row['batch']) or 0:>13,.0f}, "
+              f"mjx_rk4 {rk4.get(row['batch']) or 0:>13,.0f})  "
               f"jax {jax_ or 0:>14,.0f}  ratio {row.get('ratio_mjx_over_jax') or 0:.3f} env-steps/s", flush=True)
     for row in report.get("train", []):
         if "error" not in row:

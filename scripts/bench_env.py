@@ -1,8 +1,10 @@
 """Env-steps per second of the full pursuit env step, physics="mjx" against physics="jax".
 
---physics names: mjx (MJX as the env runs it: one `mjx.forward` and the closed-form update
-where the scene allows it, see EnvConfig.mjx_integration), mjx_rk4 (`mjx.step` with the
-scene's RK4 integrator, mjx_integration="model"), jax (the plain-JAX reference).
+--physics names: mjx (MJX as the env runs it: MJX's actuation and acceleration stages on
+position and velocity stages computed once, and the closed-form update, where the scene
+allows it; see EnvConfig.mjx_integration), mjx_forward (one `mjx.forward` per step and the
+closed-form update, mjx_integration="forward"), mjx_rk4 (`mjx.step` with the scene's RK4
+integrator, mjx_integration="model"), jax (the plain-JAX reference).
 
 Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps steps on
 --batches envs (physics, evader, observation, reward, collisions, auto-reset), with the
@@ -13,7 +15,7 @@ best and the median of --repeats calls are reported. Out-of-memory at a batch is
 in the JSON and the larger batches of that (physics, policy) are skipped.
 
     python scripts/bench_env.py [--batches 256,1024,4096] [--steps 100] [--repeats 3]
-                                [--physics mjx,mjx_rk4,jax] [--policy random[,apf]]
+                                [--physics mjx,mjx_forward,mjx_rk4,jax] [--policy random[,apf]]
                                 [--out outputs/bench_env.json]
 
 Default batches: CPU 256,1024,4096; GPU 1024,4096,16384,65536,262144. Runs on JAX's
@@ -36,8 +38,8 @@ from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
 
-PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_rk4": {"physics": "mjx", "mjx_integration": "model"},
-           "jax": {"physics": "jax"}}
+PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_forward": {"physics": "mjx", "mjx_integration": "forward"},
+           "mjx_rk4": {"physics": "mjx", "mjx_integration": "model"}, "jax": {"physics": "jax"}}
 """--physics name -> EnvConfig fields."""
 
 
@@ -149,8 +151,9 @@ def main(argv=None) -> dict:
 
     def save():
         report["table"] = bench.ratio_table(report["results"])
-        if "mjx_rk4" in args.physics:
-            report["table_rk4"] = bench.ratio_table(report["results"], num="mjx_rk4")
+        for other in ("mjx_forward", "mjx_rk4"):  # table_forward, table_rk4: their ratios to jax
+            if other in args.physics:
+                report[f"table_{other[4:]}"] = bench.ratio_table(report["results"], num=other)
         out_path.write_text(json.dumps(report, indent=2))
 
     t_start = time.perf_counter()

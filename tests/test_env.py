@@ -74,17 +74,40 @@ def test_mjx_matches_c_mujoco_over_many_steps(env):
 
 
 def test_closed_form_mjx_update_equals_rk4_step(env):
-    """The default scene takes one `mjx.forward` and the closed-form update; it agrees with
-    `mjx.step` (RK4) on the same inputs."""
-    assert env.closed_form and closed_form_blocker(env.mj_model) is None
+    """The default scene runs MJX's actuation and acceleration stages on position and
+    velocity stages computed once, and the closed-form update; it agrees with one
+    `mjx.forward` per step (mjx_integration="forward") and with `mjx.step` (RK4) on the same
+    inputs, in states far from the reference pose the stages were computed at."""
+    assert env.closed_form and env.constant_stages and closed_form_blocker(env.mj_model) is None
+    fwd = PursuitEnv(EnvConfig(mjx_integration="forward"), check_placement=False)
     rk4 = PursuitEnv(EnvConfig(mjx_integration="model"), check_placement=False)
-    assert not rk4.closed_form
+    assert fwd.closed_form and not fwd.constant_stages and not rk4.closed_form
     rng = np.random.default_rng(3)
-    fast, slow = jax.jit(env._integrate), jax.jit(rk4._integrate)
+    steps = [jax.jit(e._integrate) for e in (env, fwd, rk4)]
     for _ in range(5):
-        pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (0.9, 1.0, 2.0))
-        for a, b in zip(fast(pos, vel, acc), slow(pos, vel, acc), strict=True):
+        pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (3.0, 1.0, 2.0))
+        lean, one_forward, slow = (step(pos, vel, acc) for step in steps)
+        for a, b, c in zip(lean, one_forward, slow, strict=True):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+            np.testing.assert_allclose(np.asarray(a), np.asarray(c), atol=1e-6)
+
+
+def test_constant_stages_keep_a_constant_bias_force(tmp_path):
+    """Gravity along the arena's y axis puts a bias force, the same in every state, on the
+    y slide joints: computed once, it still gives the accelerations `mjx.step` does (and
+    the step is not the commanded one)."""
+    xml = build_xml(3, 4).replace('gravity="0 0 0"', 'gravity="0 -2 0"').replace(' gravity="disable"', '')
+    assert 'gravity="0 -2 0"' in xml and 'gravity="disable"' not in xml
+    path = tmp_path / "gravity.xml"
+    path.write_text(xml)
+    env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
+    rk4 = PursuitEnv(EnvConfig(scene=str(path), mjx_integration="model"), check_placement=False)
+    assert env.constant_stages
+    pos, vel, acc = jnp.full((4, 2), 0.7), jnp.full((4, 2), 0.3), jnp.full((4, 2), 0.5)
+    (p, v), (p_rk4, v_rk4) = jax.jit(env._integrate)(pos, vel, acc), jax.jit(rk4._integrate)(pos, vel, acc)
+    np.testing.assert_allclose(np.asarray(v), np.asarray(v_rk4), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(p), np.asarray(p_rk4), atol=1e-6)
+    assert abs(float(v[0, 1]) - (0.3 + 0.5 * env.dt)) > 0.1  # gravity acted on y
 
 
 def test_scene_with_damping_steps_rk4_and_matches_c_mujoco(tmp_path):

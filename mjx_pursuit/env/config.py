@@ -32,14 +32,18 @@ class EnvConfig:
     physics: Literal["mjx", "jax"] = "mjx"
     """'mjx' steps MuJoCo MJX; 'jax' is the same kinematics written in plain JAX
     (the closed-form reference that benchmarks compare against)."""
-    mjx_integration: Literal["auto", "model"] = "auto"
+    mjx_integration: Literal["auto", "forward", "model"] = "auto"
     """How MJX advances a step. 'model': `mjx.step` with the scene's integrator (RK4).
-    'auto': where the scene selects RK4 and its accelerations cannot depend on position or
-    velocity (slide joints, fixed-gain actuators without bias or dynamics, no springs,
+    'forward': where the scene selects RK4 and its accelerations cannot depend on position
+    or velocity (slide joints, fixed-gain actuators without bias or dynamics, no springs,
     damping, fluid or constraints; `pursuit.closed_form_blocker` checks), `mjx.forward`
     computes them and the step is integrated in closed form, which is what RK4 gives for a
-    constant acceleration, at one forward pass instead of four; any other scene falls back
-    to 'model'."""
+    constant acceleration, at one forward pass instead of four. 'auto': the same, but what
+    the forward pass's position and velocity stages compute (mass matrix and its
+    factorisation, bias and passive forces, actuator moments), which in such a scene is
+    the same in every state, is computed once; each step runs MJX's actuation and
+    acceleration stages (`mjx.fwd_actuation`, `mjx.fwd_acceleration`). The three give the
+    same steps; for any other scene 'auto' and 'forward' fall back to 'model'."""
 
     # --- bodies (SPEC §1) ---
     pursuer_max_speed: float = 1.0
@@ -125,8 +129,9 @@ class EnvConfig:
             raise ValueError(f"EnvConfig.wander_accel must be in [0, 1], got {self.wander_accel}")
         if self.physics not in ("mjx", "jax"):
             raise ValueError(f"EnvConfig.physics must be 'mjx' or 'jax', got {self.physics!r}")
-        if self.mjx_integration not in ("auto", "model"):
-            raise ValueError(f"EnvConfig.mjx_integration must be 'auto' or 'model', got {self.mjx_integration!r}")
+        if self.mjx_integration not in ("auto", "forward", "model"):
+            raise ValueError("EnvConfig.mjx_integration must be 'auto', 'forward' or 'model', "
+                             f"got {self.mjx_integration!r}")
         if self.observed_obstacles is not None and self.observed_obstacles < 0:
             raise ValueError(f"EnvConfig.observed_obstacles must be >= 0 or None, got {self.observed_obstacles}")
 

@@ -4,8 +4,10 @@ One env's functions are pure JAX on `EnvState`; `jax.vmap` batches them and `jax
 compiles them. Axis order: bodies are `[N + 1, ...]` (pursuers in order, then the evader),
 agents (pursuers) `[N, ...]`; a batch adds a leading `[B, ...]`.
 
-Physics: MJX steps the scene under the acceleration actuators (`physics="mjx"`): one
-`mjx.forward` gives the accelerations and the step is integrated in closed form, which is
+Physics: MJX steps the scene under the acceleration actuators (`physics="mjx"`): MJX's
+actuation and acceleration stages give the accelerations (on the mass matrix, its
+factorisation, bias forces and actuator moments, which for such a scene do not depend on
+the state and are computed once) and the step is integrated in closed form, which is
 RK4's result for them, unless `closed_form_blocker` finds something in the scene that can
 make them depend on the state (then `mjx.step`; see `EnvConfig.mjx_integration`). Or the
 same kinematics in plain JAX (`physics="jax"`, the reference). Speed caps act through
@@ -163,12 +165,23 @@ class PursuitEnv:
         self.obs_size = self.obs_layout.obs_size
         self.state_size = 5 * (n + 1) + 3 * self.n_obstacles + 1
         self._check_geometry()
+        blocker = closed_form_blocker(self.mj_model)
+        self.closed_form = config.physics == "mjx" and config.mjx_integration != "model" and blocker is None
+        """Whether MJX's accelerations plus the closed-form update advance MJX steps (else `mjx.step`)."""
+        self.constant_stages = self.closed_form and config.mjx_integration == "auto"
+        """Whether the position and velocity stages' results are computed once, not every step."""
         if config.physics == "mjx":
             self.mjx_model = mjx.put_model(self.mj_model)
             self._mjx_data = mjx.make_data(self.mjx_model)
-        blocker = closed_form_blocker(self.mj_model)
-        self.closed_form = config.physics == "mjx" and config.mjx_integration == "auto" and blocker is None
-        """Whether `mjx.forward` plus the closed-form update advances MJX steps (else `mjx.step`)."""
+        if self.constant_stages:
+            # In a scene the blocker passes, slide joints move bodies without turning them, so
+            # what MJX's position and velocity stages compute (mass matrix and factorisation,
+            # bias and passive forces, actuator moments) is the same in every state. MuJoCo
+            # computes it once, at the model's reference pose; each step runs MJX's actuation
+            # and acceleration stages on it (tests/test_env.py: equal to `mjx.forward`).
+            data = mujoco.MjData(self.mj_model)
+            mujoco.mj_forward(self.mj_model, data)
+            self._mjx_data = mjx.put_data(self.mj_model, data)
         if check_placement:
             self.check_placement()
 
@@ -326,8 +339,12 @@ class PursuitEnv:
         qvel = d.qvel.at[lay.qvel_adr].set(vel)
         ctrl = d.ctrl.at[lay.ctrl_adr].set(accel * jnp.asarray(lay.ctrl_per_accel))
         d = d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
-        if self.closed_form:  # accelerations from MJX, held over the step (exact; see EnvConfig)
+        if self.constant_stages:  # accelerations from MJX, held over the step (exact; see EnvConfig)
+            d = mjx.fwd_acceleration(self.mjx_model, mjx.fwd_actuation(self.mjx_model, d))
+            qacc = d.qacc_smooth[lay.qvel_adr]  # = qacc: the blocker rules constraints out
+        elif self.closed_form:
             qacc = mjx.forward(self.mjx_model, d).qacc[lay.qvel_adr]
+        if self.closed_form:
             return pos + vel * self.dt + 0.5 * qacc * self.dt**2, vel + qacc * self.dt
         d = mjx.step(self.mjx_model, d)
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
