@@ -4,7 +4,7 @@
 # throughput benchmarks; part B: the wall-clock runs of BCTD+MAPPO and MAPPO (preset
 # paper), then BCTD+MAPPO again with the compilation cache the first run filled.
 # Each step has its own deadline so one slow step leaves the others' results.
-#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G|I|J|K|L]   (C: A and B shortened to fit one call; P: a short
+#   bash scripts/gpu_check.sh OUT [A|B|AB|C|P|D|F|G|I|J|K|L|M]   (C: A and B shortened to fit one call; P: a short
 #   profile; D: where the time goes: the MJX pipeline's stages one by one, and a PPO iteration's
 #   rollout and update apart, under three matmul precisions and without the obs features;
 #   F: the final all-in-one call: a short D, the env and training throughput, and the `paper`
@@ -20,6 +20,7 @@
 #   K: only the env benchmark and the training throughput in both dtypes, for the least;
 #   L: I without the env benchmark (the env is measured), SWEEP's default there being the
 #   preset in both dtypes, three seeds each (seeds 1-3: seed 0 ran in I);
+#   M: K, then `scripts/bench.py`'s paper runs (BCTD+MAPPO and MAPPO), for the env since 4f740c7;
 #   ENV_BATCHES and ENV_S set the env benchmark's batches and deadline, TRAIN_S each training
 #   benchmark's (80 s: 50 s was too short for one at 65,536 envs on an H100 in session 5))
 set -u
@@ -43,10 +44,11 @@ fi
 if [[ $part == L ]]; then
   SWEEP=${SWEEP:---seeds 3 --seed 1 --variant f32:ppo.compute_dtype=float32 --variant bf16:ppo.compute_dtype=bfloat16}
 fi
-if [[ $part == [IJKL] ]]; then  # quickest and most needed first: a call cut short keeps what ran
+if [[ $part == [IJKLM] ]]; then  # quickest and most needed first: a call cut short keeps what ran
   if [[ $part != L ]]; then
     timeout ${ENV_S:-60} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
-      --physics mjx,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1; tail -5 /tmp/bench_env.log
+      --physics mjx,mjx_forward,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1
+    grep -v -i warp /tmp/bench_env.log | tail -6
   fi
   for dt in float32 bfloat16; do
     timeout ${TRAIN_S:-80} python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
@@ -59,7 +61,12 @@ if [[ $part == [IJKL] ]]; then  # quickest and most needed first: a call cut sho
       > /tmp/sweep.log 2>&1; tail -5 /tmp/sweep.log; cp /tmp/sweep/sweep.json "$out/sweep.json"
     (cd /tmp/sweep && find . -name metrics.jsonl | tar czf "$out/sweep_metrics.tgz" -T -)  # one file: seeds have folders of their own
   fi
-  if [[ $part != K ]]; then
+  if [[ $part == M ]]; then
+    timeout ${RUNS_S:-200} python3 scripts/bench.py --skip env,train --total-env-steps 3100000 --out /tmp/bench_runs \
+      > /tmp/runs.log 2>&1; grep -v -i warp /tmp/runs.log | tail -3; cp /tmp/bench_runs/bench.json "$out/bench_runs.json"
+    (cd /tmp/bench_runs && find . -name metrics.jsonl | tar czf "$out/runs_metrics.tgz" -T -)
+  fi
+  if [[ $part != [KM] ]]; then
     timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
       --out "$out/profile_train.json" --trace-dir /tmp/traces > /tmp/profile_train.log 2>&1
     grep -v -i warp /tmp/profile_train.log | tail -30

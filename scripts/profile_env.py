@@ -30,7 +30,8 @@ Pieces:
   pool_pick        taking a start from a pool of B starts (the pooled auto-reset)
   env_noreset      the whole `PursuitEnv.step` without auto-reset
   env_pooled       the whole step with the pooled auto-reset training uses (MJX as the
-                   env runs it: one `mjx.forward`, closed-form update; EnvConfig.mjx_integration)
+                   env runs it: the actuation and acceleration stages on position and
+                   velocity stages computed once, closed-form update; EnvConfig.mjx_integration)
   env_pooled_rk4   env_pooled stepping `mjx.step` (RK4, mjx_integration="model")
   env_fresh        the whole step building each fresh start inside the step
   env_pooled_jax   env_pooled with physics="jax"
