@@ -20,7 +20,8 @@
 #   K: only the env benchmark and the training throughput in both dtypes, for the least;
 #   L: I without the env benchmark (the env is measured), SWEEP's default there being the
 #   preset in both dtypes, three seeds each (seeds 1-3: seed 0 ran in I);
-#   M: K, then `scripts/bench.py`'s paper runs (BCTD+MAPPO and MAPPO), for the env since 4f740c7;
+#   M: K, then `scripts/bench.py`'s paper runs (BCTD+MAPPO and MAPPO; RUNS_S, 200 s), for the
+#   env since 4f740c7 (its benchmark times mjx, mjx_forward, mjx_rk4 and jax: give ENV_S 150);
 #   ENV_BATCHES and ENV_S set the env benchmark's batches and deadline, TRAIN_S each training
 #   benchmark's (80 s: 50 s was too short for one at 65,536 envs on an H100 in session 5))
 set -u
@@ -48,7 +49,7 @@ if [[ $part == [IJKLM] ]]; then  # quickest and most needed first: a call cut sh
   if [[ $part != L ]]; then
     timeout ${ENV_S:-60} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-65536} --steps 50 --repeats 2 \
       --physics mjx,mjx_forward,mjx_rk4,jax --out "$out/bench_env.json" > /tmp/bench_env.log 2>&1
-    grep -v -i warp /tmp/bench_env.log | tail -6
+    grep -v -i warp /tmp/bench_env.log | tail -8
   fi
   for dt in float32 bfloat16; do
     timeout ${TRAIN_S:-80} python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 --compute-dtype $dt \
@@ -62,6 +63,7 @@ if [[ $part == [IJKLM] ]]; then  # quickest and most needed first: a call cut sh
     (cd /tmp/sweep && find . -name metrics.jsonl | tar czf "$out/sweep_metrics.tgz" -T -)  # one file: seeds have folders of their own
   fi
   if [[ $part == M ]]; then
+    rm -rf /tmp/bench_runs  # a cold compile, and no bench.json of an earlier call
     timeout ${RUNS_S:-200} python3 scripts/bench.py --skip env,train --total-env-steps 3100000 --out /tmp/bench_runs \
       > /tmp/runs.log 2>&1; grep -v -i warp /tmp/runs.log | tail -3; cp /tmp/bench_runs/bench.json "$out/bench_runs.json"
     (cd /tmp/bench_runs && find . -name metrics.jsonl | tar czf "$out/runs_metrics.tgz" -T -)

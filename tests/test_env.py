@@ -53,7 +53,7 @@ def test_speed_cap_and_arena_bounds(jax_env):
 
 
 def test_mjx_matches_c_mujoco_over_many_steps(env):
-    """The MJX physics as the env steps it (one forward pass, closed-form update) against
+    """The MJX physics as the env steps it (MJX's accelerations, closed-form update) against
     mj_step (RK4 under the acceleration actuators)."""
     lay = env.layout
     model = env.mj_model
@@ -82,14 +82,19 @@ def test_closed_form_mjx_update_equals_rk4_step(env):
     fwd = PursuitEnv(EnvConfig(mjx_integration="forward"), check_placement=False)
     rk4 = PursuitEnv(EnvConfig(mjx_integration="model"), check_placement=False)
     assert fwd.closed_form and not fwd.constant_stages and not rk4.closed_form
-    rng = np.random.default_rng(3)
-    steps = [jax.jit(e._integrate) for e in (env, fwd, rk4)]
-    for _ in range(5):
-        pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (3.0, 1.0, 2.0))
-        lean, one_forward, slow = (step(pos, vel, acc) for step in steps)
-        for a, b, c in zip(lean, one_forward, slow, strict=True):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
-            np.testing.assert_allclose(np.asarray(a), np.asarray(c), atol=1e-6)
+    _assert_steps_agree((env, fwd, rk4), np.random.default_rng(3), trials=5, max_accel=2.0, atol=1e-6)
+
+
+def _assert_steps_agree(envs, rng, trials: int, max_accel: float, atol: float):
+    """Every env's `_integrate` gives the first one's positions and velocities, from random
+    states (positions up to 3 from the origin) and commands."""
+    steps = [jax.jit(e._integrate) for e in envs]
+    for _ in range(trials):
+        pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (3.0, 1.0, max_accel))
+        first, *others = (step(pos, vel, acc) for step in steps)
+        for other in others:
+            for a, b in zip(first, other, strict=True):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=atol)
 
 
 def test_constant_stages_keep_a_constant_bias_force(tmp_path):
@@ -108,6 +113,54 @@ def test_constant_stages_keep_a_constant_bias_force(tmp_path):
     np.testing.assert_allclose(np.asarray(v), np.asarray(v_rk4), atol=1e-6)
     np.testing.assert_allclose(np.asarray(p), np.asarray(p_rk4), atol=1e-6)
     assert abs(float(v[0, 1]) - (0.3 + 0.5 * env.dt)) > 0.1  # gravity acted on y
+
+
+def _coupled_scene(jacobian: str) -> str:
+    """The default scene edited so its mass matrix is not diagonal and its stages do
+    something: pursuer1 nested inside pursuer0, an extra unactuated slide joint on a skewed
+    axis with armature, a heavier evader, a geared and clamped actuator, a force-limited
+    joint, and gravity with a component along the arena's slide axes."""
+    import re
+
+    xml = build_xml(3, 4)
+    inner = re.search(r'    <body name="pursuer1".*?</body>\n', xml, re.S).group(0)
+    xml = xml.replace(inner, "")
+    anchor = re.search(r'<geom name="pursuer0" [^>]*/>\n', xml).group(0)
+    xml = xml.replace(anchor, anchor + "".join("  " + line + "\n" for line in inner.splitlines()), 1)
+    edits = [
+        ('<joint name="pursuer0_y" type="slide" axis="0 1 0"/>',
+         '<joint name="pursuer0_y" type="slide" axis="0 1 0"/>'
+         '<joint name="pursuer0_w" type="slide" axis="1 1 0.3" armature="0.7"/>'),
+        ('rgba="0.17 0.63 0.17 1" mass="1"', 'rgba="0.17 0.63 0.17 1" mass="3"'),
+        ('<general name="pursuer1_ax" joint="pursuer1_x"/>',
+         '<general name="pursuer1_ax" joint="pursuer1_x" gear="2.5" ctrllimited="true" ctrlrange="-1 1"/>'),
+        ('<joint name="pursuer2_x" type="slide" axis="1 0 0"/>',
+         '<joint name="pursuer2_x" type="slide" axis="1 0 0" actuatorfrcrange="-0.5 0.5"/>'),
+        ('gravity="0 0 0"', 'gravity="0.3 -2 -9.81"'), (' gravity="disable"', ''),
+        ('jacobian="sparse"', f'jacobian="{jacobian}"'),
+    ]
+    for old, new in edits:
+        assert old in xml, old
+        xml = xml.replace(old, new)
+    return xml
+
+
+@pytest.mark.parametrize("jacobian", ["sparse", "dense"])
+def test_constant_stages_hold_for_a_coupled_mass_matrix(tmp_path, jacobian):
+    """With a non-diagonal mass matrix, armature, gears, clamping and gravity, in MJX's
+    sparse and dense layouts alike, the stages C MuJoCo computes once give the steps one
+    `mjx.forward` per step and `mjx.step` give."""
+    path = tmp_path / "coupled.xml"
+    path.write_text(_coupled_scene(jacobian))
+    envs = [PursuitEnv(EnvConfig(scene=str(path), mjx_integration=m), check_placement=False)
+            for m in ("auto", "forward", "model")]
+    assert envs[0].constant_stages and envs[1].closed_form and not envs[2].closed_form
+    model, data = envs[0].mj_model, mujoco.MjData(envs[0].mj_model)
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    assert np.abs(full - np.diag(np.diag(full))).max() > 0.5  # coupled, not diagonal
+    _assert_steps_agree(envs, np.random.default_rng(0), trials=3, max_accel=3.0, atol=1e-5)
 
 
 def test_scene_with_damping_steps_rk4_and_matches_c_mujoco(tmp_path):

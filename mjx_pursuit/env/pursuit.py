@@ -172,8 +172,9 @@ class PursuitEnv:
         """Whether the position and velocity stages' results are computed once, not every step."""
         if config.physics == "mjx":
             self.mjx_model = mjx.put_model(self.mj_model)
+        if config.physics == "mjx" and not self.constant_stages:
             self._mjx_data = mjx.make_data(self.mjx_model)
-        if self.constant_stages:
+        elif self.constant_stages:
             # In a scene the blocker passes, slide joints move bodies without turning them, so
             # what MJX's position and velocity stages compute (mass matrix and factorisation,
             # bias and passive forces, actuator moments) is the same in every state. MuJoCo

@@ -158,7 +158,8 @@ def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: s
     return {
         "status": "ok",
         "physics": env.config.physics,
-        "closed_form": env.closed_form,
+        "closed_form": env.closed_form, "constant_stages": env.constant_stages,
+        "mjx_integration": env.config.mjx_integration,
         "policy": policy,
         "batch": batch,
         "steps": steps,
@@ -189,7 +190,8 @@ def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -
         return {
             "status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
             "physics": env.config.physics,
-            "closed_form": env.closed_form,
+            "closed_form": env.closed_form, "constant_stages": env.constant_stages,
+            "mjx_integration": env.config.mjx_integration,
             "policy": kw.get("policy", "random"),
             "batch": batch,
             "steps": steps,
