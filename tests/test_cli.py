@@ -61,7 +61,9 @@ def test_bad_scene_and_checkpoint_exit_2(tmp_path, capsys):
 def test_batched_mjx_rollout_does_not_deadlock():
     """jaxlib 0.10.0 and 0.10.2 hang on 2 cores in the batched LAPACK Cholesky that
     mjx.step calls for a dense-Jacobian model, from batch ~2048 (the default scene is
-    sparse, so this test switches the env to the dense path on purpose). Two dispatches
+    sparse and the default env factors its mass matrix once, so this test switches the env
+    to the dense path with a factorisation every step on purpose: one `mjx.forward` per
+    step, mjx_integration="forward", which calls the same Cholesky). Two dispatches
     of a 4096-env rollout without waiting
     in between, in a subprocess with a deadline, so a hang fails instead of stalling CI.
     Checked: under jaxlib 0.10.2 this subprocess was still blocked after 240 s (16 s of
@@ -71,7 +73,7 @@ def test_batched_mjx_rollout_does_not_deadlock():
         from mujoco import mjx
         from mjx_pursuit.env.config import EnvConfig
         from mjx_pursuit.env.pursuit import PursuitEnv
-        env = PursuitEnv(EnvConfig(), check_placement=False)
+        env = PursuitEnv(EnvConfig(mjx_integration="forward"), check_placement=False)
         # The scene's sparse Jacobian avoids the Cholesky; the dense one is the path that hung.
         dense = env.mj_model.__copy__()
         dense.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
