@@ -28,6 +28,9 @@ set -u
 out=${1:?output folder}
 part=${2:-AB}
 . scripts/device_setup.sh
+pack_metrics() {  # every metrics.jsonl under $1 in one $out/$2.tgz (seeds have folders of their own)
+  (cd "$1" && find . -name metrics.jsonl | tar czf "$out/$2.tgz" -T -)
+}
 if [[ $part == P ]]; then  # the least that answers the profile's first question
   timeout 110 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \
     --only mjx_step,mjx_step_euler,jax_integrate,env_pooled,env_fresh,env_pooled_jax \
@@ -60,13 +63,13 @@ if [[ $part == [IJKLM] ]]; then  # quickest and most needed first: a call cut sh
     eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3100000 \
       --compile-cache /tmp/xla_cache --out /tmp/sweep ${SWEEP:---variant f32:ppo.compute_dtype=float32 --variant bf16:ppo.compute_dtype=bfloat16}" \
       > /tmp/sweep.log 2>&1; tail -5 /tmp/sweep.log; cp /tmp/sweep/sweep.json "$out/sweep.json"
-    (cd /tmp/sweep && find . -name metrics.jsonl | tar czf "$out/sweep_metrics.tgz" -T -)  # one file: seeds have folders of their own
+    pack_metrics /tmp/sweep sweep_metrics
   fi
   if [[ $part == M ]]; then
     rm -rf /tmp/bench_runs  # a cold compile, and no bench.json of an earlier call
     timeout ${RUNS_S:-200} python3 scripts/bench.py --skip env,train --total-env-steps 3100000 --out /tmp/bench_runs \
       > /tmp/runs.log 2>&1; grep -v -i warp /tmp/runs.log | tail -3; cp /tmp/bench_runs/bench.json "$out/bench_runs.json"
-    (cd /tmp/bench_runs && find . -name metrics.jsonl | tar czf "$out/runs_metrics.tgz" -T -)
+    pack_metrics /tmp/bench_runs runs_metrics
   fi
   if [[ $part != [KM] ]]; then
     timeout ${PROFILE_S:-100} python3 scripts/profile_train.py --batch 65536 --top 10 --variants default,bf16act \
@@ -78,7 +81,7 @@ if [[ $part == G ]]; then  # F's parts, most needed first, for little device tim
   eval "timeout ${SWEEP_S:-170} python3 scripts/sweep.py --method bctd_mappo --preset paper \
     --compile-cache /tmp/xla_cache --out /tmp/sweep $SWEEP" > "$out/sweep.log" 2>&1; tail -5 "$out/sweep.log"
   cp /tmp/sweep/sweep.json "$out/sweep.json"
-  for v in /tmp/sweep/*/; do cp "$v/metrics.jsonl" "$out/$(basename "$v")_metrics.jsonl"; done
+  pack_metrics /tmp/sweep sweep_metrics
   timeout 80 python3 scripts/bench_train.py --batches 65536 --parts default,bfloat16 \
     --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; tail -3 "$out/bench_train_parts.log"
   timeout 100 python3 scripts/profile_env.py --batch 65536 --steps 50 --repeats 2 \

@@ -172,19 +172,20 @@ class PursuitEnv:
         """Whether the position and velocity stages' results are computed once, not every step."""
         if config.physics == "mjx":
             self.mjx_model = mjx.put_model(self.mj_model)
-        if config.physics == "mjx" and not self.constant_stages:
-            self._mjx_data = mjx.make_data(self.mjx_model)
-        elif self.constant_stages:
-            # In a scene the blocker passes, slide joints move bodies without turning them, so
-            # what MJX's position and velocity stages compute (mass matrix and factorisation,
-            # bias and passive forces, actuator moments) is the same in every state. MuJoCo
-            # computes it once, at the model's reference pose; each step runs MJX's actuation
-            # and acceleration stages on it (tests/test_env.py: equal to `mjx.forward`).
-            data = mujoco.MjData(self.mj_model)
-            mujoco.mj_forward(self.mj_model, data)
-            self._mjx_data = mjx.put_data(self.mj_model, data)
+            self._mjx_data = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         if check_placement:
             self.check_placement()
+
+    def _stages_once(self) -> mjx.Data:
+        """MJX data holding the position and velocity stages' results. In a scene the blocker
+        passes, slide joints move bodies without turning them, so what those stages compute
+        (mass matrix and factorisation, bias and passive forces, actuator moments) is the same
+        in every state: C MuJoCo computes it once, at the model's reference pose, and each step
+        runs MJX's actuation and acceleration stages on it (tests/test_env.py: equal to
+        `mjx.forward`)."""
+        data = mujoco.MjData(self.mj_model)
+        mujoco.mj_forward(self.mj_model, data)
+        return mjx.put_data(self.mj_model, data)
 
     # ------------------------------------------------------------------ validation
     def _check_geometry(self):
@@ -340,15 +341,16 @@ class PursuitEnv:
         qvel = d.qvel.at[lay.qvel_adr].set(vel)
         ctrl = d.ctrl.at[lay.ctrl_adr].set(accel * jnp.asarray(lay.ctrl_per_accel))
         d = d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
-        if self.constant_stages:  # accelerations from MJX, held over the step (exact; see EnvConfig)
+        if not self.closed_form:
+            d = mjx.step(self.mjx_model, d)
+            return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
+        # Accelerations from MJX, held over the step (exact; see EnvConfig).
+        if self.constant_stages:
             d = mjx.fwd_acceleration(self.mjx_model, mjx.fwd_actuation(self.mjx_model, d))
             qacc = d.qacc_smooth[lay.qvel_adr]  # = qacc: the blocker rules constraints out
-        elif self.closed_form:
+        else:
             qacc = mjx.forward(self.mjx_model, d).qacc[lay.qvel_adr]
-        if self.closed_form:
-            return pos + vel * self.dt + 0.5 * qacc * self.dt**2, vel + qacc * self.dt
-        d = mjx.step(self.mjx_model, d)
-        return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
+        return pos + vel * self.dt + 0.5 * qacc * self.dt**2, vel + qacc * self.dt
 
     def move(self, pos, vel, accel):
         """Speed-capped physics step plus the walls. All [N + 1, 2]."""

@@ -121,6 +121,12 @@ def _check_args(batch: int, steps: int, repeats: int, policy: str) -> None:
         raise ValueError(f"policy must be one of {POLICIES}, got {policy!r}")
 
 
+def physics_fields(env: PursuitEnv) -> dict:
+    """How `env` steps its physics, for a benchmark record."""
+    return {"physics": env.config.physics, "closed_form": env.closed_form,
+            "constant_stages": env.constant_stages, "mjx_integration": env.config.mjx_integration}
+
+
 def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: str = "random",
              seed: int = 0, warmup: int = 1) -> dict:
     """Compile and time `steps` env steps on `batch` envs, `repeats` times (after
@@ -157,9 +163,7 @@ def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: s
     work = batch * steps
     return {
         "status": "ok",
-        "physics": env.config.physics,
-        "closed_form": env.closed_form, "constant_stages": env.constant_stages,
-        "mjx_integration": env.config.mjx_integration,
+        **physics_fields(env),
         "policy": policy,
         "batch": batch,
         "steps": steps,
@@ -189,9 +193,7 @@ def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -
         gc.collect()
         return {
             "status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
-            "physics": env.config.physics,
-            "closed_form": env.closed_form, "constant_stages": env.constant_stages,
-            "mjx_integration": env.config.mjx_integration,
+            **physics_fields(env),
             "policy": kw.get("policy", "random"),
             "batch": batch,
             "steps": steps,
