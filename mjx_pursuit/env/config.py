@@ -12,6 +12,12 @@ import dataclasses
 import json
 from typing import Literal
 
+TASK_VERSION = 2
+"""The task's version, written into every run's config.json. 1: obstacles that bodies
+passed through and capture when all pursuers were near. 2: obstacles, walls and bodies
+block through MuJoCo contacts, and capture means surround. A checkpoint of another
+version trained on another task and is refused."""
+
 
 def require_at_least_1(cfg, names) -> None:
     """Raise, naming the config class and field, if any of `names` is below 1. Shared by
