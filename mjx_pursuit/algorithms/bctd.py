@@ -15,9 +15,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import PursuitEnv
-from mjx_pursuit.learning import losses
+from mjx_pursuit.learning import checks, losses
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, rollout
 
@@ -48,9 +47,11 @@ class BCTDConfig:
     policy keeps about 1.1 nats of entropy to explore with."""
 
     def __post_init__(self):
-        require_at_least_1(self, ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"])
-        if not 0.0 <= self.label_smoothing < 1.0:
-            raise ValueError(f"BCTDConfig.label_smoothing must be in [0, 1), got {self.label_smoothing}")
+        checks.require_int(self, ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"])
+        checks.require_positive(self, ["lr", "max_grad_norm"])
+        checks.require_in(self, "gamma", 0.0, 1.0)
+        checks.require_in(self, "gae_lambda", 0.0, 1.0)
+        checks.require_in(self, "label_smoothing", 0.0, 1.0, high_open=True)
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError("BCTDConfig: num_envs * rollout_steps must be divisible by minibatches")
 

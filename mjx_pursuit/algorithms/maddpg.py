@@ -22,7 +22,7 @@ from flax import struct
 
 from mjx_pursuit.algorithms import mappo
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import losses, replay
+from mjx_pursuit.learning import checks, losses, replay
 from mjx_pursuit.learning.replay import td_target
 from mjx_pursuit.learning.rollout import Act
 
@@ -51,10 +51,10 @@ class MADDPGConfig(replay.OffPolicyConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        self._in_range("tau", 0.0, 1.0, low_open=True)
-        self._in_range("explore_eps", 0.0, 1.0)
-        if self.temperature <= 0:
-            raise ValueError(f"MADDPGConfig.temperature must be positive, got {self.temperature}")
+        checks.require_positive(self, ["actor_lr", "critic_lr", "temperature"])
+        checks.require_non_negative(self, ["logit_reg"])
+        checks.require_in(self, "tau", 0.0, 1.0, low_open=True)
+        checks.require_in(self, "explore_eps", 0.0, 1.0)
 
 
 Networks = mappo.Networks  # the shared Actor and a Critic, which here reads `critic_input`

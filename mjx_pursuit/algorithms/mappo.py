@@ -12,9 +12,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import losses
+from mjx_pursuit.learning import checks, losses
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
 
@@ -49,7 +48,14 @@ class PPOConfig:
     """Rollout+update iterations compiled into one scanned call between logs."""
 
     def __post_init__(self):
-        require_at_least_1(self, ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"])
+        checks.require_int(self, ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"])
+        checks.require_positive(self, ["actor_lr", "critic_lr", "clip", "max_grad_norm"])
+        checks.require_in(self, "gamma", 0.0, 1.0)
+        checks.require_in(self, "gae_lambda", 0.0, 1.0)
+        checks.require_non_negative(self, ["ent_coef"])
+        if self.value_clip is not None:
+            checks.require_positive(self, ["value_clip"])
+        checks.require_widths(self, "hidden")
         if self.compute_dtype not in COMPUTE_DTYPES:
             raise ValueError(f"PPOConfig.compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, "
                              f"got {self.compute_dtype!r}")

@@ -20,7 +20,7 @@ import optax
 from flax import struct
 
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import losses, replay
+from mjx_pursuit.learning import checks, losses, replay
 from mjx_pursuit.learning.networks import MLP, QNetwork
 from mjx_pursuit.learning.replay import td_target
 from mjx_pursuit.learning.rollout import Act
@@ -44,10 +44,10 @@ class QMIXConfig(replay.OffPolicyConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ["eps_decay_steps", "target_update_period", "mixer_embed"]:
-            self._at_least_1(name)
-        self._in_range("eps_start", 0.0, 1.0)
-        self._in_range("eps_end", 0.0, 1.0)
+        checks.require_int(self, ["eps_decay_steps", "target_update_period", "mixer_embed"])
+        checks.require_positive(self, ["lr"])
+        checks.require_in(self, "eps_start", 0.0, 1.0)
+        checks.require_in(self, "eps_end", 0.0, 1.0)
 
 
 class Mixer(nn.Module):

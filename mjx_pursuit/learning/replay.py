@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mjx_pursuit.env.config import require_at_least_1
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+from mjx_pursuit.learning import checks
 from mjx_pursuit.learning.rollout import ActFn, Transition, episode_summary, rollout
 
 
@@ -59,22 +59,16 @@ class OffPolicyConfig:
     """Collection+gradient iterations compiled into one scanned call between logs."""
 
     def __post_init__(self):
-        for name in ["num_envs", "rollout_steps", "buffer_capacity", "batch_size", "updates_per_rollout",
-                     "updates_per_epoch"]:
-            self._at_least_1(name)
+        checks.require_int(self, ["num_envs", "rollout_steps", "buffer_capacity", "batch_size",
+                                  "updates_per_rollout", "updates_per_epoch"])
+        checks.require_int(self, ["learning_starts"], low=0)
+        checks.require_in(self, "gamma", 0.0, 1.0)
+        checks.require_positive(self, ["max_grad_norm"])
+        checks.require_widths(self, "hidden")
         if self.env_steps_per_update > self.buffer_capacity:
             raise ValueError(f"{type(self).__name__}.buffer_capacity = {self.buffer_capacity} must hold one "
                              f"collection (num_envs * rollout_steps = {self.env_steps_per_update})")
         object.__setattr__(self, "hidden", tuple(self.hidden))
-
-    def _at_least_1(self, name: str):
-        require_at_least_1(self, [name])
-
-    def _in_range(self, name: str, low: float, high: float, low_open: bool = False):
-        x = getattr(self, name)
-        if not (low < x if low_open else low <= x) or not x <= high:
-            raise ValueError(f"{type(self).__name__}.{name} must lie in {'(' if low_open else '['}{low}, {high}], "
-                             f"got {x}")
 
     @property
     def env_steps_per_update(self) -> int:

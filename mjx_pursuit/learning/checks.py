@@ -1,0 +1,85 @@
+"""Range checks for the fields of the learning configs (PPOConfig, BCTDConfig, the
+off-policy configs, TrainConfig), called from their `__post_init__`.
+
+Each raises ValueError naming the config class and the field, so a bad value (NaN, a
+negative learning rate, a probability above 1, a seed JAX would silently truncate) is
+refused where the config is built, before anything trains on it or writes it down.
+Only the standard library is imported, so the command line can check seeds before it
+imports JAX.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+SEED_LIMIT = 2**31
+"""Seeds lie in [0, SEED_LIMIT). JAX keeps 32 bits of a seed (2**32 gives the key of 0),
+and evaluation adds offsets to it, so the upper half stays free for those."""
+
+
+def _fail(cfg, name: str, rule: str, value) -> None:
+    raise ValueError(f"{type(cfg).__name__}.{name} must be {rule}, got {value!r}")
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def require_int(cfg, names, low: int = 1) -> None:
+    """Each field is an integer (not a bool) of at least `low`."""
+    for name in names:
+        value = getattr(cfg, name)
+        if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < low:
+            _fail(cfg, name, f"an integer of at least {low}", value)
+
+
+def require_positive(cfg, names) -> None:
+    """Each field is a finite number above 0 (learning rates, clip ranges, norms)."""
+    for name in names:
+        value = getattr(cfg, name)
+        if not _is_number(value) or value <= 0:
+            _fail(cfg, name, "a finite number above 0", value)
+
+
+def require_non_negative(cfg, names) -> None:
+    """Each field is a finite number of at least 0 (loss weights)."""
+    for name in names:
+        value = getattr(cfg, name)
+        if not _is_number(value) or value < 0:
+            _fail(cfg, name, "a finite number of at least 0", value)
+
+
+def require_in(cfg, name: str, low: float, high: float, *, low_open: bool = False,
+               high_open: bool = False) -> None:
+    """The field is a finite number in the interval from low to high (closed unless said)."""
+    value = getattr(cfg, name)
+    above = _is_number(value) and (value > low if low_open else value >= low)
+    below = _is_number(value) and (value < high if high_open else value <= high)
+    if not (above and below):
+        _fail(cfg, name, f"in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}", value)
+
+
+def require_widths(cfg, name: str) -> None:
+    """The field is a non-empty sequence of layer widths, each an integer of at least 1."""
+    value = tuple(getattr(cfg, name))
+    if not value or not all(isinstance(w, numbers.Integral) and not isinstance(w, bool) and w >= 1
+                            for w in value):
+        _fail(cfg, name, "one or more layer widths, each an integer of at least 1", value)
+
+
+def require_seed(cfg, name: str, count: int = 1) -> None:
+    """The field and the `count - 1` seeds after it lie in [0, SEED_LIMIT)."""
+    value = getattr(cfg, name)
+    if not isinstance(value, numbers.Integral) or isinstance(value, bool) or not 0 <= value <= SEED_LIMIT - count:
+        with_ = f" (with the {count - 1} seeds after it below {SEED_LIMIT})" if count > 1 else ""
+        _fail(cfg, name, f"an integer in [0, {SEED_LIMIT - count}]{with_}", value)
+
+
+def seed_problem(value: int, count: int = 1) -> str | None:
+    """Why `value` (with `count` seeds from it) is not a usable seed, or None: for the
+    command line, which checks seeds before building any config."""
+    if 0 <= value <= SEED_LIMIT - count:
+        return None
+    return f"seeds must lie in [0, {SEED_LIMIT - 1}], got {value}" + (
+        f" with {count} seeds from it" if count > 1 else "")
