@@ -1,5 +1,5 @@
-"""The env: kinematics, MJX against C MuJoCo, shapes, capture, collisions, reward,
-determinism, scene edits and errors, and the absence of silent recompilation."""
+"""The env: contacts that block (against C MuJoCo, penetration, sliding, long rollouts),
+the surround rule, collisions, reward, determinism, scene edits and strict reading."""
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +9,17 @@ import pytest
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv, closed_form_blocker
+from mjx_pursuit.env.pursuit import PursuitEnv, constant_stages_blocker, surrounded
 from mjx_pursuit.scene.builder import build_xml, write_scene
 from mjx_pursuit.scene.layout import SceneError
+
+# A quarter of a pursuer's radius: the penetration bound the contact parameters are chosen for.
+MAX_PENETRATION = 0.015
+# MJX collides spheres with boxes by its convex routine, which reports no distance until the
+# shapes overlap, so the contact margin does not act early: up to one substep of travel at
+# full speed (1.0 x 0.02).
+MAX_PENETRATION_CONVEX = 0.025
+FAR = [[0.8, 0.8, 0.08], [0.8, -0.8, 0.08], [-0.8, 0.8, 0.08], [-0.8, -0.8, 0.08]]
 
 
 def _state(env, pos, vel=None, obstacles=None, t=0):
@@ -25,182 +33,177 @@ def _state(env, pos, vel=None, obstacles=None, t=0):
                      global_state=env.global_state(pos, vel, obstacles, t))
 
 
-@pytest.mark.parametrize("physics", ["mjx", "jax"])
-def test_constant_acceleration_matches_paper_kinematics(physics):
-    env = PursuitEnv(EnvConfig(physics=physics), check_placement=False)
-    pos = jnp.array([[0.1, -0.2], [0.3, 0.3], [-0.4, 0.1], [0.0, 0.5]], jnp.float32)
-    vel = jnp.array([[0.2, 0.1], [-0.3, 0.0], [0.0, 0.0], [0.1, -0.2]], jnp.float32)
-    acc = jnp.array([[2.0, 0.0], [0.0, -2.0], [1.4, 1.4], [-0.5, 0.3]], jnp.float32)
-    new_pos, new_vel = jax.jit(env.move)(pos, vel, acc)
-    dt = env.dt
-    np.testing.assert_allclose(new_pos, pos + vel * dt + 0.5 * acc * dt**2, atol=1e-6)
-    np.testing.assert_allclose(new_vel, vel + acc * dt, atol=1e-6)
-
-
-def test_speed_cap_and_arena_bounds(jax_env):
-    env = jax_env
-    rng = np.random.default_rng(0)
-    pos = jnp.asarray(rng.uniform(-0.9, 0.9, (4, 2)), jnp.float32)
-    vel = jnp.zeros((4, 2), jnp.float32)
-    move = jax.jit(env.move)
-    lim = env.half - np.asarray(env.radius)[:, None]
-    for _ in range(60):  # full acceleration towards a corner: speed saturates, walls hold
-        pos, vel = move(pos, vel, jnp.full((4, 2), 2.0))
-        speed = np.linalg.norm(np.asarray(vel), axis=1)
-        assert np.all(speed <= np.asarray(env.max_speed) + 1e-5)
-        assert np.all(np.abs(np.asarray(pos)) <= lim + 1e-6)
-    np.testing.assert_allclose(pos, np.broadcast_to(lim, (4, 2)), atol=1e-6)
-
-
-def test_mjx_matches_c_mujoco_over_many_steps(env):
-    """The MJX physics as the env steps it (MJX's accelerations, closed-form update) against
-    mj_step (RK4 under the acceleration actuators)."""
-    lay = env.layout
-    model = env.mj_model
-    data = mujoco.MjData(model)
-    rng = np.random.default_rng(1)
-    pos = rng.uniform(-0.3, 0.3, (lay.n_pursuers + 1, 2)).astype(np.float32)
-    vel = np.zeros_like(pos)
-    data.qpos[lay.qpos_adr] = pos
-    integrate = jax.jit(env._integrate)
-    p, v = jnp.asarray(pos), jnp.asarray(vel)
-    for _ in range(40):
-        acc = rng.uniform(-0.5, 0.5, pos.shape).astype(np.float32)
-        data.ctrl[lay.ctrl_adr] = acc * lay.ctrl_per_accel
-        mujoco.mj_step(model, data)
-        p, v = integrate(p, v, jnp.asarray(acc))
-        np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-5)
-        np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-5)
-
-
-def test_closed_form_mjx_update_equals_rk4_step(env):
-    """The default scene runs MJX's actuation and acceleration stages on position and
-    velocity stages computed once, and the closed-form update; it agrees with one
-    `mjx.forward` per step (mjx_integration="forward") and with `mjx.step` (RK4) on the same
-    inputs, in states far from the reference pose the stages were computed at."""
-    assert env.closed_form and env.constant_stages and closed_form_blocker(env.mj_model) is None
-    fwd = PursuitEnv(EnvConfig(mjx_integration="forward"), check_placement=False)
-    rk4 = PursuitEnv(EnvConfig(mjx_integration="model"), check_placement=False)
-    assert fwd.closed_form and not fwd.constant_stages and not rk4.closed_form
-    _assert_steps_agree((env, fwd, rk4), np.random.default_rng(3), trials=5, max_accel=2.0, atol=1e-6)
-
-
-def _assert_steps_agree(envs, rng, trials: int, max_accel: float, atol: float):
-    """Every env's `_integrate` gives the first one's positions and velocities, from random
-    states (positions up to 3 from the origin) and commands."""
-    steps = [jax.jit(e._integrate) for e in envs]
-    for _ in range(trials):
-        pos, vel, acc = (jnp.asarray(rng.uniform(-s, s, (4, 2)), jnp.float32) for s in (3.0, 1.0, max_accel))
-        first, *others = (step(pos, vel, acc) for step in steps)
-        for other in others:
-            for a, b in zip(first, other, strict=True):
-                np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=atol)
-
-
-def test_constant_stages_keep_a_constant_bias_force(tmp_path):
-    """Gravity along the arena's y axis puts a bias force, the same in every state, on the
-    y slide joints: computed once, it still gives the accelerations `mjx.step` does (and
-    the step is not the commanded one)."""
-    xml = build_xml(3, 4).replace('gravity="0 0 0"', 'gravity="0 -2 0"').replace(' gravity="disable"', '')
-    assert 'gravity="0 -2 0"' in xml and 'gravity="disable"' not in xml
-    path = tmp_path / "gravity.xml"
-    path.write_text(xml)
-    env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
-    rk4 = PursuitEnv(EnvConfig(scene=str(path), mjx_integration="model"), check_placement=False)
-    assert env.constant_stages
-    pos, vel, acc = jnp.full((4, 2), 0.7), jnp.full((4, 2), 0.3), jnp.full((4, 2), 0.5)
-    (p, v), (p_rk4, v_rk4) = jax.jit(env._integrate)(pos, vel, acc), jax.jit(rk4._integrate)(pos, vel, acc)
-    np.testing.assert_allclose(np.asarray(v), np.asarray(v_rk4), atol=1e-6)
-    np.testing.assert_allclose(np.asarray(p), np.asarray(p_rk4), atol=1e-6)
-    assert abs(float(v[0, 1]) - (0.3 + 0.5 * env.dt)) > 0.1  # gravity acted on y
-
-
-def _coupled_scene(jacobian: str) -> str:
-    """The default scene edited so its mass matrix is not diagonal and its stages do
-    something: pursuer1 nested inside pursuer0, an extra unactuated slide joint on a skewed
-    axis with armature, a heavier evader, a geared and clamped actuator, a force-limited
-    joint, and gravity with a component along the arena's slide axes."""
-    import re
-
+def _box_scene(tmp_path):
+    """The default scene with obstacle0 a box of half sides 0.1 x 0.05, written by hand."""
     xml = build_xml(3, 4)
-    inner = re.search(r'    <body name="pursuer1".*?</body>\n', xml, re.S).group(0)
-    xml = xml.replace(inner, "")
-    anchor = re.search(r'<geom name="pursuer0" [^>]*/>\n', xml).group(0)
-    xml = xml.replace(anchor, anchor + "".join("  " + line + "\n" for line in inner.splitlines()), 1)
-    edits = [
-        ('<joint name="pursuer0_y" type="slide" axis="0 1 0"/>',
-         '<joint name="pursuer0_y" type="slide" axis="0 1 0"/>'
-         '<joint name="pursuer0_w" type="slide" axis="1 1 0.3" armature="0.7"/>'),
-        ('rgba="0.17 0.63 0.17 1" mass="1"', 'rgba="0.17 0.63 0.17 1" mass="3"'),
-        ('<general name="pursuer1_ax" joint="pursuer1_x"/>',
-         '<general name="pursuer1_ax" joint="pursuer1_x" gear="2.5" ctrllimited="true" ctrlrange="-1 1"/>'),
-        ('<joint name="pursuer2_x" type="slide" axis="1 0 0"/>',
-         '<joint name="pursuer2_x" type="slide" axis="1 0 0" actuatorfrcrange="-0.5 0.5"/>'),
-        ('gravity="0 0 0"', 'gravity="0.3 -2 -9.81"'), (' gravity="disable"', ''),
-        ('jacobian="sparse"', f'jacobian="{jacobian}"'),
-    ]
-    for old, new in edits:
-        assert old in xml, old
-        xml = xml.replace(old, new)
-    return xml
+    old = '<geom name="obstacle0" size="0.08 0.1" type="cylinder"'
+    assert old in xml
+    path = tmp_path / "box.xml"
+    path.write_text(xml.replace(old, '<geom name="obstacle0" size="0.1 0.05 0.1" type="box"'))
+    return str(path)
 
 
-@pytest.mark.parametrize("jacobian", ["sparse", "dense"])
-def test_constant_stages_hold_for_a_coupled_mass_matrix(tmp_path, jacobian):
-    """With a non-diagonal mass matrix, armature, gears, clamping and gravity, in MJX's
-    sparse and dense layouts alike, the stages C MuJoCo computes once give the steps one
-    `mjx.forward` per step and `mjx.step` give."""
-    path = tmp_path / "coupled.xml"
-    path.write_text(_coupled_scene(jacobian))
-    envs = [PursuitEnv(EnvConfig(scene=str(path), mjx_integration=m), check_placement=False)
-            for m in ("auto", "forward", "model")]
-    assert envs[0].constant_stages and envs[1].closed_form and not envs[2].closed_form
-    model, data = envs[0].mj_model, mujoco.MjData(envs[0].mj_model)
-    mujoco.mj_forward(model, data)
-    full = np.zeros((model.nv, model.nv))
-    mujoco.mj_fullM(model, data, full)
-    assert np.abs(full - np.diag(np.diag(full))).max() > 0.5  # coupled, not diagonal
-    _assert_steps_agree(envs, np.random.default_rng(0), trials=3, max_accel=3.0, atol=1e-5)
+def _drive(env, start, vel, accel, obstacles, steps):
+    """Positions [steps, N + 1, 2] of the bodies under a held command, from `start`."""
+    move = jax.jit(lambda p, v: env.move(p, v, accel, obstacles))
+    p, v, out = jnp.asarray(start, jnp.float32), jnp.asarray(vel, jnp.float32), []
+    for _ in range(steps):
+        p, v = move(p, v)
+        out.append(np.asarray(p))
+    return np.stack(out)
 
 
-def test_scene_with_damping_steps_rk4_and_matches_c_mujoco(tmp_path):
-    """An edited scene whose accelerations depend on velocity (joint damping) falls back
-    to `mjx.step` and still follows C MuJoCo; the closed form would not."""
+# Pursuer 0 heads right at full acceleration; the others and the evader sit in corners.
+_PARKED = [[-0.85, 0.85], [-0.85, -0.85], [0.85, 0.85]]
+
+
+@pytest.mark.parametrize("shape", ["cylinder", "box"])
+def test_pursuer_stops_at_an_obstacle_and_slides_past_it(env, tmp_path, shape):
+    """Driven straight at obstacle0 it stops at the surface (the cylinder collides as a
+    capsule; the box as MuJoCo collides boxes); driven along a line that grazes it, it
+    slides round and goes on."""
+    e = env if shape == "cylinder" else PursuitEnv(EnvConfig(scene=_box_scene(tmp_path)), check_placement=False)
+    obst = jnp.asarray([[0.3, 0.0, 0.08]] + FAR[1:], jnp.float32)
+    half_x = 0.08 if shape == "cylinder" else 0.1  # the surface facing the pursuer
+    accel = jnp.asarray([[2.0, 0.0], [0, 0], [0, 0], [0, 0]], jnp.float32)
+    r = float(e.radius[0])
+    for y0 in (0.0, 0.03):  # head on, and slightly off centre (still on a box's flat face)
+        traj = _drive(e, [[-0.4, y0], *_PARKED], jnp.zeros((4, 2)), accel, obst, 25)
+        if shape == "cylinder":
+            gap = np.linalg.norm(traj[:, 0] - np.array([0.3, 0.0]), axis=1) - 0.08 - r  # < 0: penetration
+        else:
+            gap = (0.3 - half_x) - (traj[:, 0, 0] + r)
+        bound = MAX_PENETRATION if shape == "cylinder" else MAX_PENETRATION_CONVEX
+        assert gap.min() > -bound, (shape, y0, gap.min())
+        if shape == "box" or y0 == 0.0:
+            assert gap[-1] < 0.02 and traj[-1, 0, 0] < 0.3  # it got there and stays there, blocked
+    # Grazing: aimed 0.1 off the centre line, inside the obstacle's reach (r + 0.08 = 0.14).
+    traj = _drive(e, [[-0.4, 0.1], *_PARKED], jnp.zeros((4, 2)), accel, obst, 25)
+    assert traj[-1, 0, 0] > 0.6  # went past the obstacle
+    assert traj[:, 0, 1].max() > 0.1 + 0.01  # deflected round it, not through it
+    if shape == "cylinder":
+        dist = np.linalg.norm(traj[:, 0] - np.array([0.3, 0.0]), axis=1) - 0.08 - r
+        assert dist.min() > -MAX_PENETRATION
+
+
+def test_mjx_with_contacts_matches_c_mujoco(env):
+    """The env's MJX substeps against C MuJoCo's mj_step on the same model and states,
+    control step by control step, with bodies pressed into obstacles, walls and each other."""
+    lay, model = env.layout, env.physics_model
+    data = mujoco.MjData(model)
+    obst = np.array([[0.3, 0.0, 0.08], [-0.5, 0.5, 0.08], [0.5, -0.6, 0.08], [-0.6, -0.3, 0.08]], np.float32)
+    data.mocap_pos[lay.obstacle_mocap, :2] = obst[:, :2]
+    pos = np.array([[0.1, 0.02], [-0.3, 0.45], [0.85, -0.85], [0.55, -0.35]], np.float32)
+    data.qpos[lay.qpos_adr] = pos
+    rng = np.random.default_rng(1)
+    move = jax.jit(lambda p, v, a: env.move(p, v, a, jnp.asarray(obst)))
+    p, v = jnp.asarray(pos), jnp.zeros((4, 2), jnp.float32)
+    towards = np.array([[2.0, 0.0], [-1.4, 1.4], [2.0, -2.0], [0.0, -1.2]], np.float32)
+    h, max_speed = lay.physics_dt, np.asarray(env.max_speed)
+    worst = 0.0
+    for step in range(30):
+        accel = towards if step < 20 else rng.uniform(-2, 2, (4, 2)).astype(np.float32)
+        for _ in range(env.n_substeps):
+            vel = data.qvel[lay.qvel_adr]
+            target = vel + accel * h
+            norm = np.linalg.norm(target, axis=1, keepdims=True)
+            target = target * np.minimum(1.0, max_speed[:, None] / np.maximum(norm, 1e-9))
+            data.ctrl[lay.ctrl_adr] = (target - vel) / h * lay.ctrl_per_accel
+            mujoco.mj_step(model, data)
+        p, v = move(p, v, jnp.asarray(accel))
+        worst = max(worst, float(np.abs(np.asarray(p) - data.qpos[lay.qpos_adr]).max()))
+        np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-4)
+        np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-3)
+    assert data.ncon > 0  # the states were in contact
+
+
+def test_constant_stages_equal_mjx_step(env):
+    """A substep that skips the stages whose results cannot change equals `mjx.step`, in
+    states far from the reference pose those stages were computed at, with contacts."""
+    from mujoco import mjx
+
+    assert env.constant_stages and constant_stages_blocker(env.physics_model) is None
+    rng = np.random.default_rng(3)
+    lean, full = jax.jit(env._substep), jax.jit(lambda d: mjx.step(env.mjx_model, d))
+    for _ in range(3):
+        pos = rng.uniform(-0.9, 0.9, (4, 2)).astype(np.float32)
+        obst = np.concatenate([pos[:, :2] + rng.uniform(-0.12, 0.12, (4, 2)), np.full((4, 1), 0.08)], 1)
+        d = env._data(jnp.asarray(pos), jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32),
+                      jnp.asarray(obst, jnp.float32))
+        d = d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
+        a, b = lean(d), full(d)
+        np.testing.assert_allclose(np.asarray(a.qpos), np.asarray(b.qpos), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
+
+
+def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
     xml = build_xml(3, 4).replace('<joint name="pursuer0_x" type="slide"',
                                   '<joint name="pursuer0_x" type="slide" damping="3"')
     assert 'damping="3"' in xml
     path = tmp_path / "damped.xml"
     path.write_text(xml)
     env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
-    assert not env.closed_form and "damping" in closed_form_blocker(env.mj_model)
-    lay, model = env.layout, env.mj_model
-    data = mujoco.MjData(model)
-    vel = np.full((lay.n_pursuers + 1, 2), 0.5)
-    acc = np.full_like(vel, 1.0)
-    data.qvel[lay.qvel_adr] = vel
-    data.ctrl[lay.ctrl_adr] = acc * lay.ctrl_per_accel
-    mujoco.mj_step(model, data)
-    pos, new_vel = jax.jit(env._integrate)(jnp.zeros(vel.shape), jnp.asarray(vel, jnp.float32),
-                                           jnp.asarray(acc, jnp.float32))
-    np.testing.assert_allclose(np.asarray(new_vel), data.qvel[lay.qvel_adr], atol=1e-5)
-    np.testing.assert_allclose(np.asarray(pos), data.qpos[lay.qpos_adr], atol=1e-5)
-    assert abs(float(new_vel[0, 0]) - (0.5 + 1.0 * env.dt)) > 0.05  # damping acted
+    assert not env.constant_stages and "damping" in constant_stages_blocker(env.physics_model)
 
 
-@pytest.mark.parametrize("edit,why", [
-    (('integrator="RK4"', 'integrator="Euler"'), "integrator"),
-    (('<joint name="pursuer1_y" type="slide"', '<joint name="pursuer1_y" type="hinge"'), "slide"),
-    (('<general name="evader_ax" joint="evader_x"', '<general name="evader_ax" joint="evader_x" biastype="affine"'),
-     "bias"),
-    (('<general name="evader_ax" joint="evader_x"', '<general name="evader_ax" joint="evader_x" damping="2"'),
-     "actuator damping"),
-    (('<joint name="pursuer0_x" type="slide"', '<joint name="pursuer0_x" type="slide" damping="0 3"'), "damping"),
+def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
+    """256 envs, 150 steps of random actions (three episodes each): after every step no
+    body is deeper than the bound inside an obstacle, a wall or another body."""
+    batch, steps = 256, 150
+    keys = jax.random.split(jax.random.PRNGKey(7), batch)
+    pool = env.sample_starts(jax.random.PRNGKey(8), 64)
+
+    def body(states, k):
+        actions = jax.random.randint(k, (batch, env.n_agents), 0, env.n_actions)
+        nxt = jax.vmap(lambda s, a: env.step(s, a, starts=pool))(states, actions)
+        stepped = jax.vmap(lambda s, a: env.step(s, a, auto_reset=False))(states, actions)
+        return nxt, (stepped.pos, states.obstacles)
+
+    _, (pos, obst) = jax.jit(lambda s, ks: jax.lax.scan(body, s, ks))(
+        jax.vmap(env.reset)(keys), jax.random.split(jax.random.PRNGKey(9), steps))
+    pos, obst, r = np.asarray(pos), np.asarray(obst), np.asarray(env.radius)
+    to_obst = np.linalg.norm(pos[:, :, :, None] - obst[:, :, None, :, :2], axis=-1) - obst[:, :, None, :, 2]
+    assert (to_obst - r[:, None]).min() > -MAX_PENETRATION
+    assert (env.half - np.abs(pos) - r[:, None]).min() > -MAX_PENETRATION
+    pair = np.linalg.norm(pos[:, :, :, None] - pos[:, :, None], axis=-1) - (r[:, None] + r[None])
+    pair[:, :, np.arange(4), np.arange(4)] = np.inf
+    assert pair.min() > -2 * MAX_PENETRATION  # two moving bodies close at up to 1.8
+    assert (to_obst - r[:, None]).min() < 0.02  # bodies did reach obstacles
+
+
+def test_speed_is_capped_and_walls_hold(env):
+    traj = []
+    p, v = jnp.asarray([[0.5, 0.5], [-0.5, 0.5], [0.5, -0.5], [-0.5, -0.5]], jnp.float32), jnp.zeros((4, 2))
+    obst = jnp.asarray([[-0.8, -0.8, 0.08]] * 4, jnp.float32)
+    move = jax.jit(lambda p, v: env.move(p, v, jnp.full((4, 2), 2.0), obst))
+    for _ in range(40):  # full acceleration towards the corner (1, 1)
+        p, v = move(p, v)
+        assert np.all(np.linalg.norm(np.asarray(v), axis=1) <= np.asarray(env.max_speed) + 1e-4)
+        traj.append(np.asarray(p))
+    assert (env.half - np.abs(np.stack(traj)) - np.asarray(env.radius)[:, None]).min() > -MAX_PENETRATION
+    assert np.asarray(p).min() > 0.5  # all of them pressed into the corner region
+
+
+@pytest.mark.parametrize("pursuers,obstacles,expect,near", [
+    ([[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17]], [], True, True),  # three at 120 degrees
+    ([[0.2, 0.05], [0.2, -0.05], [0.15, 0.1]], [], False, True),  # all on one side
+    ([[0.0, 0.2], [0.0, -0.2], [0.1, 0.1]], [], False, True),  # two opposite: a 180-degree gap
+    ([[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17]], [], False, False),  # checked with a small radius below
+    ([[0.0, 0.2], [0.0, -0.2], [0.1, 0.1]], [[-0.25, 0.0, 0.1]], True, True),  # an obstacle closes the open side
+    ([[0.0, 0.2], [0.0, -0.2], [0.1, 0.1]], [[-0.6, 0.0, 0.1]], False, True),  # too far to close it
 ])
-def test_closed_form_blockers_name_the_edit(edit, why):
-    xml = build_xml(3, 4)
-    assert edit[0] in xml
-    model = mujoco.MjModel.from_xml_string(xml.replace(*edit))
-    assert why in closed_form_blocker(model)
+def test_surround_rule(pursuers, obstacles, expect, near):
+    radius = 0.35 if near else 0.1
+    evader = jnp.zeros(2)
+    obst = jnp.asarray(obstacles or [[5.0, 5.0, 0.1]], jnp.float32)
+    assert bool(surrounded(evader, jnp.asarray(pursuers, jnp.float32), obst, 1.0, radius)) is expect
+
+
+def test_a_wall_closes_the_open_side():
+    pursuers = jnp.asarray([[0.8, 0.2], [0.8, -0.2], [0.7, 0.05]], jnp.float32)  # evader 0.1 from the east wall
+    evader, far = jnp.asarray([0.9, 0.0]), jnp.asarray([[-5.0, -5.0, 0.1]])
+    assert bool(surrounded(evader, pursuers, far, 1.0, 0.35))
+    assert not bool(surrounded(evader - jnp.asarray([0.5, 0.0]), pursuers - jnp.asarray([0.5, 0.0]), far, 1.0, 0.35))
 
 
 def _np_rep(offset, dist, gain, d0):
@@ -236,8 +239,8 @@ def _np_expert(pos, vel, evader, obst, cfg, half):
     return forces, actions
 
 
-def test_apf_expert_matches_numpy_reference(jax_env):
-    env, cfg = jax_env, jax_env.config
+def test_apf_expert_matches_numpy_reference(env):
+    env, cfg = env, env.config
     rng = np.random.default_rng(2)
     expert = jax.jit(env.expert_action)
     force_fn = jax.jit(lambda s: apf.expert_force(
@@ -253,8 +256,8 @@ def test_apf_expert_matches_numpy_reference(jax_env):
         np.testing.assert_array_equal(np.asarray(expert(s)), ref_a)
 
 
-def test_evader_flees_pursuers(jax_env):
-    env = jax_env
+def test_evader_flees_pursuers(env):
+    env = env
     s = _state(env, [[-0.2, 0.0], [-0.2, 0.1], [-0.2, -0.1], [0.0, 0.0]], obstacles=[[0.5, 0.6, 0.05]] * 4)
     a = env.evader_accel(s, jnp.zeros(()))
     assert a[0] > 0.5 * env.config.evader_max_accel  # pushed away from the pursuers at -x
@@ -264,7 +267,7 @@ def test_evader_flees_pursuers(jax_env):
 @pytest.mark.parametrize("n,m", [(2, 0), (3, 0), (5, 0), (2, 6), (3, 6), (5, 6)])
 def test_observation_and_state_shapes(tmp_path, n, m):
     scene = write_scene(tmp_path / f"s{n}{m}.xml", n, m)
-    env = PursuitEnv(EnvConfig(scene=str(scene), physics="jax"), check_placement=False)
+    env = PursuitEnv(EnvConfig(scene=str(scene), physics="pass_through"), check_placement=False)
     s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     assert s.obs.shape == (n, 6 + 5 * (n - 1) + 3 * m + 5) == (n, env.obs_size)
     assert s.global_state.shape == (5 * (n + 1) + 3 * m + 1,) == (env.state_size,)
@@ -272,8 +275,8 @@ def test_observation_and_state_shapes(tmp_path, n, m):
     assert jax.tree.map(lambda a: (a.shape, a.dtype), s2) == jax.tree.map(lambda a: (a.shape, a.dtype), s)
 
 
-def test_obstacles_beyond_sensing_range_are_zero_padded(jax_env):
-    env = jax_env
+def test_obstacles_beyond_sensing_range_are_zero_padded(env):
+    env = env
     obst = [[0.0, 0.5, 0.05], [0.9, -0.9, 0.06], [-0.9, 0.9, 0.07], [0.2, 0.0, 0.08]]
     s = _state(env, [[0.0, 0.0], [0.5, 0.5], [-0.5, -0.5], [0.3, 0.3]], obstacles=obst)
     o = np.asarray(s.obs[0, 16:28]).reshape(4, 3)  # pursuer 0's obstacle block
@@ -283,36 +286,195 @@ def test_obstacles_beyond_sensing_range_are_zero_padded(jax_env):
     np.testing.assert_array_equal(o[2:], 0.0)
 
 
-def test_capture_collisions_and_reward_terms(jax_env):
-    env, cfg = jax_env, jax_env.config
-    far = [[0.8, 0.8, 0.05]] * 4
-    # Pursuers 0.3 from the evader (capture radius 0.35), all still: capture next step.
-    ev = np.array([0.0, 0.0])
-    pos = [[0.3, 0.0], [-0.3, 0.0], [0.0, 0.3], ev]
-    s = _state(env, pos, obstacles=far, t=9)
+def test_collision_count_and_penalty_on_hand_built_contact_states(env):
+    """Collisions come from MuJoCo's contacts: a pursuer resting on an obstacle (within the
+    contact margin) or against a wall collides, and so do two pursuers closer than 2 d_s;
+    the step's penalty is -w_collide per colliding pursuer."""
+    cfg, r = env.config, float(env.radius[0])
+    obst = jnp.asarray([[-0.5, -0.5 + 0.08 + r + 0.004, 0.08]] + FAR[1:], jnp.float32)  # 0.004 from pursuer 2
+    pos = jnp.asarray([[0.0, 0.0], [0.1, 0.0], [-0.5, -0.5], [0.5, 0.3]], jnp.float32)
+    geom, dist, margin = env.contacts(pos, obst)
+    assert float(np.min(np.asarray(dist))) < 0.005 and float(np.asarray(margin).max()) > 0.004
+    np.testing.assert_array_equal(np.asarray(env.collisions(pos, obst)), [True, True, True])
+    clear = jnp.asarray([[0.0, 0.0], [0.2, 0.0], [-0.5, -0.3], [0.5, 0.3]], jnp.float32)  # all apart
+    np.testing.assert_array_equal(np.asarray(env.collisions(clear, obst)), [False, False, False])
+    wall = clear.at[2].set(jnp.asarray([-1.0 + r + 0.003, 0.3]))  # resting on the west wall
+    np.testing.assert_array_equal(np.asarray(env.collisions(wall, obst)), [False, False, True])
+    # The penalty: pursuers 0 and 1 touch each other, pursuer 2 rests on the obstacle.
+    s = _state(env, pos, obstacles=obst, t=3)
     nxt = jax.jit(env.step)(s, jnp.zeros(3, jnp.int32))
+    assert int(nxt.info.collisions) == 3 and float(nxt.info.reward_collide) == -3 * cfg.w_collide
+    assert int(nxt.info.episode_collisions) == 3
+
+
+def test_capture_by_surround_ends_the_episode_with_its_reward(env):
+    cfg = env.config
+    pos = [[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17], [0.0, 0.0]]  # surrounded within d_c
+    nxt = jax.jit(env.step)(_state(env, pos, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
     i = nxt.info
-    assert bool(i.captured) and bool(nxt.done)
+    assert bool(i.captured) and bool(i.near) and bool(nxt.done) and int(nxt.t) == 0
     assert float(i.reward_success) == cfg.r_success
     assert float(i.reward_step) == pytest.approx(-cfg.w_step * 3 * 10 / cfg.max_steps)
-    assert int(i.collisions) == 0 and float(i.reward_collide) == 0.0
-    # The evader moved (it flees); the track term is w_track * sum(d_prev - d_new).
-    assert int(nxt.t) == 0  # auto-reset after capture
-    # Collisions: two pursuers 0.1 apart (< 2 d_s), one against an obstacle, none at walls.
-    pos = [[0.0, 0.0], [0.1, 0.0], [-0.5, -0.5], [0.6, -0.6]]
-    obst = [[-0.5, -0.39, 0.08], [0.8, 0.8, 0.05], [0.8, 0.8, 0.05], [0.8, 0.8, 0.05]]
-    hits = env.collisions(jnp.asarray(pos, jnp.float32), jnp.asarray(obst, jnp.float32))
-    np.testing.assert_array_equal(np.asarray(hits), [True, True, True])
-    hits = env.collisions(jnp.asarray([[0.0, 0.0], [0.2, 0.0], [-0.94, 0.3], [0.6, -0.6]], jnp.float32),
-                          jnp.asarray(far, jnp.float32))
-    np.testing.assert_array_equal(np.asarray(hits), [False, False, True])  # the wall
+    one_side = [[0.2, 0.05], [0.2, -0.05], [0.15, 0.12], [0.0, 0.0]]  # near, not surrounding
+    nxt = jax.jit(env.step)(_state(env, one_side, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
+    assert not bool(nxt.info.captured) and not bool(nxt.done) and bool(nxt.info.episode_near)
 
 
-def test_pooled_auto_reset_takes_a_pool_member(jax_env):
+def test_track_reward_hand_worked(env):
+    """With the evader's wandering off and nothing near it, the track term is w_track times
+    the pursuers' summed decrease in distance to the evader."""
+    cfg = env.config.replace(wander_accel=0.0, wander_turn=0.0)
+    env0 = PursuitEnv(cfg, check_placement=False)
+    pos = [[-0.6, 0.0], [-0.6, 0.7], [-0.6, -0.7], [0.2, 0.0]]
+    s = _state(env0, pos, obstacles=FAR, t=0)
+    nxt = jax.jit(env0.step)(s, jnp.array([4, 0, 0], jnp.int32))
+    p = np.asarray(nxt.pos)
+    np.testing.assert_allclose(p[3], [0.2, 0.0], atol=1e-6)  # the evader stayed
+    moved = p[0, 0] + 0.6  # pursuer 0 moved right; 1 and 2 stayed
+    assert moved > 0.009
+    assert float(nxt.info.reward_track) == pytest.approx(cfg.w_track * moved, rel=1e-4)
+    assert float(nxt.reward) == pytest.approx(cfg.w_track * moved - cfg.w_step * 3 / cfg.max_steps, rel=1e-4)
+
+
+def test_pass_through_reference_is_the_closed_form_kinematics():
+    env = PursuitEnv(EnvConfig(physics="pass_through"), check_placement=False)
+    pos = jnp.array([[0.1, -0.2], [0.3, 0.3], [-0.4, 0.1], [0.0, 0.5]], jnp.float32)
+    vel = jnp.array([[0.2, 0.1], [-0.3, 0.0], [0.0, 0.0], [0.1, -0.2]], jnp.float32)
+    acc = jnp.array([[2.0, 0.0], [0.0, -2.0], [1.4, 1.4], [-0.5, 0.3]], jnp.float32)
+    new_pos, new_vel = jax.jit(env.move)(pos, vel, acc, jnp.asarray(FAR, jnp.float32))
+    dt = env.dt
+    np.testing.assert_allclose(new_pos, pos + vel * dt + 0.5 * acc * dt**2, atol=1e-6)
+    np.testing.assert_allclose(new_vel, vel + acc * dt, atol=1e-6)
+
+
+def test_obstacles_resampled_without_overlap(env):
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64))
+    o, p = np.asarray(states.obstacles), np.asarray(states.pos)
+    assert np.asarray(states.placement_ok).all()
+    assert np.unique(o[:, 0, 0]).size == 64  # resampled per episode
+    np.testing.assert_allclose(o[:, :, 2], np.broadcast_to(env.layout.obstacle_radius, o[:, :, 2].shape))
+    cfg = env.config
+    for b in range(64):
+        for k in range(env.n_obstacles):
+            for j in range(k):
+                gap = np.linalg.norm(o[b, k, :2] - o[b, j, :2]) - o[b, k, 2] - o[b, j, 2]
+                assert gap >= cfg.obstacle_clearance - 1e-5
+            assert (np.linalg.norm(p[b] - o[b, k, :2], axis=1) - o[b, k, 2] >= cfg.obstacle_clearance).all()
+
+
+def _add_obstacle(xml: str, k: int, geom: dict) -> str:
+    spec = mujoco.MjSpec.from_string(xml)
+    body = spec.worldbody.add_body(name=f"obstacle{k}", mocap=True, pos=[0, 0, 0.1])
+    body.add_geom(name=f"obstacle{k}", contype=2, conaffinity=0, condim=1, **geom)
+    spec.compile()
+    return spec.to_xml()
+
+
+def test_an_obstacle_added_to_the_xml_is_read_and_blocks(tmp_path):
+    path = tmp_path / "edited.xml"
+    path.write_text(_add_obstacle(build_xml(3, 4), 4, dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.07, 0.1, 0])))
+    edited = PursuitEnv(EnvConfig(scene=str(path)))
+    default = PursuitEnv(EnvConfig(physics="pass_through"), check_placement=False)
+    assert edited.n_obstacles == 5 and edited.obs_size == default.obs_size + 3
+    s = edited.reset(jax.random.PRNGKey(0))
+    assert s.obstacles.shape == (5, 3) and float(s.obstacles[4, 2]) == pytest.approx(0.07)
+    assert np.asarray(edited._geom_blocker)[edited.layout.obstacle_geom[4]]
+
+
+@pytest.mark.parametrize("remove,message", [
+    ('<body name="evader"', "body named 'evader'"),
+    ('<geom name="arena"', "geom named 'arena'"),
+    ('<joint name="pursuer1_y"', "'pursuer1_y'"),  # MuJoCo itself names it
+    ('<general name="pursuer2_ax"', "actuator named 'pursuer2_ax'"),
+    ('<geom name="wall_east"', "geom named 'wall_east'"),
+])
+def test_broken_xml_gives_named_error(tmp_path, remove, message):
+    xml = build_xml(3, 4)
+    assert remove in xml
+    xml = xml.replace(remove, remove.replace('name="', 'name="renamed_'))
+    path = tmp_path / "broken.xml"
+    path.write_text(xml)
+    with pytest.raises(SceneError, match=message) as e:
+        PursuitEnv(EnvConfig(scene=str(path)))
+    assert str(path) in str(e.value)
+
+
+@pytest.mark.parametrize("old,new,message", [
+    ('<body name="obstacle2"', '<body name="obstacle_2"', "'obstacle_2' does not fit"),
+    ('<body name="obstacle2"', '<body name="obstacle7"', "'obstacle2' is missing"),
+    ('<body name="pursuer1"', '<body name="pursuer5"', "'pursuer1' is missing"),
+    ('<body name="evader"', '<body name="evader1"', "'evader1' does not fit"),
+    ('<body name="obstacle1" pos="0 -0.25 0.1" mocap="true"', '<body name="obstacle1" pos="0 -0.25 0.1"',
+     "must be a mocap body"),
+    ('<geom name="wall_north_visual" size="1.04 0.02 0.08" pos="0 1.02 0.08" type="box" contype="0"',
+     '<geom name="wall_north_visual" size="1.04 0.02 0.08" pos="0 1.02 0.08" type="box" contype="2"',
+     "'wall_north_visual' collides"),
+    ('<light name="sun"', '<geom name="rock" size="0.1 0.1" pos="0.3 0.3 0.1" type="cylinder"/><light name="sun"',
+     "'rock' collides with the bodies but is neither"),
+])
+def test_scenes_are_read_strictly(tmp_path, old, new, message):
+    xml = build_xml(3, 4)
+    assert old in xml, old
+    path = tmp_path / "edited.xml"
+    path.write_text(xml.replace(old, new))
+    with pytest.raises(SceneError, match=message):
+        PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
+
+
+def test_unparsable_missing_and_contact_free_xml(tmp_path):
+    (tmp_path / "bad.xml").write_text("<mujoco><worldbody>")
+    with pytest.raises(SceneError, match="could not load"):
+        PursuitEnv(EnvConfig(scene=str(tmp_path / "bad.xml")))
+    with pytest.raises(SceneError, match="does not exist"):
+        PursuitEnv(EnvConfig(scene=str(tmp_path / "missing.xml")))
+    off = tmp_path / "off.xml"
+    off.write_text(build_xml(3, 4).replace('eulerdamp="disable"', 'eulerdamp="disable" contact="disable"'))
+    with pytest.raises(SceneError, match="contacts or constraints are disabled"):
+        PursuitEnv(EnvConfig(scene=str(off)))
+    odd = tmp_path / "odd.xml"
+    odd.write_text(build_xml(3, 4).replace('timestep="0.02"', 'timestep="0.03"'))
+    with pytest.raises(SceneError, match="must divide the control period"):
+        PursuitEnv(EnvConfig(scene=str(odd)))
+
+
+def test_obstacles_that_cannot_fit_are_refused(tmp_path):
+    path = write_scene(tmp_path / "dense.xml", 3, 30, obstacle_radius=0.2)
+    with pytest.raises(ValueError, match="cannot fit"):
+        PursuitEnv(EnvConfig(scene=str(path)))
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="capture_radius"):
+        EnvConfig(capture_radius=-1.0)
+    with pytest.raises(ValueError, match="physics"):
+        EnvConfig(physics="bullet")
+
+
+def test_default_scene_file_is_the_builders_output():
+    from mjx_pursuit.scene.layout import DEFAULT_SCENE
+
+    assert DEFAULT_SCENE.read_text() == build_xml()
+
+
+def test_builder_command_line_makes_the_scene_asked_for(tmp_path, capsys):
+    from mjx_pursuit.scene.builder import main
+
+    out = tmp_path / "n5m9.xml"
+    assert main([str(out), "--pursuers", "5", "--obstacles", "9"]) == 0
+    env = PursuitEnv(EnvConfig(scene=str(out), physics="pass_through"), check_placement=False)
+    assert (env.n_agents, env.n_obstacles) == (5, 9)
+    assert main([str(out), "--pursuers", "5"]) == 2  # exists: refused without --overwrite
+    assert "--overwrite" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0 and not (tmp_path / "--help").exists()
+
+
+def test_pooled_auto_reset_takes_a_pool_member(env):
     """With a pool of starts, a finished episode restarts from one of them (a fresh key,
     this step's reward and totals carried); an unfinished one is stepped as without it."""
-    env = jax_env
-    far = [[0.8, 0.8, 0.05]] * 4
+    env = env
+    far = FAR
     s = _state(env, [[0.3, 0.0], [-0.3, 0.0], [0.0, 0.3], [0.0, 0.0]], obstacles=far, t=9)
     pool = env.sample_starts(jax.random.PRNGKey(3), 5)
     a = jnp.zeros(3, jnp.int32)
@@ -334,23 +496,8 @@ def test_pooled_auto_reset_takes_a_pool_member(jax_env):
     np.testing.assert_allclose(np.asarray(with_pool.pos), np.asarray(without.pos), atol=1e-6)
 
 
-def test_track_reward_hand_worked(jax_env):
-    env, cfg = jax_env, jax_env.config
-    # Evader far from all pursuers and walls, no force: it only wanders. Pursuer 0 at rest
-    # accelerates right (action 4) towards the evader on the x axis.
-    pos = [[-0.6, 0.0], [-0.6, 0.7], [-0.6, -0.7], [0.2, 0.0]]
-    s = _state(env, pos, obstacles=[[0.8, 0.8, 0.05]] * 4, t=0)
-    s = s.replace(heading=jnp.zeros(()))
-    cfg0 = cfg.replace(wander_accel=0.0, wander_turn=0.0)
-    env0 = PursuitEnv(cfg0, check_placement=False)
-    nxt = jax.jit(env0.step)(s, jnp.array([4, 0, 0], jnp.int32))
-    dx = 0.5 * cfg.pursuer_max_accel * env.dt**2  # pursuer 0 moves 0.01 right; evader stays
-    assert float(nxt.info.reward_track) == pytest.approx(cfg.w_track * dx, rel=1e-3)
-    assert float(nxt.reward) == pytest.approx(cfg.w_track * dx - cfg.w_step * 3 / cfg.max_steps, rel=1e-3)
-
-
-def test_same_seed_same_rollout(jax_env):
-    env = jax_env
+def test_same_seed_same_rollout(env):
+    env = env
     from mjx_pursuit.runs.evaluate import apf_policy, episode_stats
 
     run = jax.jit(lambda k: episode_stats(env, apf_policy(env), k))
@@ -375,80 +522,3 @@ def test_reset_and_step_have_identical_types(env):
     assert step._cache_size() == 1
 
 
-def test_obstacles_resampled_without_overlap(jax_env):
-    env = jax_env
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64))
-    o, p = np.asarray(states.obstacles), np.asarray(states.pos)
-    assert np.asarray(states.placement_ok).all()
-    assert np.unique(o[:, 0, 0]).size == 64  # resampled per episode
-    cfg = env.config
-    for b in range(64):
-        for k in range(env.n_obstacles):
-            for j in range(k):
-                gap = np.linalg.norm(o[b, k, :2] - o[b, j, :2]) - o[b, k, 2] - o[b, j, 2]
-                assert gap >= cfg.obstacle_clearance - 1e-5
-            assert (np.linalg.norm(p[b] - o[b, k, :2], axis=1) - o[b, k, 2] >= cfg.obstacle_clearance).all()
-        assert cfg.obstacle_min_radius - 1e-6 <= o[b, :, 2].min() and o[b, :, 2].max() <= 0.08 + 1e-6
-
-
-def test_edited_xml_changes_observation(tmp_path):
-    base = build_xml(3, 4)
-    spec = mujoco.MjSpec.from_string(base)
-    spec.worldbody.add_geom(name="obstacle4", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.07, 0.1, 0],
-                            contype=0, conaffinity=0)
-    path = tmp_path / "edited.xml"
-    spec.compile()
-    path.write_text(spec.to_xml())
-    edited = PursuitEnv(EnvConfig(scene=str(path), physics="jax"))
-    default = PursuitEnv(EnvConfig(physics="jax"), check_placement=False)
-    assert edited.n_obstacles == 5 and edited.obs_size == default.obs_size + 3
-    s = edited.reset(jax.random.PRNGKey(0))
-    assert s.obstacles.shape == (5, 3) and float(s.obstacles[4, 2]) <= 0.07 + 1e-6
-
-
-@pytest.mark.parametrize("remove,message", [
-    ('<body name="evader"', "body named 'evader'"),
-    ('<geom name="arena"', "geom named 'arena'"),
-    ('<joint name="pursuer1_y"', "'pursuer1_y'"),  # MuJoCo itself names it
-    ('<general name="pursuer2_ax"', "actuator named 'pursuer2_ax'"),
-])
-def test_broken_xml_gives_named_error(tmp_path, remove, message):
-    xml = build_xml(3, 4)
-    xml = xml.replace(remove, remove.replace('name="', 'name="renamed_'))
-    path = tmp_path / "broken.xml"
-    path.write_text(xml)
-    with pytest.raises(SceneError, match=message) as e:
-        PursuitEnv(EnvConfig(scene=str(path)))
-    assert str(path) in str(e.value)
-
-
-def test_wrong_kind_and_unparsable_xml(tmp_path):
-    path = tmp_path / "box.xml"
-    path.write_text(build_xml(3, 4).replace('name="obstacle2" size="0.08 0.1" pos="0.5 -0.25 0.1" type="cylinder"',
-                                             'name="obstacle2" size="0.08 0.1 0.1" pos="0.5 -0.25 0.1" type="box"'))
-    with pytest.raises(SceneError, match="obstacle2' must be a cylinder"):
-        PursuitEnv(EnvConfig(scene=str(path)))
-    (tmp_path / "bad.xml").write_text("<mujoco><worldbody>")
-    with pytest.raises(SceneError, match="could not load"):
-        PursuitEnv(EnvConfig(scene=str(tmp_path / "bad.xml")))
-    with pytest.raises(SceneError, match="does not exist"):
-        PursuitEnv(EnvConfig(scene=str(tmp_path / "missing.xml")))
-
-
-def test_obstacles_that_cannot_fit_are_refused(tmp_path):
-    path = write_scene(tmp_path / "dense.xml", 3, 30, obstacle_radius=0.2)
-    with pytest.raises(ValueError, match="cannot fit"):
-        PursuitEnv(EnvConfig(scene=str(path)))
-
-
-def test_config_validation_names_the_field():
-    with pytest.raises(ValueError, match="capture_radius"):
-        EnvConfig(capture_radius=-1.0)
-    with pytest.raises(ValueError, match="physics"):
-        EnvConfig(physics="bullet")
-
-
-def test_default_scene_file_is_the_builders_output():
-    from mjx_pursuit.scene.layout import DEFAULT_SCENE
-
-    assert DEFAULT_SCENE.read_text() == build_xml(3, 4)

@@ -35,21 +35,15 @@ class EnvConfig:
     """MJCF path; None is the default scene `models/pursuit.xml`."""
     max_steps: int = 50
     """Episode limit T_max in control steps."""
-    physics: Literal["mjx", "jax"] = "mjx"
-    """'mjx' steps MuJoCo MJX; 'jax' is the same kinematics written in plain JAX
-    (the closed-form reference that benchmarks compare against)."""
-    mjx_integration: Literal["auto", "forward", "model"] = "auto"
-    """How MJX advances a step. 'model': `mjx.step` with the scene's integrator (RK4).
-    'forward': where the scene selects RK4 and its accelerations cannot depend on position
-    or velocity (slide joints, fixed-gain actuators without bias or dynamics, no springs,
-    damping, fluid or constraints; `pursuit.closed_form_blocker` checks), `mjx.forward`
-    computes them and the step is integrated in closed form, which is what RK4 gives for a
-    constant acceleration, at one forward pass instead of four. 'auto': the same, but what
-    the forward pass's position and velocity stages compute (mass matrix and its
-    factorisation, bias and passive forces, actuator moments), which in such a scene is
-    the same in every state, is computed once; each step runs MJX's actuation and
-    acceleration stages (`mjx.fwd_actuation`, `mjx.fwd_acceleration`). The three give the
-    same steps; for any other scene 'auto' and 'forward' fall back to 'model'."""
+    control_dt: float = 0.1
+    """The control period in seconds: one env step. MuJoCo's timestep (the scene's
+    `option timestep`) must divide it; the env takes control_dt / timestep physics
+    substeps per control step."""
+    physics: Literal["mjx", "pass_through"] = "mjx"
+    """'mjx': MJX steps the scene with its contacts and constraint solver, so obstacles,
+    walls and bodies block. 'pass_through': the same point-mass kinematics in plain JAX
+    with no contacts (bodies pass through obstacles and each other, walls clamp), kept
+    only as a reference for benchmarks and comparisons; it is not the task."""
 
     # --- bodies (SPEC §1) ---
     pursuer_max_speed: float = 1.0
@@ -62,8 +56,9 @@ class EnvConfig:
     capture_radius: float = 0.35
     """d_c, centre to centre. Calibrated."""
     safety_radius: float = 0.06
-    """d_s: pursuers collide closer than 2 d_s; a pursuer collides with an obstacle's
-    surface or a wall closer than d_s."""
+    """d_s: pursuers collide closer than 2 d_s (centre to centre); a pursuer collides with
+    an obstacle or a wall when its centre is closer than d_s to the surface, or when they
+    touch (MuJoCo's contact is active: within the contact margin)."""
     collision_terminal: bool = False
     """End the episode on any collision (the paper only penalises them)."""
     sensing_range: float = 1.0
@@ -72,8 +67,6 @@ class EnvConfig:
     """K, how many nearest obstacles a pursuer observes; None means all M."""
 
     # --- episode starts ---
-    obstacle_min_radius: float = 0.05
-    """Obstacle radii are drawn uniformly in [this, the XML cylinder's radius]."""
     spawn_margin: float = 0.1
     """Spawn points keep this distance from the walls."""
     spawn_separation: float = 0.3
@@ -121,7 +114,7 @@ class EnvConfig:
         positive = [
             "max_steps", "pursuer_max_speed", "evader_max_speed", "pursuer_max_accel",
             "evader_max_accel", "capture_radius", "safety_radius", "sensing_range",
-            "obstacle_min_radius", "spawn_separation", "placement_tries", "d0",
+            "spawn_separation", "control_dt", "placement_tries", "d0",
             "agent_repulsion_range", "flee_range",
         ]
         for name in positive:
@@ -133,11 +126,8 @@ class EnvConfig:
                 raise ValueError(f"EnvConfig.{name} must be non-negative, got {getattr(self, name)!r}")
         if not 0 <= self.wander_accel <= 1:
             raise ValueError(f"EnvConfig.wander_accel must be in [0, 1], got {self.wander_accel}")
-        if self.physics not in ("mjx", "jax"):
-            raise ValueError(f"EnvConfig.physics must be 'mjx' or 'jax', got {self.physics!r}")
-        if self.mjx_integration not in ("auto", "forward", "model"):
-            raise ValueError("EnvConfig.mjx_integration must be 'auto', 'forward' or 'model', "
-                             f"got {self.mjx_integration!r}")
+        if self.physics not in ("mjx", "pass_through"):
+            raise ValueError(f"EnvConfig.physics must be 'mjx' or 'pass_through', got {self.physics!r}")
         if self.observed_obstacles is not None and self.observed_obstacles < 0:
             raise ValueError(f"EnvConfig.observed_obstacles must be >= 0 or None, got {self.observed_obstacles}")
 

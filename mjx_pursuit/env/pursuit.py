@@ -4,18 +4,14 @@ One env's functions are pure JAX on `EnvState`; `jax.vmap` batches them and `jax
 compiles them. Axis order: bodies are `[N + 1, ...]` (pursuers in order, then the evader),
 agents (pursuers) `[N, ...]`; a batch adds a leading `[B, ...]`.
 
-Physics: MJX steps the scene under the acceleration actuators (`physics="mjx"`): MJX's
-actuation and acceleration stages give the accelerations (on the mass matrix, its
-factorisation, bias forces and actuator moments, which for such a scene do not depend on
-the state and are computed once) and the step is integrated in closed form, which is
-RK4's result for them, unless `closed_form_blocker` finds something in the scene that can
-make them depend on the state (then `mjx.step`; see `EnvConfig.mjx_integration`). Or the
-same kinematics in plain JAX (`physics="jax"`, the reference). Speed caps act through
-the control: the commanded acceleration is cut so the velocity at the end of the step is
-within the body's max speed (the speed is then within it throughout the step, as velocity
-is linear in time). Walls act after the physics step: a body's centre is clamped to the
-arena shrunk by its radius and its velocity into the wall is zeroed (an inelastic wall).
-Collisions are detected from positions (SPEC §1), never by MuJoCo contacts.
+Physics: MJX steps the scene with MuJoCo's contacts and constraint solver on, so no body
+passes through an obstacle, a wall or another body; it stops at the surface and slides
+along it (frictionless contacts). One control step of `control_dt` is a `lax.scan` of
+`mjx.step` substeps of the scene's timestep. Obstacles are mocap bodies: each env's
+obstacle positions go into its `mocap_pos`. Speed caps act through the control: in every
+substep the commanded acceleration is cut so the velocity at the substep's end is within
+the body's max speed. Collisions are MuJoCo's contacts between a pursuer and an obstacle
+or a wall (plus pursuers closer than 2 d_s); capture is a surround (`surrounded`).
 
 Auto-reset: under `vmap` every env computes the branch it does not take, so a fresh start
 built inside `step` (a scan placing N + 1 + M items) would be paid by every env at every
@@ -28,6 +24,7 @@ a pool member within one rollout share their first state (not their evader's noi
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import functools
 import io
@@ -40,10 +37,11 @@ from flax import struct
 
 with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
     from mujoco import mjx
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.scene.layout import SceneLayout, load_model, read_layout
+from mjx_pursuit.scene.layout import SceneError, SceneLayout, load_model, physics_model, read_layout
 
 
 @struct.dataclass
@@ -55,11 +53,13 @@ class StepInfo:
     reward_collide: jax.Array  # float32
     reward_step: jax.Array  # float32
     reward_success: jax.Array  # float32
-    captured: jax.Array  # bool
+    captured: jax.Array  # bool, the evader is surrounded (success)
+    near: jax.Array  # bool, every pursuer within d_c of the evader (the looser rule)
     collisions: jax.Array  # int32, pursuers in collision this step
     episode_return: jax.Array  # float32
     episode_length: jax.Array  # int32
     episode_collisions: jax.Array  # int32
+    episode_near: jax.Array  # bool, `near` held at some step of the episode
 
 
 @struct.dataclass
@@ -72,6 +72,7 @@ class EnvState:
     key: jax.Array  # PRNG key
     episode_return: jax.Array  # [] float32, running
     episode_collisions: jax.Array  # [] int32, running
+    episode_near: jax.Array  # [] bool, running
     placement_ok: jax.Array  # [] bool, every spawn point and obstacle found a valid place
     obs: jax.Array  # [N, obs_size] float32
     global_state: jax.Array  # [state_size] float32
@@ -84,6 +85,15 @@ def _cap_norm(v: jax.Array, cap: jax.Array) -> jax.Array:
     """Scale each row of v [..., 2] down to norm at most cap [...]."""
     norm = jnp.linalg.norm(v, axis=-1, keepdims=True)
     return v * jnp.minimum(1.0, cap[..., None] / jnp.maximum(norm, 1e-9))
+
+
+def _substeps(control_dt: float, physics_dt: float, path: str) -> int:
+    """How many physics steps make one control step; an error unless a whole number."""
+    k = round(control_dt / physics_dt)
+    if k < 1 or abs(k * physics_dt - control_dt) > 1e-9 * control_dt:
+        raise SceneError(f"{path}: option timestep {physics_dt:g} must divide the control period "
+                         f"EnvConfig.control_dt = {control_dt:g}")
+    return k
 
 
 def _sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
@@ -117,24 +127,23 @@ class ObsLayout:
         return (self.n_agents - 1) + self.k_obstacles + 1 + 4
 
 
-def closed_form_blocker(model: mujoco.MjModel) -> str | None:
-    """Why `model`'s step may differ from the closed form, or None: with RK4 selected and
-    nothing that can make the accelerations depend on position, velocity or time, one RK4
-    step under a held control is exactly p + v dt + a dt^2 / 2, v + a dt, with `a` from a
-    single forward pass. Checked: the integrator, joint types, springs, damping, fluid
-    forces, gravity compensation, tendons, flexes, plugins, constraints and the actuators'
-    gain, bias, dynamics and transmission."""
+def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
+    """Why some of MJX's per-step stages could change with the state in `model`, or None.
+    With slide joints only, bodies translate without turning, so the mass matrix and its
+    factorisation, the com-based quantities, bias and passive forces and actuator moments
+    are the same in every state, provided nothing else makes forces depend on position or
+    velocity: no springs or damping, fluid forces, tendons, flexes or plugins, and fixed-gain
+    actuators without bias or dynamics on joints. Then a substep runs only kinematics,
+    collision, constraints, actuation, acceleration, the solver and Euler (`_substep`)."""
     checks = [
-        (model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4, "the scene's integrator is not RK4"),
+        (model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER, "the scene's integrator is not Euler"),
         (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE), "a joint other than slide"),
         (any(np.any(getattr(model, f, 0)) for f in (
             "jnt_stiffness", "jnt_stiffnesspoly", "dof_damping", "dof_dampingpoly")), "joint springs or damping"),
         (any(np.any(getattr(model, f, 0)) for f in ("actuator_damping", "actuator_dampingpoly")),
          "actuator damping"),
         (model.opt.density > 0 or model.opt.viscosity > 0, "fluid forces (density or viscosity)"),
-        (np.any(model.body_gravcomp), "gravity compensation"),
         (model.ntendon > 0 or model.nflex > 0 or model.nplugin > 0, "tendons, flexes or plugins"),
-        (not model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONSTRAINT, "constraints are enabled"),
         (np.any(model.actuator_dyntype != mujoco.mjtDyn.mjDYN_NONE), "actuator dynamics"),
         (np.any(model.actuator_gaintype != mujoco.mjtGain.mjGAIN_FIXED), "a non-fixed actuator gain"),
         (np.any(model.actuator_biastype != mujoco.mjtBias.mjBIAS_NONE), "an actuator bias"),
@@ -143,49 +152,111 @@ def closed_form_blocker(model: mujoco.MjModel) -> str | None:
     return next((why for bad, why in checks if bad), None)
 
 
+def surrounded(evader: jax.Array, pursuers: jax.Array, obstacles: jax.Array, half: float,
+               radius: float) -> jax.Array:
+    """Whether the pursuers surround the evader within `radius` (docs/task.md): all of them
+    within it, and no open side, i.e. the largest angular gap between the directions from
+    the evader to the pursuers is below 180 degrees, where an obstacle or a wall within
+    `radius` of the evader closes the directions in which it lies within that radius.
+
+    evader [2]; pursuers [N, 2]; obstacles [M, 3] (x, y, footprint radius). -> [] bool.
+    Covered directions are intervals [start, start + width] (a pursuer's has width 0). The
+    largest gap is at least 180 degrees exactly when, for some interval's end e, no
+    interval meets the open half-circle (e, e + 180 degrees)."""
+    two_pi = 2 * jnp.pi
+    rel = pursuers - evader
+    near = jnp.all(jnp.linalg.norm(rel, axis=-1) < radius)
+    ang_p = jnp.arctan2(rel[:, 1], rel[:, 0])
+    # Obstacles: the directions in which the disc lies within `radius` of the evader.
+    off = obstacles[:, :2] - evader
+    dist = jnp.maximum(jnp.linalg.norm(off, axis=-1), 1e-9)
+    r = obstacles[:, 2]
+    tangent = jnp.arcsin(jnp.clip(r / dist, 0.0, 1.0))
+    cut = jnp.arccos(jnp.clip((dist**2 + radius**2 - r**2) / (2 * dist * radius), -1.0, 1.0))
+    half_obst = jnp.where(dist <= r, jnp.pi, jnp.where(dist**2 - r**2 <= radius**2, tangent, cut))
+    obst_on = dist - r < radius
+    centre_obst = jnp.arctan2(off[:, 1], off[:, 0])
+    # Walls at +-half: within `radius` they close acos(gap / radius) either side of their normal.
+    gaps = jnp.stack([half - evader[0], half - evader[1], half + evader[0], half + evader[1]])
+    centre_wall = jnp.array([0.0, 0.5, 1.0, -0.5]) * jnp.pi
+    half_wall = jnp.arccos(jnp.clip(gaps / radius, -1.0, 1.0))
+    wall_on = gaps < radius
+    start = jnp.concatenate([ang_p, centre_obst - half_obst, centre_wall - half_wall])
+    width = jnp.concatenate([jnp.zeros_like(ang_p), 2 * half_obst, 2 * half_wall])
+    on = jnp.concatenate([jnp.ones_like(ang_p, bool), obst_on, wall_on])
+    end = start + width
+    # ds[j, k]: where interval k starts, measured from interval j's end, in [0, 2 pi).
+    ds = jnp.mod(start[None, :] - end[:, None], two_pi)
+    w = width[None, :]
+    meets = ((ds < jnp.pi) & ((ds > 0) | (w > 0))) | (ds + w > two_pi)
+    meets = meets & on[None, :]
+    open_side = jnp.any(on & ~jnp.any(meets, axis=1))
+    return near & ~open_side
+
+
 class PursuitEnv:
-    """N pursuers, one evader, M cylinder obstacles; see the module docstring."""
+    """N pursuers, one evader, M obstacles that block; see the module docstring."""
 
     def __init__(self, config: EnvConfig = EnvConfig(), *, check_placement: bool = True):
         self.config = config
         self.mj_model, path = load_model(config.scene)
         self.layout: SceneLayout = read_layout(self.mj_model, path)
         lay = self.layout
+        self.physics_model = physics_model(self.mj_model, lay)
+        """The model MJX steps (cylinder obstacles collide as capsules); `mj_model` is drawn."""
         self.n_agents = lay.n_pursuers
         self.n_obstacles = lay.n_obstacles
         self.n_actions = apf.N_ACTIONS
         self.k_obs = lay.n_obstacles if config.observed_obstacles is None else min(
             config.observed_obstacles, lay.n_obstacles)
-        self.dt = lay.dt
+        self.dt = config.control_dt
+        self.n_substeps = _substeps(config.control_dt, lay.physics_dt, path)
         self.half = lay.arena_half
         n = self.n_agents
         self.radius = jnp.asarray(lay.body_radius)  # [N + 1]
+        self.obstacle_radius = jnp.asarray(lay.obstacle_radius)  # [M]
         self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed], jnp.float32)
         self.obs_layout = ObsLayout(n, self.k_obs, float(self.half))
         self.obs_size = self.obs_layout.obs_size
         self.state_size = 5 * (n + 1) + 3 * self.n_obstacles + 1
         self._check_geometry()
-        blocker = closed_form_blocker(self.mj_model)
-        self.closed_form = config.physics == "mjx" and config.mjx_integration != "model" and blocker is None
-        """Whether MJX's accelerations plus the closed-form update advance MJX steps (else `mjx.step`)."""
-        self.constant_stages = self.closed_form and config.mjx_integration == "auto"
-        """Whether the position and velocity stages' results are computed once, not every step."""
-        if config.physics == "mjx":
-            self.mjx_model = mjx.put_model(self.mj_model)
-            self._mjx_data = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
+        if self.physics_model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT
+                                                  | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+            raise SceneError(f"{path}: contacts or constraints are disabled in <option><flag>; obstacles, walls "
+                             "and bodies block only through them")
+        self.mjx_model = mjx.put_model(self.physics_model)
+        self.constant_stages = constant_stages_blocker(self.physics_model) is None
+        """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
+        self._mjx_data = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
+        # Per geom: the pursuer it belongs to (-1 for none) and whether it blocks (obstacle or wall).
+        pursuer_of = np.full(self.mj_model.ngeom, -1, np.int32)
+        pursuer_of[lay.body_geom[:n]] = np.arange(n)
+        blocker = np.zeros(self.mj_model.ngeom, bool)
+        blocker[np.concatenate([lay.obstacle_geom, lay.wall_geom])] = True
+        self._geom_pursuer, self._geom_blocker = jnp.asarray(pursuer_of), jnp.asarray(blocker)
         if check_placement:
             self.check_placement()
 
     def _stages_once(self) -> mjx.Data:
-        """MJX data holding the position and velocity stages' results. In a scene the blocker
-        passes, slide joints move bodies without turning them, so what those stages compute
-        (mass matrix and factorisation, bias and passive forces, actuator moments) is the same
-        in every state: C MuJoCo computes it once, at the model's reference pose, and each step
-        runs MJX's actuation and acceleration stages on it (tests/test_env.py: equal to
-        `mjx.forward`)."""
-        data = mujoco.MjData(self.mj_model)
-        mujoco.mj_forward(self.mj_model, data)
-        return mjx.put_data(self.mj_model, data)
+        """MJX data holding what the skipped stages compute, from C MuJoCo's forward pass at
+        the reference pose (contacts off there: the substeps collide for themselves)."""
+        quiet = copy.copy(self.physics_model)
+        quiet.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        data = mujoco.MjData(quiet)
+        mujoco.mj_forward(quiet, data)
+        return mjx.put_data(self.physics_model, data)
+
+    def _substep(self, d: mjx.Data) -> mjx.Data:
+        """One physics step: `mjx.step`, or, where the constant stages hold, the stages of it
+        that can change: kinematics, collision, constraints, actuation, acceleration, the
+        constraint solver and the Euler update (tests/test_env.py: equal to `mjx.step`)."""
+        m = self.mjx_model
+        if not self.constant_stages:
+            return mjx.step(m, d)
+        d = collision_driver.collision(m, smooth.kinematics(m, d))
+        d = constraint.make_constraint(m, d)
+        d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
+        return forward.euler(m, solver.solve(m, d))
 
     # ------------------------------------------------------------------ validation
     def _check_geometry(self):
@@ -195,18 +266,12 @@ class PursuitEnv:
             raise ValueError(
                 f"{lay.path}: the arena (half side {self.half}) leaves no room to spawn bodies "
                 f"with spawn_margin {cfg.spawn_margin}; enlarge geom 'arena' or lower the margin")
-        r_min = cfg.obstacle_min_radius
-        too_small = [k for k, r in enumerate(lay.obstacle_max_radius) if r < r_min]
-        if too_small:
-            raise ValueError(
-                f"{lay.path}: obstacle{too_small[0]} has radius {lay.obstacle_max_radius[too_small[0]]:.3f}, "
-                f"below EnvConfig.obstacle_min_radius {r_min}; enlarge it or lower obstacle_min_radius")
         # A disc-packing bound: beyond ~55% cover, random placement almost never succeeds.
-        cover = sum(3.14159 * (r + cfg.obstacle_clearance / 2) ** 2 for r in lay.obstacle_max_radius)
+        cover = sum(3.14159 * (r + cfg.obstacle_clearance / 2) ** 2 for r in lay.obstacle_radius)
         cover += (lay.n_pursuers + 1) * 3.14159 * (cfg.spawn_separation / 2) ** 2
         if cover > 0.55 * (2 * self.half) ** 2:
             raise ValueError(
-                f"{lay.path}: {lay.n_obstacles} obstacles of radius up to {lay.obstacle_max_radius.max():.2f} "
+                f"{lay.path}: {lay.n_obstacles} obstacles of radius up to {lay.obstacle_radius.max():.2f} "
                 f"with clearance {cfg.obstacle_clearance} and {lay.n_pursuers + 1} spawn points cannot fit "
                 f"in a {2 * self.half:g} x {2 * self.half:g} arena; use fewer or smaller obstacles, "
                 "a smaller clearance or a larger arena")
@@ -225,14 +290,13 @@ class PursuitEnv:
 
     # ------------------------------------------------------------------ reset
     def _place(self, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Spawn points [N + 1, 2] and obstacles [M, 3], placed one after another at the
-        first of `placement_tries` uniform candidates that keeps every gap."""
+        """Spawn points [N + 1, 2] and obstacles [M, 3] (x, y, footprint radius), placed one
+        after another at the first of `placement_tries` uniform candidates that keeps every gap."""
         cfg, lay = self.config, self.layout
         nb, m = lay.n_pursuers + 1, lay.n_obstacles
         total = nb + m
-        k_rad, k_pos = jax.random.split(key)
-        r_max = jnp.asarray(lay.obstacle_max_radius)
-        obst_r = jax.random.uniform(k_rad, (m,), minval=cfg.obstacle_min_radius, maxval=r_max)
+        k_pos = key
+        obst_r = self.obstacle_radius
         is_obst = jnp.arange(total) >= nb
         radius = jnp.concatenate([jnp.zeros(nb), obst_r])  # spawn points are points
         body_r = float(lay.body_radius.max())
@@ -270,7 +334,8 @@ class PursuitEnv:
         vel = jnp.zeros_like(pos)
         t = jnp.zeros((), jnp.int32)
         zero_f, zero_i = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
-        info = StepInfo(zero_f, zero_f, zero_f, zero_f, jnp.zeros((), bool), zero_i, zero_f, zero_i, zero_i)
+        no = jnp.zeros((), bool)
+        info = StepInfo(zero_f, zero_f, zero_f, zero_f, no, no, zero_i, zero_f, zero_i, zero_i, no)
         return EnvState(
             pos=pos.astype(jnp.float32),
             vel=vel.astype(jnp.float32),
@@ -280,6 +345,7 @@ class PursuitEnv:
             key=key,
             episode_return=zero_f,
             episode_collisions=zero_i,
+            episode_near=jnp.zeros((), bool),
             placement_ok=ok,
             obs=self.observe(pos, vel, obstacles),
             global_state=self.global_state(pos, vel, obstacles, t),
@@ -331,36 +397,53 @@ class PursuitEnv:
         ]).astype(jnp.float32)
 
     # ------------------------------------------------------------------ dynamics
-    def _integrate(self, pos, vel, accel):
-        """Advance all bodies one control period under constant acceleration [N+1, 2]."""
-        if self.config.physics == "jax":
-            return pos + vel * self.dt + 0.5 * accel * self.dt**2, vel + accel * self.dt
-        lay = self.layout
-        d = self._mjx_data
-        qpos = d.qpos.at[lay.qpos_adr].set(pos)
-        qvel = d.qvel.at[lay.qvel_adr].set(vel)
-        ctrl = d.ctrl.at[lay.ctrl_adr].set(accel * jnp.asarray(lay.ctrl_per_accel))
-        d = d.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
-        if not self.closed_form:
-            d = mjx.step(self.mjx_model, d)
-            return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
-        # Accelerations from MJX, held over the step (exact; see EnvConfig).
-        if self.constant_stages:
-            d = mjx.fwd_acceleration(self.mjx_model, mjx.fwd_actuation(self.mjx_model, d))
-            qacc = d.qacc_smooth[lay.qvel_adr]  # = qacc: the blocker rules constraints out
-        else:
-            qacc = mjx.forward(self.mjx_model, d).qacc[lay.qvel_adr]
-        return pos + vel * self.dt + 0.5 * qacc * self.dt**2, vel + qacc * self.dt
+    def _data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
+        """MJX data holding bodies at pos, vel [N + 1, 2] and obstacles [M, 3]."""
+        lay, d = self.layout, self._mjx_data
+        return d.replace(
+            qpos=d.qpos.at[lay.qpos_adr].set(pos),
+            qvel=d.qvel.at[lay.qvel_adr].set(vel),
+            mocap_pos=d.mocap_pos.at[lay.obstacle_mocap, :2].set(obstacles[:, :2]),
+        )
 
-    def move(self, pos, vel, accel):
-        """Speed-capped physics step plus the walls. All [N + 1, 2]."""
+    def move(self, pos, vel, accel, obstacles):
+        """One control step of the bodies under commanded accelerations, all [N + 1, 2],
+        among obstacles [M, 3]: `n_substeps` MJX steps with contacts, the speed capped in
+        each. -> (pos, vel)."""
+        lay = self.layout
+        if self.config.physics == "pass_through":
+            return self._pass_through(pos, vel, accel)
+        h = lay.physics_dt
+        per_accel = jnp.asarray(lay.ctrl_per_accel)
+
+        def substep(d, _):
+            v = d.qvel[lay.qvel_adr]
+            a = (_cap_norm(v + accel * h, self.max_speed) - v) / h
+            d = d.replace(ctrl=d.ctrl.at[lay.ctrl_adr].set(a * per_accel))
+            return self._substep(d), None
+
+        d, _ = jax.lax.scan(substep, self._data(pos, vel, obstacles), None, length=self.n_substeps)
+        return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
+
+    def _pass_through(self, pos, vel, accel):
+        """The reference without contacts: closed-form point-mass kinematics over the
+        control period, speed capped, walls clamping; bodies pass through obstacles."""
         accel = (_cap_norm(vel + accel * self.dt, self.max_speed) - vel) / self.dt
-        pos, vel = self._integrate(pos, vel, accel)
+        pos, vel = pos + vel * self.dt + 0.5 * accel * self.dt**2, vel + accel * self.dt
         lim = self.half - self.radius[:, None]
         hit_low, hit_high = pos <= -lim, pos >= lim
         pos = jnp.clip(pos, -lim, lim)
         vel = jnp.where((hit_low & (vel < 0)) | (hit_high & (vel > 0)), 0.0, vel)
         return pos, vel
+
+    def contacts(self, pos: jax.Array, obstacles: jax.Array):
+        """MuJoCo's contact candidates for bodies at pos [N + 1, 2] among obstacles [M, 3]:
+        (geom [C, 2] int, dist [C] surface to surface, includemargin [C]), one per candidate
+        pair, in the order MJX's collision driver makes them."""
+        d = self._data(pos, jnp.zeros_like(pos), obstacles)
+        d = mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, d))
+        c = d._impl.contact
+        return c.geom, c.dist, c.includemargin
 
     # ------------------------------------------------------------------ rules
     def expert_action(self, state: EnvState) -> jax.Array:
@@ -383,15 +466,23 @@ class PursuitEnv:
 
     def collisions(self, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
         """Which pursuers collide [N] bool: with another pursuer (centres closer than
-        2 d_s), an obstacle's surface (closer than d_s) or a wall (at d_s or closer)."""
+        2 d_s), or with an obstacle or a wall, by MuJoCo's contacts (`contacts`)."""
+        geom, dist, margin = self.contacts(pos, obstacles)
+        return self.collisions_from_contacts(pos, geom, dist, margin)
+
+    def collisions_from_contacts(self, pos, geom, dist, margin) -> jax.Array:
+        """`collisions` given the contact candidates: a pursuer touches a blocker when their
+        contact is active (dist below its margin) or its centre is within d_s of the surface."""
         ds, n = self.config.safety_radius, self.n_agents
         p = pos[:n]
         pair = jnp.linalg.norm(p[:, None] - p[None], axis=-1) < 2 * ds
         pair = jnp.any(pair & ~jnp.eye(n, dtype=bool), axis=1)
-        surface = jnp.linalg.norm(p[:, None] - obstacles[None, :, :2], axis=-1) - obstacles[None, :, 2]
-        obst = jnp.any(surface < ds, axis=1)
-        wall = jnp.min(self.half - jnp.abs(p), axis=1) <= ds + 1e-6
-        return pair | obst | wall
+        who = jnp.max(self._geom_pursuer[geom], axis=1)  # [C], -1: no pursuer in the pair
+        blocks = jnp.any(self._geom_blocker[geom], axis=1) & (who >= 0)
+        reach = jnp.maximum(margin, ds - self.radius[jnp.maximum(who, 0)])
+        hit = blocks & (dist < reach)
+        touching = jnp.zeros(n + 1, bool).at[jnp.where(who >= 0, who, n)].max(hit)[:n]
+        return pair | touching
 
     # ------------------------------------------------------------------ step
     def step(self, state: EnvState, actions: jax.Array, auto_reset: bool = True,
@@ -409,12 +500,13 @@ class PursuitEnv:
         heading = state.heading + cfg.wander_turn * jax.random.normal(k_turn, ())
         a_p = apf.ACTION_DIRECTIONS[actions] * cfg.pursuer_max_accel  # [N, 2]
         accel = jnp.concatenate([a_p, self.evader_accel(state, heading)[None]], axis=0)
-        pos, vel = self.move(state.pos, state.vel, accel)
+        pos, vel = self.move(state.pos, state.vel, accel, state.obstacles)
         t = state.t + 1
 
         d_prev = jnp.linalg.norm(state.pos[:n] - state.pos[n], axis=-1)
         d_new = jnp.linalg.norm(pos[:n] - pos[n], axis=-1)
-        captured = jnp.all(d_new < cfg.capture_radius)
+        near = jnp.all(d_new < cfg.capture_radius)
+        captured = surrounded(pos[n], pos[:n], state.obstacles, self.half, cfg.capture_radius)
         colliding = self.collisions(pos, state.obstacles)
         n_coll = colliding.sum().astype(jnp.int32)
         r_track = cfg.w_track * jnp.sum(d_prev - d_new)
@@ -431,15 +523,17 @@ class PursuitEnv:
             reward_step=r_step.astype(jnp.float32),
             reward_success=r_success.astype(jnp.float32),
             captured=captured,
+            near=near,
             collisions=n_coll,
             episode_return=state.episode_return + reward,
             episode_length=t,
             episode_collisions=state.episode_collisions + n_coll,
+            episode_near=state.episode_near | near,
         )
         stepped = EnvState(
             pos=pos, vel=vel, obstacles=state.obstacles, heading=heading, t=t, key=key,
             episode_return=info.episode_return, episode_collisions=info.episode_collisions,
-            placement_ok=state.placement_ok,
+            episode_near=info.episode_near, placement_ok=state.placement_ok,
             obs=self.observe(pos, vel, state.obstacles),
             global_state=self.global_state(pos, vel, state.obstacles, t),
             reward=reward, done=done, info=info)
@@ -464,20 +558,3 @@ class PursuitEnv:
     def batch_step(self):
         """jit(vmap(step)): (EnvState [B], actions [B, N]) -> EnvState [B]."""
         return jax.jit(jax.vmap(self.step))
-
-
-def make_mj_data(env: PursuitEnv, state: EnvState) -> mujoco.MjData:
-    """An `MjData` (and obstacle geoms moved into `env.mj_model`) showing one unbatched
-    state, for rendering or comparison with C MuJoCo."""
-    import numpy as np
-
-    lay = env.layout
-    data = mujoco.MjData(env.mj_model)
-    data.qpos[lay.qpos_adr] = np.asarray(state.pos)
-    data.qvel[lay.qvel_adr] = np.asarray(state.vel)
-    obst = np.asarray(state.obstacles)
-    for k, g in enumerate(lay.obstacle_geom):
-        env.mj_model.geom_pos[g, :2] = obst[k, :2]
-        env.mj_model.geom_size[g, 0] = obst[k, 2]
-    mujoco.mj_forward(env.mj_model, data)
-    return data

@@ -50,16 +50,17 @@ def random_policy(env: PursuitEnv) -> Policy:
 
 
 def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
-    """Run one episode per key [B]; returns per-episode arrays [B]: success (bool),
-    length (int), reward (return), collisions (pursuer-steps in collision)."""
+    """Run one episode per key [B]; returns per-episode arrays [B]: success (bool, the
+    evader surrounded), length (int), reward (return), collisions (pursuer-steps in
+    collision), near (bool: every pursuer within d_c at some step, the looser rule)."""
     k_act = jax.random.split(keys[0])[1]
     states = jax.vmap(env.reset)(keys)
     batch = keys.shape[0]
     zeros_f, zeros_i = jnp.zeros(batch, jnp.float32), jnp.zeros(batch, jnp.int32)
-    init = (states, jnp.zeros(batch, bool), zeros_i.astype(bool), zeros_i, zeros_f, zeros_i)
+    init = (states, jnp.zeros(batch, bool), zeros_i.astype(bool), zeros_i, zeros_f, zeros_i, zeros_i.astype(bool))
 
     def body(carry, k):
-        states, finished, success, length, ret, coll = carry
+        states, finished, success, length, ret, coll, near = carry
         states = jax.vmap(lambda s, a: env.step(s, a, auto_reset=False))(states, policy(states, k))
         first = states.done & ~finished
         info = states.info
@@ -67,18 +68,21 @@ def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str,
         length = jnp.where(first, info.episode_length, length)
         ret = jnp.where(first, info.episode_return, ret)
         coll = jnp.where(first, info.episode_collisions, coll)
-        return (states, finished | states.done, success, length, ret, coll), None
+        near = jnp.where(first, info.episode_near, near)
+        return (states, finished | states.done, success, length, ret, coll, near), None
 
     step_keys = jax.random.split(k_act, env.config.max_steps)
-    (_, finished, success, length, ret, coll), _ = jax.lax.scan(body, init, step_keys)
-    return {"success": success, "length": length, "reward": ret, "collisions": coll, "finished": finished}
+    (_, finished, success, length, ret, coll, near), _ = jax.lax.scan(body, init, step_keys)
+    return {"success": success, "length": length, "reward": ret, "collisions": coll, "near": near,
+            "finished": finished}
 
 
 def summarize(stats: dict[str, np.ndarray]) -> dict:
     """Mean and std of each metric over episodes, the evaluation JSON's layout."""
     out = {}
     for name, key in [("success_rate", "success"), ("episode_length", "length"),
-                      ("reward", "reward"), ("collisions_per_episode", "collisions")]:
+                      ("reward", "reward"), ("collisions_per_episode", "collisions"),
+                      ("near_rate", "near")]:
         x = np.asarray(stats[key], np.float64)
         out[name] = {"mean": float(x.mean()), "std": float(x.std())}
     out["episodes"] = int(np.asarray(stats["success"]).shape[0])

@@ -1,23 +1,24 @@
 """Build pursuit scenes with `mujoco.MjSpec`.
 
-The default scene in `models/pursuit.xml` is this builder's output for N = 3 pursuers
-and M = 4 obstacles of radius up to 0.08 (calibrated, SPEC §1a);
-`python -m mjx_pursuit.scene.builder models/pursuit.xml` rewrites it.
+The default scene in `models/pursuit.xml` is this builder's output with its default
+arguments (the obstacle count and radii calibrated, docs/task.md);
+`python -m mjx_pursuit.scene.builder models/pursuit.xml --overwrite` rewrites it.
 Every name the env looks for is made here; `layout.py` documents them.
 
-Physics conventions: the plane is x-y, each pursuer and the evader is a unit-mass body
-with two slide joints and two motors of gear 1, so a motor's control is the body's
-acceleration. Contacts, constraints and gravity are disabled: collisions are detected
-from positions and the walls act in the env (see `env/pursuit.py`). The RK4 integrator
-makes one MuJoCo step of constant acceleration match the paper's discrete kinematics
-`p' = p + v dt + a dt^2 / 2` exactly. The sparse Jacobian setting makes MJX factor the
-(diagonal) mass matrix by its tree structure instead of a batched LAPACK/cuSOLVER
-Cholesky: the same numbers, measured 1.6x faster per step on the CPU (`scripts/profile_env.py`).
+Physics conventions: the plane is x-y. Each pursuer and the evader is a unit-mass sphere
+body with two slide joints and two motors of gear 1, so a motor's control is the body's
+acceleration. Obstacles are mocap bodies, so the env moves them per episode through the
+batched `mocap_pos`. Bodies, obstacles and four wall planes collide through MuJoCo's
+contacts (frictionless, condim 1: a body stops at a surface and slides along it); the
+floor does not collide. `option timestep` is the physics step, a fraction of the control
+period (EnvConfig.control_dt), and the semi-implicit Euler integrator advances it.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
@@ -40,43 +41,65 @@ WALL_COLOUR = (0.55, 0.55, 0.60, 1.0)
 BODY_HEIGHT = 0.05  # z of the moving bodies' centres, above the floor
 
 
+# Contact parameters (calibrated with the physics timestep, docs/task.md): frictionless
+# contacts, MuJoCo's default soft-constraint reference, and a margin per geom.
+PHYSICS_DT = 0.02
+CONTACT_MARGIN = 0.005
+CONTACT_SOLREF = (0.02, 1.0)
+CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
+SOLVER_ITERATIONS = 3
+SOLVER_LS_ITERATIONS = 3
+OBSTACLE_HALF_HEIGHT = 0.1
+DEFAULT_OBSTACLE_RADII = (0.08,) * 4
+
+
+# Collision bits: moving bodies collide with each other and with static geoms (obstacles,
+# walls); static geoms never with each other, so MJX makes no candidate pair for them.
+BODY_BITS = dict(contype=1, conaffinity=3)
+STATIC_BITS = dict(contype=2, conaffinity=0)
+
+
+def _collider(bits: dict, **kwargs) -> dict:
+    """Geom attributes shared by everything that collides."""
+    return dict(condim=1, margin=CONTACT_MARGIN, solref=list(CONTACT_SOLREF), solimp=list(CONTACT_SOLIMP),
+                **bits, **kwargs)
+
+
 def build_spec(
     n_pursuers: int = 3,
-    n_obstacles: int = 4,
+    n_obstacles: int | None = None,
     *,
     arena_half: float = 1.0,
     pursuer_radius: float = 0.06,
     evader_radius: float = 0.04,
-    obstacle_radius: float = 0.08,
-    dt: float = 0.1,
+    obstacle_radius: float | Sequence[float] | None = None,
+    physics_dt: float = PHYSICS_DT,
 ) -> mujoco.MjSpec:
     """An `MjSpec` of the pursuit scene.
 
     Args:
       n_pursuers: N, at least 1.
-      n_obstacles: M, at least 0. Obstacle positions are placeholders: the env samples
-        them every episode.
+      n_obstacles: M, at least 0; None is the default scene's count. Obstacle positions
+        are placeholders: the env samples them every episode.
       arena_half: half the side of the square arena (the paper's side is 2.0).
       pursuer_radius, evader_radius: body radii.
-      obstacle_radius: each obstacle's largest radius; the env draws radii in
-        [EnvConfig.obstacle_min_radius, this].
-      dt: the control period, which is also MuJoCo's timestep.
+      obstacle_radius: each obstacle's radius, one number for all or one per obstacle;
+        None cycles through the default scene's radii.
+      physics_dt: MuJoCo's timestep; the control period must be a whole multiple of it.
     """
+    radii = _obstacle_radii(n_obstacles, obstacle_radius)
+    n_obstacles = len(radii)
     if n_pursuers < 1:
         raise ValueError(f"n_pursuers must be at least 1, got {n_pursuers}")
-    if n_obstacles < 0:
-        raise ValueError(f"n_obstacles must be at least 0, got {n_obstacles}")
     spec = mujoco.MjSpec()
     spec.modelname = f"pursuit_n{n_pursuers}_m{n_obstacles}"
-    spec.option.timestep = dt
-    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
-    spec.option.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+    spec.option.timestep = physics_dt
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    spec.option.iterations = SOLVER_ITERATIONS
+    spec.option.ls_iterations = SOLVER_LS_ITERATIONS
     spec.option.gravity = [0.0, 0.0, 0.0]
-    spec.option.disableflags = (
-        mujoco.mjtDisableBit.mjDSBL_CONTACT
-        | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
-        | mujoco.mjtDisableBit.mjDSBL_GRAVITY
-    )
+    # No gravity (a plane seen from above), and no implicit damping pass: nothing is damped.
+    spec.option.disableflags = mujoco.mjtDisableBit.mjDSBL_GRAVITY | mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 1280
     world = spec.worldbody
@@ -90,33 +113,28 @@ def build_spec(
         contype=0,
         conaffinity=0,
     )
+    # Walls: a collision plane each at +-arena_half facing inwards (exact in MJX), and a
+    # box beside it that is only drawn.
     thick, height = 0.02, 0.08
-    for name, pos, size in [
-        ("wall_north", [0, arena_half + thick, height], [arena_half + 2 * thick, thick, height]),
-        ("wall_south", [0, -arena_half - thick, height], [arena_half + 2 * thick, thick, height]),
-        ("wall_east", [arena_half + thick, 0, height], [thick, arena_half, height]),
-        ("wall_west", [-arena_half - thick, 0, height], [thick, arena_half, height]),
+    s = 0.5 ** 0.5
+    for name, pos, size, normal_quat in [
+        ("wall_north", [0, arena_half + thick, height], [arena_half + 2 * thick, thick, height], [s, s, 0, 0]),
+        ("wall_south", [0, -arena_half - thick, height], [arena_half + 2 * thick, thick, height], [s, -s, 0, 0]),
+        ("wall_east", [arena_half + thick, 0, height], [thick, arena_half, height], [s, 0, -s, 0]),
+        ("wall_west", [-arena_half - thick, 0, height], [thick, arena_half, height], [s, 0, s, 0]),
     ]:
-        world.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=pos,
-            size=size,
-            rgba=list(WALL_COLOUR),
-            contype=0,
-            conaffinity=0,
-        )
-    for k in range(n_obstacles):
-        # Placeholder ring layout so the XML renders sensibly on its own.
-        world.add_geom(
-            name=f"obstacle{k}",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            pos=[0.5 * arena_half * ((k % 3) - 1), 0.5 * arena_half * ((k // 3) % 3 - 0.5), 0.1],
-            size=[obstacle_radius, 0.1, 0],
-            rgba=list(OBSTACLE_COLOUR),
-            contype=0,
-            conaffinity=0,
-        )
+        on_wall = [p if abs(p) < arena_half else (arena_half if p > 0 else -arena_half) for p in pos[:2]]
+        world.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=[*on_wall, height],
+                       quat=normal_quat, size=[arena_half, arena_half, 0.05], rgba=[0, 0, 0, 0],
+                       **_collider(STATIC_BITS))
+        world.add_geom(name=f"{name}_visual", type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
+                       rgba=list(WALL_COLOUR), contype=0, conaffinity=0)
+    for k, radius in enumerate(radii):
+        # Placeholder grid layout so the XML renders sensibly on its own.
+        pos = [0.5 * arena_half * ((k % 3) - 1), 0.5 * arena_half * ((k // 3) % 3 - 0.5), OBSTACLE_HALF_HEIGHT]
+        body = world.add_body(name=f"obstacle{k}", pos=pos, mocap=True)
+        body.add_geom(name=f"obstacle{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                      size=[radius, OBSTACLE_HALF_HEIGHT, 0], rgba=list(OBSTACLE_COLOUR), **_collider(STATIC_BITS))
     world.add_light(name="sun", pos=[0, 0, 4], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
     world.add_camera(
         name="top", pos=[0, 0, 2.9 * arena_half], quat=[1, 0, 0, 0], fovy=45.0
@@ -129,15 +147,8 @@ def build_spec(
         body = world.add_body(name=name, pos=[0, 0, BODY_HEIGHT])
         for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0])):
             body.add_joint(name=f"{name}_{axis_name}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
-        body.add_geom(
-            name=name,
-            type=mujoco.mjtGeom.mjGEOM_SPHERE,
-            size=[radius, 0, 0],
-            mass=1.0,
-            rgba=list(rgba),
-            contype=0,
-            conaffinity=0,
-        )
+        body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0], mass=1.0,
+                      rgba=list(rgba), **_collider(BODY_BITS))
         for axis_name in ("x", "y"):
             spec.add_actuator(
                 name=f"{name}_a{axis_name}",
@@ -148,24 +159,67 @@ def build_spec(
     return spec
 
 
-def build_xml(n_pursuers: int = 3, n_obstacles: int = 4, **kwargs) -> str:
+def _obstacle_radii(n_obstacles: int | None, radius: float | Sequence[float] | None) -> list[float]:
+    if radius is not None and not isinstance(radius, (int, float)):
+        radii = [float(r) for r in radius]
+        if n_obstacles is not None and n_obstacles != len(radii):
+            raise ValueError(f"{len(radii)} obstacle radii given for {n_obstacles} obstacles")
+    else:
+        n = len(DEFAULT_OBSTACLE_RADII) if n_obstacles is None else n_obstacles
+        if n < 0:
+            raise ValueError(f"n_obstacles must be at least 0, got {n}")
+        cycle = DEFAULT_OBSTACLE_RADII if radius is None else (float(radius),)
+        radii = [cycle[k % len(cycle)] for k in range(n)]
+    bad = [r for r in radii if not r > 0]
+    if bad:
+        raise ValueError(f"obstacle radii must be positive, got {bad[0]}")
+    return radii
+
+
+def build_xml(n_pursuers: int = 3, n_obstacles: int | None = None, **kwargs) -> str:
     """The scene of `build_spec` as MJCF text."""
     spec = build_spec(n_pursuers, n_obstacles, **kwargs)
     spec.compile()
     return spec.to_xml()
 
 
-def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int = 4, *,
+def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int | None = None, *,
                 overwrite: bool = False, **kwargs) -> Path:
     """Write a scene to `path`; refuses to overwrite an existing file unless asked."""
     path = Path(path)
     if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True (or --overwrite) to replace it")
+        raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite on the command line) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(build_xml(n_pursuers, n_obstacles, **kwargs))
     return path
 
 
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_pursuit.scene.builder",
+        description="Write a pursuit scene (MJCF) with N pursuers and M obstacles.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("out", help="the XML file to write")
+    parser.add_argument("--pursuers", type=int, default=3, help="N, the number of pursuers")
+    parser.add_argument("--obstacles", type=int, default=None,
+                        help="M, the number of obstacles (default: the default scene's)")
+    parser.add_argument("--obstacle-radius", type=float, nargs="+", default=None,
+                        help="one radius for all obstacles, or one per obstacle (default: the default scene's)")
+    parser.add_argument("--arena-half", type=float, default=1.0, help="half the arena's side")
+    parser.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    args = parser.parse_args(argv)
+    radius = args.obstacle_radius
+    if radius is not None and len(radius) == 1:
+        radius = radius[0]
+    try:
+        path = write_scene(args.out, args.pursuers, args.obstacles, obstacle_radius=radius,
+                           arena_half=args.arena_half, overwrite=args.overwrite)
+    except (ValueError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(path)
+    return 0
+
+
 if __name__ == "__main__":
-    out = sys.argv[1] if len(sys.argv) > 1 else "models/pursuit.xml"
-    print(write_scene(out, overwrite=True))
+    sys.exit(main())

@@ -5,21 +5,29 @@ Names the env looks for (made by `builder.py`; an edited XML must keep them):
 | element | name | kind | what is read |
 | --- | --- | --- | --- |
 | geom | `arena` | plane | `size[0]`: half the arena's side (walls at +-size[0]) |
-| body | `pursuer0` .. `pursuer{N-1}` | body | N is the number of consecutive names found |
+| geom | `wall_north`, `wall_south`, `wall_east`, `wall_west` | plane | must lie at +-size[0], facing in |
+| body | `pursuer0` .. `pursuer{N-1}` | body | N; numbered without gaps |
 | body | `evader` | body | |
 | joint | `<body>_x`, `<body>_y` | slide, axis x / y | qpos and qvel addresses |
 | actuator | `<body>_ax`, `<body>_ay` | on that joint | control address; gear and body mass |
 |  |  |  | turn acceleration into control |
 | geom | `<body>` | sphere | `size[0]`: the body's radius |
-| geom | `obstacle0` .. `obstacle{M-1}` | cylinder | M is the number found; `size[0]` the largest radius drawn |
+| body | `obstacle0` .. `obstacle{M-1}` | mocap body | M; numbered without gaps; moved per episode |
+| geom | `obstacle{k}` | in body `obstacle{k}` | any shape MuJoCo collides: cylinder, capsule, |
+|  |  |  | box, sphere, ellipsoid; its footprint radius |
 | camera | `top` | camera | used by rendering |
 
-The XML's `option timestep` is the control period dt.
+Reading is strict: a name that starts like `pursuer`, `evader`, `obstacle` or `wall` but
+does not fit the pattern, a gap in the numbering, or a geom that collides with the bodies
+without being an obstacle or a wall is an error that names the element. The XML's
+`option timestep` is the physics step; the control period is `EnvConfig.control_dt`.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import re
 from pathlib import Path
 
 import mujoco
@@ -40,15 +48,21 @@ class SceneLayout:
     path: str  # the XML it came from ("<string>" when built in memory)
     n_pursuers: int
     n_obstacles: int
-    dt: float
+    physics_dt: float  # MuJoCo's timestep
     arena_half: float
     body_radius: np.ndarray  # [N + 1]
     qpos_adr: np.ndarray  # [N + 1, 2] int: x, y joint addresses in qpos
     qvel_adr: np.ndarray  # [N + 1, 2] int
     ctrl_adr: np.ndarray  # [N + 1, 2] int
     ctrl_per_accel: np.ndarray  # [N + 1, 2] mass / gear: control giving unit acceleration
+    obstacle_body: np.ndarray  # [M] int body ids (mocap bodies)
+    obstacle_mocap: np.ndarray  # [M] int rows of mocap_pos
     obstacle_geom: np.ndarray  # [M] int geom ids
-    obstacle_max_radius: np.ndarray  # [M]
+    obstacle_radius: np.ndarray  # [M] footprint radius: the largest distance from the body's
+    # axis to the geom's outline in the plane (exact for cylinders, capsules and spheres)
+    body_geom: np.ndarray  # [N + 1] int geom ids of the bodies' spheres
+    body_z: np.ndarray  # [N + 1] the height the bodies move at
+    wall_geom: np.ndarray  # [4] int geom ids of the wall planes
     camera: int  # id of the `top` camera, -1 if absent
 
     @property
@@ -68,6 +82,34 @@ def load_model(path: str | Path | None = None) -> tuple[mujoco.MjModel, str]:
     return model, str(path)
 
 
+def physics_model(model: mujoco.MjModel, layout: SceneLayout) -> mujoco.MjModel:
+    """The model MJX steps: `model` with each cylinder obstacle colliding as a capsule of
+    the same radius and half-height. MJX's JAX backend collides cylinders only
+    approximately; a capsule's side is the same cylinder, and the bodies touch nothing
+    else (checked: their centres lie within its straight part). The model as written
+    stays for rendering."""
+    physics = copy.copy(model)  # MjModel's copy is deep
+    for k, g in enumerate(layout.obstacle_geom):
+        size = model.geom_size[g]
+        z = model.body_pos[layout.obstacle_body[k], 2] + model.geom_pos[g, 2]
+        kind = mujoco.mjtGeom(model.geom_type[g])
+        if kind in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_BOX):
+            half = size[2] if kind == mujoco.mjtGeom.mjGEOM_BOX else size[1]
+            if np.any(np.abs(layout.body_z - z) > half):
+                raise SceneError(f"{layout.path}: obstacle{k} spans z {z - half:.3g}..{z + half:.3g} but the bodies "
+                                 f"move at z {sorted(set(np.round(layout.body_z, 4).tolist()))}; make it reach them")
+        elif np.any(np.abs(layout.body_z - z) > 1e-6):
+            raise SceneError(f"{layout.path}: obstacle{k} (a sphere or ellipsoid) must be centred at the bodies' "
+                             f"height z = {float(layout.body_z[0]):g}, got {z:g}")
+        if not np.allclose(model.geom_quat[g], [1, 0, 0, 0]) or not np.allclose(
+                model.body_quat[layout.obstacle_body[k]], [1, 0, 0, 0]):
+            raise SceneError(f"{layout.path}: obstacle{k} must stand upright (no quat on its body or geom)")
+        if kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            physics.geom_type[g] = mujoco.mjtGeom.mjGEOM_CAPSULE
+            physics.geom_rbound[g] = size[0] + size[1]
+    return physics
+
+
 def _find(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, path: str) -> int:
     idx = mujoco.mj_name2id(model, obj, name)
     if idx < 0:
@@ -79,29 +121,79 @@ def _find(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, path:
     return idx
 
 
+WALLS = ("wall_north", "wall_south", "wall_east", "wall_west")
+_WALL_NORMALS = {"wall_north": (0, -1), "wall_south": (0, 1), "wall_east": (-1, 0), "wall_west": (1, 0)}
+_NUMBERED = {"pursuer": re.compile(r"pursuer(0|[1-9][0-9]*)"), "obstacle": re.compile(r"obstacle(0|[1-9][0-9]*)")}
+
+
+def _names(model: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
+    return [mujoco.mj_id2name(model, obj, i) or "" for i in range(count)]
+
+
+def _numbered(names: list[str], prefix: str, what: str, path: str) -> int:
+    """How many of `prefix`0, 1, ... there are; an error for a misfit or a gap."""
+    found = set()
+    for name in names:
+        if name.startswith(prefix):
+            m = _NUMBERED[prefix].fullmatch(name)
+            if m is None:
+                raise SceneError(f"{path}: {what} '{name}' does not fit the pattern {prefix}0, {prefix}1, ...; "
+                                 "rename it or remove the prefix")
+            found.add(int(m.group(1)))
+    count = len(found)
+    missing = sorted(set(range(count)) - found)
+    if missing:
+        raise SceneError(f"{path}: {what}s named {prefix}<k> must be numbered 0..{count - 1} without gaps, "
+                         f"but '{prefix}{missing[0]}' is missing")
+    return count
+
+
+def footprint_radius(model: mujoco.MjModel, geom: int) -> float:
+    """The largest distance from the geom's body origin to its outline in the x-y plane:
+    exact for vertical cylinders and capsules, spheres and vertical ellipsoids, the
+    bounding circle for a box."""
+    size, kind = model.geom_size[geom], mujoco.mjtGeom(model.geom_type[geom])
+    offset = float(np.linalg.norm(model.geom_pos[geom, :2]))
+    if kind in (mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
+        extent = size[0]
+    elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+        extent = max(size[0], size[1])
+    else:  # box
+        extent = float(np.hypot(size[0], size[1]))
+    return offset + float(extent)
+
+
 def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
-    """Find the pursuit scene's elements in `model`, validating kinds and axes."""
+    """Find the pursuit scene's elements in `model`, validating kinds, axes and names."""
     arena = _find(model, mujoco.mjtObj.mjOBJ_GEOM, "arena", "geom", path)
     if model.geom_type[arena] != mujoco.mjtGeom.mjGEOM_PLANE:
         raise SceneError(f"{path}: geom 'arena' must be a plane (its size[0] is the half side)")
     arena_half = float(model.geom_size[arena, 0])
     if arena_half <= 0:
         raise SceneError(f"{path}: geom 'arena' needs a positive size, got {arena_half}")
+    if model.geom_contype[arena] or model.geom_conaffinity[arena]:
+        raise SceneError(f"{path}: geom 'arena' (the floor) must not collide: set contype=\"0\" conaffinity=\"0\"")
 
-    n = 0
-    while mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"pursuer{n}") >= 0:
-        n += 1
+    body_names = _names(model, mujoco.mjtObj.mjOBJ_BODY, model.nbody)
+    geom_names = _names(model, mujoco.mjtObj.mjOBJ_GEOM, model.ngeom)
+    n = _numbered(body_names, "pursuer", "body", path)
     if n == 0:
         raise SceneError(f"{path}: missing body named 'pursuer0' (pursuers are pursuer0, pursuer1, ...)")
+    for name in body_names:
+        if name.startswith("evader") and name != "evader":
+            raise SceneError(f"{path}: body '{name}' does not fit the name 'evader'; rename it")
     names = [f"pursuer{i}" for i in range(n)] + ["evader"]
 
-    radius, qpos, qvel, ctrl, scale = [], [], [], [], []
+    radius, qpos, qvel, ctrl, scale, body_geom = [], [], [], [], [], []
     for name in names:
         body = _find(model, mujoco.mjtObj.mjOBJ_BODY, name, "body", path)
         geom = _find(model, mujoco.mjtObj.mjOBJ_GEOM, name, "geom", path)
         if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_SPHERE:
             raise SceneError(f"{path}: geom '{name}' must be a sphere (its size[0] is the body radius)")
+        if model.geom_bodyid[geom] != body:
+            raise SceneError(f"{path}: geom '{name}' must belong to body '{name}'")
         radius.append(float(model.geom_size[geom, 0]))
+        body_geom.append(geom)
         mass = float(model.body_mass[body])
         if mass <= 0:
             raise SceneError(f"{path}: body '{name}' needs a positive mass, got {mass}")
@@ -129,25 +221,76 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
             row_scale.append(mass / gear)
         qpos.append(row_qpos), qvel.append(row_qvel), ctrl.append(row_ctrl), scale.append(row_scale)
 
-    obstacles = []
-    while (g := mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{len(obstacles)}")) >= 0:
-        if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CYLINDER:
-            raise SceneError(f"{path}: geom 'obstacle{len(obstacles)}' must be a cylinder")
-        obstacles.append(g)
-    obstacles = np.array(obstacles, dtype=np.int32)
+    m = _numbered(body_names, "obstacle", "body", path)
+    n_geom_obstacles = _numbered(geom_names, "obstacle", "geom", path)
+    if n_geom_obstacles != m:
+        raise SceneError(f"{path}: {n_geom_obstacles} geoms but {m} bodies are named obstacle<k>; each obstacle "
+                         "is a mocap body obstacle<k> holding one geom obstacle<k>")
+    obst_body, obst_mocap, obst_geom = [], [], []
+    allowed = (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_BOX,
+               mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_ELLIPSOID)
+    for k in range(m):
+        name = f"obstacle{k}"
+        body = _find(model, mujoco.mjtObj.mjOBJ_BODY, name, "body", path)
+        geom = _find(model, mujoco.mjtObj.mjOBJ_GEOM, name, "geom", path)
+        if model.body_mocapid[body] < 0:
+            raise SceneError(f"{path}: body '{name}' must be a mocap body (mocap=\"true\"): the env moves "
+                             "obstacles every episode")
+        if model.geom_bodyid[geom] != body:
+            raise SceneError(f"{path}: geom '{name}' must belong to body '{name}'")
+        if mujoco.mjtGeom(model.geom_type[geom]) not in allowed:
+            raise SceneError(f"{path}: geom '{name}' must be a cylinder, capsule, box, sphere or ellipsoid")
+        if not (model.geom_contype[geom] or model.geom_conaffinity[geom]):
+            raise SceneError(f"{path}: geom '{name}' does not collide (contype and conaffinity are 0), "
+                             "so bodies would pass through it")
+        obst_body.append(body), obst_mocap.append(int(model.body_mocapid[body])), obst_geom.append(geom)
+
+    walls = []
+    for name in WALLS:
+        geom = _find(model, mujoco.mjtObj.mjOBJ_GEOM, name, "geom", path)
+        if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_PLANE or model.geom_bodyid[geom] != 0:
+            raise SceneError(f"{path}: geom '{name}' must be a plane in the worldbody")
+        normal = np.asarray(model.geom_quat[geom])
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, normal)
+        inward = np.asarray(_WALL_NORMALS[name], float)
+        offset = float(np.dot(model.geom_pos[geom, :2], -inward))
+        if not np.allclose(mat.reshape(3, 3)[:2, 2], inward, atol=1e-6) or abs(offset - arena_half) > 1e-6:
+            raise SceneError(f"{path}: geom '{name}' must be a plane at distance {arena_half} (the arena's half "
+                             f"side) from the centre, facing in along {inward.tolist()}")
+        walls.append(geom)
+
+    # Anything else that collides with the bodies would block them unseen by the env.
+    known = set(body_geom) | set(obst_geom) | set(walls)
+    for g in range(model.ngeom):
+        if g in known or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        name = geom_names[g] or f"#{g} (unnamed)"
+        if name.startswith("wall"):
+            raise SceneError(f"{path}: geom '{name}' collides but is not one of the walls {', '.join(WALLS)}; "
+                             "set contype=\"0\" conaffinity=\"0\" to draw it only")
+        raise SceneError(f"{path}: geom '{name}' collides with the bodies but is neither an obstacle nor a wall; "
+                         "make it a mocap body obstacle<k> with geom obstacle<k>, or set contype=\"0\" "
+                         "conaffinity=\"0\"")
+
     camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
     return SceneLayout(
         path=path,
         n_pursuers=n,
-        n_obstacles=len(obstacles),
-        dt=float(model.opt.timestep),
+        n_obstacles=m,
+        physics_dt=float(model.opt.timestep),
         arena_half=arena_half,
         body_radius=np.array(radius, np.float32),
         qpos_adr=np.array(qpos, np.int32),
         qvel_adr=np.array(qvel, np.int32),
         ctrl_adr=np.array(ctrl, np.int32),
         ctrl_per_accel=np.array(scale, np.float32),
-        obstacle_geom=obstacles,
-        obstacle_max_radius=model.geom_size[obstacles, 0].astype(np.float32).reshape(-1),
+        obstacle_body=np.array(obst_body, np.int32),
+        obstacle_mocap=np.array(obst_mocap, np.int32),
+        obstacle_geom=np.array(obst_geom, np.int32),
+        obstacle_radius=np.array([footprint_radius(model, g) for g in obst_geom], np.float32).reshape(-1),
+        body_geom=np.array(body_geom, np.int32),
+        body_z=np.array([model.body_pos[model.geom_bodyid[g], 2] for g in body_geom], np.float32),
+        wall_geom=np.array(walls, np.int32),
         camera=int(camera),
     )
