@@ -7,30 +7,22 @@ import json
 import jax
 import numpy as np
 import pytest
+from conftest import smoke_config
 
 from mjx_pursuit.algorithms import mappo
-from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.runs import train as train_mod
 from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
 from mjx_pursuit.runs.policies import load_policy
+from mjx_pursuit.runs.rundir import RunError
 
-# The smoke preset on the closed-form physics: the same pipeline with a cheaper compile
-# (MJX physics is checked against the closed form and C MuJoCo in test_env.py).
-SMOKE = dataclasses.replace(train_mod.PRESETS["smoke"], env=EnvConfig(physics="jax"))
-
-
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run") / "bctd"
-    summary = train_mod.train(SMOKE, out, progress=False)
-    return out, summary
+SMOKE = smoke_config()
 
 
 def test_smoke_training_beats_random_and_writes_outputs(smoke_run, jax_env):
     from mjx_pursuit.runs.evaluate import evaluate, random_policy
 
     out, summary = smoke_run
-    for name in ["config.json", "metrics.jsonl", "pretrain.jsonl", "summary.json", "curves.png"]:
+    for name in ["config.json", "scene.xml", "metrics.jsonl", "pretrain.jsonl", "summary.json", "curves.png"]:
         assert (out / name).exists(), name
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == list(range(SMOKE.epochs + 1))
@@ -57,7 +49,7 @@ def test_refuses_to_overwrite_a_run(smoke_run):
 
 def test_checkpoint_round_trip_gives_identical_actions(smoke_run, jax_env):
     out, _ = smoke_run
-    env, policy, _ = load_policy(out)
+    env, policy, *_ = load_policy(out)
     tr = train_mod.get_trainer(SMOKE)
     ts, _ = Checkpointer(out / "checkpoints").restore_latest(tr.template)
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(9), 64))
@@ -128,16 +120,17 @@ def test_incompatible_scene_and_missing_checkpoint_are_refused(smoke_run, tmp_pa
     scene = write_scene(tmp_path / "five.xml", 5, 4)
     with pytest.raises(CheckpointError, match="trained on 3 pursuers"):
         load_policy(out, scene=str(scene))
-    with pytest.raises(CheckpointError, match="no config.json"):
+    with pytest.raises(RunError, match="no config.json"):
         load_policy(tmp_path)
     empty = tmp_path / "run"
     empty.mkdir()
-    (empty / "config.json").write_text((out / "config.json").read_text())
+    for name in ("config.json", "scene.xml"):
+        (empty / name).write_bytes((out / name).read_bytes())
     with pytest.raises(CheckpointError, match="no checkpoint found"):
         load_policy(empty)
 
 
-def test_corrupt_checkpoint_falls_back_or_fails_clearly(smoke_run, tmp_path):
+def test_corrupt_checkpoint_falls_back_by_name_or_fails_clearly(smoke_run, tmp_path):
     import shutil
 
     out, _ = smoke_run
@@ -147,7 +140,11 @@ def test_corrupt_checkpoint_falls_back_or_fails_clearly(smoke_run, tmp_path):
     for f in (copy / "checkpoints" / str(steps[-1])).rglob("*"):
         if f.is_file():
             f.write_bytes(b"garbage")
-    _, _, _ = load_policy(copy)  # falls back to the older step
+    got = load_policy(copy)  # the older step, saying so
+    assert got.step == steps[-2]
+    assert f"using checkpoint step {steps[-2]}" in got.note and f"step {steps[-1]} cannot be restored" in got.note
+    with pytest.raises(CheckpointError, match=f"step {steps[-1]} .* cannot be restored"):
+        load_policy(copy, step=steps[-1])
     for step in steps:
         for f in (copy / "checkpoints" / str(step)).rglob("*"):
             if f.is_file():
@@ -166,7 +163,7 @@ def test_several_seeds_train_together(tmp_path):
         assert (out / f"seed_{s}" / "metrics.jsonl").exists() and (out / f"seed_{s}" / "curves.png").exists()
     r3, r4 = ([json.loads(x) for x in (out / f"seed_{s}" / "metrics.jsonl").read_text().splitlines()] for s in (3, 4))
     assert r3[-1]["reward"] != r4[-1]["reward"]  # different seeds, different runs
-    env, policy, _ = load_policy(out / "seed_4")
+    env, policy, *_ = load_policy(out / "seed_4")
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 8))
     assert policy(states, None).shape == (8, env.n_agents)
     with pytest.raises(CheckpointError, match="seed_<s>"):

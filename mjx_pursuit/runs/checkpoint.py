@@ -2,21 +2,19 @@
 evaluation and rendering, and a small JSON of loop metadata.
 
 Orbax writes each step into a temporary directory and renames it when complete, so a
-run killed mid-save leaves no half-written step that `latest_step` would report.
-A step that still fails to restore (corrupted later) is skipped for the one before it.
+run killed mid-save leaves no half-written step that `latest_step` would report. A step
+damaged later is never skipped in silence: resuming refuses it, and restoring an actor
+says which newer steps it passed over and why (`ActorRestore.skipped`).
 """
 
 from __future__ import annotations
 
-import json
-import logging
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import orbax.checkpoint as ocp
-
-log = logging.getLogger(__name__)
 
 
 class CheckpointError(RuntimeError):
@@ -55,43 +53,63 @@ class Checkpointer:
         return sorted(self.manager.all_steps())
 
     def restore_latest(self, template: Callable[[], object]):
-        """(train_state, meta) of the newest step that restores, or None if there is none.
-        `template` builds a TrainState of the right structure (only shapes are used)."""
+        """(train_state, meta) of the newest step, or None if there is no step. A newest
+        step that does not restore raises CheckpointError and nothing is changed: resuming
+        from an older one would silently drop the epochs after it. `template` builds a
+        TrainState of the right structure (only shapes are used)."""
+        steps = self.steps()
+        if not steps:
+            return None
         abstract = jax.eval_shape(template)
-        for step in reversed(self.steps()):
-            try:
-                got = self.manager.restore(step, args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
-                return got["state"], dict(got["meta"])
-            except Exception as e:  # corrupt or partial: fall back to the previous step
-                log.warning("checkpoint step %s in %s could not be restored (%s); trying an older one",
-                            step, self.directory, e)
-        return None
+        try:
+            got = self.manager.restore(steps[-1], args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+        except Exception as e:
+            older = (f"; to resume from step {steps[-2]}, move {self.directory / str(steps[-1])} out of the way"
+                     if len(steps) > 1 else "")
+            raise CheckpointError(f"checkpoint step {steps[-1]} in {self.directory} cannot be restored "
+                                  f"({short_reason(e)}); nothing was changed{older}") from e
+        return got["state"], dict(got["meta"])
 
-    def restore_actor(self, template_params) -> tuple[dict, int]:
-        """The newest step's actor parameters (structure from `template_params`)."""
+    def restore_actor(self, template_params, step: int | None = None) -> ActorRestore:
+        """The actor parameters of `step`, or of the newest step that restores when None
+        (structure from `template_params`), with the newer steps passed over and why."""
         steps = self.steps()
         if not steps:
             raise CheckpointError(f"no checkpoint found in {self.directory}; train first with "
                                   "`mjx-pursuit train --out DIR` and pass that DIR")
+        if step is not None and step not in steps:
+            raise CheckpointError(f"--step {step}: {self.directory} holds steps {steps}")
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template_params)
-        errors = []
-        for step in reversed(steps):
+        skipped = []
+        for s in reversed(steps if step is None else [step]):
             try:
-                got = self.manager.restore(step, args=ocp.args.Composite(actor=ocp.args.StandardRestore(abstract)))
-                return got["actor"], step
+                got = self.manager.restore(s, args=ocp.args.Composite(actor=ocp.args.StandardRestore(abstract)))
+                return ActorRestore(got["actor"], s, skipped)
             except Exception as e:
-                errors.append(f"step {step}: {e}")
-        raise CheckpointError(f"no checkpoint in {self.directory} could be restored "
-                              f"(corrupt, or from a different network or scene): {'; '.join(errors)[:800]}")
+                skipped.append((s, short_reason(e)))
+        if step is not None:
+            raise CheckpointError(f"checkpoint step {step} in {self.directory} cannot be restored "
+                                  f"({skipped[0][1]})")
+        raise CheckpointError(f"no checkpoint in {self.directory} could be restored (corrupt, or from a "
+                              f"different network or scene): " + "; ".join(f"step {s}: {r}" for s, r in skipped))
 
 
-def read_run_config(run_dir: str | Path) -> dict:
-    path = Path(run_dir) / "config.json"
-    if not path.exists():
-        raise CheckpointError(f"{run_dir} is not a training run directory (no config.json); "
-                              "pass the --out directory of `mjx-pursuit train`")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise CheckpointError(f"{path} is not valid JSON ({e}); the run directory is damaged") from e
+class ActorRestore(NamedTuple):
+    params: dict
+    step: int
+    """The step restored."""
+    skipped: list[tuple[int, str]]
+    """(step, why) of each newer step that did not restore, newest first."""
+
+
+def short_reason(e: BaseException, limit: int = 200) -> str:
+    """Why a restore failed, in one short line: the innermost cause's first line, without
+    the TensorStore spec that orbax's own message embeds."""
+    while (e.__cause__ or e.__context__) is not None:
+        e = e.__cause__ or e.__context__
+    text = (str(e).strip().splitlines() or [""])[0]
+    for cut in (" See full TensorStore details", " [source locations="):
+        text = text.split(cut)[0]
+    text = text.strip() or type(e).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."

@@ -4,19 +4,35 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 
 from mjx_pursuit.env.pursuit import PursuitEnv
-from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError, read_run_config
+from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
+from mjx_pursuit.runs.evaluate import Policy
+from mjx_pursuit.runs.rundir import read_run_config, run_scene
 
 
-def load_policy(run_dir: str | Path, scene: str | None = None):
-    """(env, greedy policy, run config dict) of the newest checkpoint in `run_dir`: a
-    `train --out` directory, or one seed's `seed_<s>/` inside a several-seed run.
+class LoadedPolicy(NamedTuple):
+    env: PursuitEnv
+    policy: Policy
+    config: dict
+    """The run's config.json."""
+    step: int
+    """The checkpoint step the policy comes from."""
+    note: str | None
+    """Why it is not the newest step, when it is not and no step was asked for."""
 
-    The env is the run's own config, on `scene` when given. A scene whose observation
-    or agent count differs from what the actor was trained on is refused by name."""
+
+def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None = None) -> LoadedPolicy:
+    """The greedy policy of checkpoint `step` (the newest that restores when None) in
+    `run_dir`: a `train --out` directory, or one seed's `seed_<s>/` inside a several-seed
+    run.
+
+    The env is the run's own config on the run's own copy of its scene, or on `scene` when
+    given. A scene whose observation or agent count differs from what the actor was
+    trained on is refused by name."""
     from mjx_pursuit.runs.train import TrainConfig, policy_parts
 
     run_dir = Path(run_dir)
@@ -30,9 +46,9 @@ def load_policy(run_dir: str | Path, scene: str | None = None):
     if cfg.seeds > 1 and not member.exists():
         raise CheckpointError(f"{run_dir} trained {cfg.seeds} seeds together; pass one of its seed_<s>/ "
                               "directories to choose a policy")
-    env_cfg = cfg.env.replace(scene=scene) if scene else cfg.env
-    env = PursuitEnv(env_cfg)
-    trained_env = env if not scene else PursuitEnv(cfg.env, check_placement=False)
+    trained_cfg = cfg.env.replace(scene=str(run_scene(run_dir, raw)))
+    env = PursuitEnv(trained_cfg.replace(scene=scene) if scene else trained_cfg)
+    trained_env = env if not scene else PursuitEnv(trained_cfg, check_placement=False)
     if (env.n_agents, env.obs_size) != (trained_env.n_agents, trained_env.obs_size):
         raise CheckpointError(
             f"the policy in {run_dir} was trained on {trained_env.n_agents} pursuers with observations of "
@@ -42,6 +58,10 @@ def load_policy(run_dir: str | Path, scene: str | None = None):
     nets, greedy, actor_template = policy_parts(cfg, trained_env)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
     template = jax.vmap(actor_template)(keys)  # [K, ...]
-    params, _ = Checkpointer(run_dir / "checkpoints").restore_actor(template)
-    params = jax.tree.map(lambda x: x[index], params)
-    return env, greedy(nets, params), raw
+    got = Checkpointer(run_dir / "checkpoints").restore_actor(template, step)
+    params = jax.tree.map(lambda x: x[index], got.params)
+    note = None
+    if got.skipped:
+        why = "; ".join(f"step {s} cannot be restored ({r})" for s, r in got.skipped)
+        note = f"using checkpoint step {got.step} of {run_dir}, not the newest: {why}"
+    return LoadedPolicy(env, greedy(nets, params), raw, got.step, note)

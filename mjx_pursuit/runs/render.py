@@ -18,7 +18,6 @@ import copy
 import dataclasses
 import functools
 import importlib
-import json
 import os
 import re
 import shutil
@@ -33,6 +32,7 @@ import numpy as np
 
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, Policy
+from mjx_pursuit.runs.rundir import to_json
 from mjx_pursuit.scene.layout import SceneLayout
 
 # Debian 12 packages that offscreen rendering and mp4 writing need: EGL through glvnd
@@ -520,11 +520,13 @@ def _slug(name: str) -> str:
 
 def render_command(env: PursuitEnv, policies: Mapping[str, Policy], episodes: int = 1, seed: int = 0,
                    out_dir: str | Path = "outputs/render", *, width: int = 480, height: int = 480,
-                   fps: int = 10, overwrite: bool = False) -> dict[str, Path]:
+                   fps: int = 10, overwrite: bool = False,
+                   sources: Mapping[str, dict] | None = None) -> dict[str, Path]:
     """For each policy and episode k write `<name>_ep<k>.mp4` and `<name>_ep<k>.png`
     (name lower-cased, runs of other characters as `_`: "BCTD+MAPPO" -> bctd_mappo);
     with several policies also `comparison_ep<k>.mp4`, the policies side by side on the
-    same episode. `render.json` records the settings and each episode's outcome. Every
+    same episode. `render.json` records the settings, each episode's outcome and, from
+    `sources`, where each policy came from (a run's directory and checkpoint step). Every
     target is checked before anything is written: an existing file raises
     FileExistsError unless overwrite. Returns {file name: path}."""
     if not policies:
@@ -561,8 +563,9 @@ def render_command(env: PursuitEnv, policies: Mapping[str, Policy], episodes: in
         "outcomes": {name: [{"episode": e.index, "success": e.success, "length": e.length,
                              "reward": e.episode_return, "collisions": int(e.episode_collisions[-1])}
                             for e in eps] for name, eps in rollouts.items()},
+        "sources": dict(sources or {}),
     }
     path = out_dir / "render.json"
-    path.write_text(json.dumps(summary, indent=2))
+    path.write_text(to_json(summary, indent=2))
     written["render.json"] = path
     return written

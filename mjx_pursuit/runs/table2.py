@@ -12,12 +12,12 @@ like the paper's Fig. 4). Evaluation uses 1000 episodes from seeds no run traine
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
 
 from mjx_pursuit.runs.evaluate import apf_policy, evaluate
+from mjx_pursuit.runs.rundir import read_jsonl, to_json
 from mjx_pursuit.runs.train import PRESETS, PursuitEnv, mean_std, seed_dirs, train
 
 # Rows in the paper's order; the paper's numbers (success / episode length / reward /
@@ -43,6 +43,8 @@ def _fmt(ms, digits=2):
 def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, methods=ROWS,
                total_env_steps: int | None = None, progress: bool = True) -> dict:
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file; name a new or empty directory")
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; choose another --out (nothing was changed)")
     out.mkdir(parents=True, exist_ok=True)
@@ -56,7 +58,7 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
             finals = [evaluate(env, apf_policy(env), episodes=base.final_eval_episodes, seed=seed + i + 7919)
                       for i in range(seeds)]
             (out / "apf").mkdir()
-            (out / "apf" / "summary.json").write_text(json.dumps(finals, indent=2))
+            (out / "apf" / "summary.json").write_text(to_json(finals, indent=2))
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
             continue
         cfg = dataclasses.replace(base, method=method)
@@ -74,7 +76,7 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
         table[method] = row
     doc = {"preset": preset, "total_env_steps": base.total_env_steps, "seeds": list(range(seed, seed + seeds)),
            "rows": table, "paper": {m: PAPER[m] for m in table}}
-    (out / "table2.json").write_text(json.dumps(doc, indent=2))
+    (out / "table2.json").write_text(to_json(doc, indent=2))
     (out / "table2.md").write_text(to_markdown(doc) + "\n")
     plot_all(out, [m for m in methods if m != "apf"], base)
     return doc
@@ -110,7 +112,7 @@ def plot_all(out: Path, methods: list[str], base) -> Path:
         cfg = dataclasses.replace(base, method=m)
         curves = []
         for d in seed_dirs(cfg, out / m):
-            rows = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines() if x.strip()]
+            rows = read_jsonl(d / "metrics.jsonl")
             curves.append(rows)
         n = min(len(c) for c in curves)
         steps = np.array([r["env_steps"] for r in curves[0][:n]])

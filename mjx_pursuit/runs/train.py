@@ -2,7 +2,9 @@
 resume, metrics, summary and curves. A thin Python loop around compiled epochs.
 
 Output directory layout:
-  config.json      the resolved TrainConfig (env config included)
+  config.json      the resolved TrainConfig (env config included), the task version and
+                   the scene's sha256
+  scene.xml        a copy of the scene the run trains on (evaluation and rendering use it)
   pretrain.jsonl   per BC/BCTD sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss
   metrics.jsonl    one line per evaluation: env_steps, episodes, wall_s, compile_s (compile
                    time within wall_s so far), success_rate, ...
@@ -13,11 +15,13 @@ Output directory layout:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
 import math
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Literal
@@ -29,11 +33,13 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix
-from mjx_pursuit.env.config import EnvConfig, require_at_least_1
+from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.learning import checks
 from mjx_pursuit.learning.losses import ValueNorm
-from mjx_pursuit.runs import checkpoint
+from mjx_pursuit.runs import checkpoint, rundir
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, episode_stats, summarize
+from mjx_pursuit.runs.rundir import read_jsonl, to_json, write_jsonl
 
 PPO_METHODS = ("mappo", "apf_mappo", "bctd_mappo")
 METHODS = (*PPO_METHODS, "qmix", "maddpg")
@@ -44,6 +50,7 @@ CONVERGED = 0.95  # SPEC §4: episodes to converge = first point after which suc
 class TrainConfig:
     method: Literal["mappo", "apf_mappo", "bctd_mappo", "qmix", "maddpg"] = "bctd_mappo"
     seed: int = 0
+    """The first seed, in [0, 2**31 - seeds]."""
     total_env_steps: int = 10_000_000
     """Training env steps, the same budget for every method (expert data for
     pretraining is counted separately)."""
@@ -65,8 +72,9 @@ class TrainConfig:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"TrainConfig.method must be one of {METHODS}, got {self.method!r}")
-        require_at_least_1(self, ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints",
+        checks.require_int(self, ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints",
                                   "seeds", "devices"])
+        checks.require_seed(self, "seed", self.seeds)
 
     @property
     def algo(self):
@@ -83,7 +91,9 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
-        d = dict(d)
+        """The config of a `to_dict` dict or of a run's config.json (its run keys, the
+        task version and scene hash, are not config fields)."""
+        d = {k: v for k, v in d.items() if k not in rundir.RUN_KEYS}
         ppo = dict(d.pop("ppo"))
         ppo["hidden"] = tuple(ppo["hidden"])
         off = {}
@@ -180,13 +190,8 @@ class Trainer:
             lambda params, keys: episode_stats(env, greedy(nets, params), keys))))
         self.mesh = None
         if cfg.devices > 1:
-            available = jax.devices()
-            if cfg.devices > len(available):
-                raise ValueError(f"--devices {cfg.devices}: only {len(available)} {available[0].platform} "
-                                 "device(s) are visible")
-            if cfg.algo.num_envs % cfg.devices:
-                raise ValueError(f"--devices {cfg.devices} must divide num_envs = {cfg.algo.num_envs}")
-            self.mesh = Mesh(np.array(available[:cfg.devices]), ("data",))
+            check_devices(cfg)
+            self.mesh = Mesh(np.array(jax.devices()[:cfg.devices]), ("data",))
         if cfg.method not in PPO_METHODS:  # off-policy learners start from scratch
             self._fresh_fn = jax.jit(jax.vmap(lambda k: module.init_train_state(env, cfg.algo, k)))
             return
@@ -253,6 +258,16 @@ class Trainer:
         return self._state_fn(keys[:, 2], res.actor_params, res.critic_params, res.value_norm), rows
 
 
+def check_devices(cfg: TrainConfig) -> None:
+    """Raise ValueError unless `cfg.devices` devices are visible and divide the env batch."""
+    available = jax.devices()
+    if cfg.devices > len(available):
+        raise ValueError(f"--devices {cfg.devices}: only {len(available)} {available[0].platform} "
+                         "device(s) are visible")
+    if cfg.algo.num_envs % cfg.devices:
+        raise ValueError(f"--devices {cfg.devices} must divide num_envs = {cfg.algo.num_envs}")
+
+
 def policy_parts(cfg: TrainConfig, env: PursuitEnv):
     """(networks, greedy(nets, params) -> policy, actor_template(key) -> params) of the
     method: what evaluation, rendering and checkpoint loading need of a learner."""
@@ -266,32 +281,9 @@ def policy_parts(cfg: TrainConfig, env: PursuitEnv):
     return nets, mappo.greedy_policy, lambda k: mappo.init_params(env, nets, k)[0]
 
 
-def enable_compile_cache(directory: str | Path) -> Path:
-    """Keep JAX's persistent compilation cache in `directory` (created): a later process
-    running the same programs loads them instead of compiling (programs compiled in at
-    least a second are kept)."""
-    path = Path(directory).expanduser().resolve()
-    path.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    return path
-
-
 @functools.lru_cache(maxsize=4)
 def get_trainer(cfg: TrainConfig) -> Trainer:
     return Trainer(cfg)
-
-
-def _read_jsonl(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-def _write_jsonl(path: Path, rows: list[dict]):
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(path)
 
 
 def config_differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
@@ -306,31 +298,56 @@ def config_differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, ob
     return out
 
 
-def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool):
-    """Create `out` or check it for --resume; never overwrite a finished or foreign run."""
+def check_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> Path:
+    """Check, writing nothing, that `out` can take this run: new or empty, or for --resume
+    a run of this task version with the same config and the same scene (by content).
+    Returns the scene file the run trains on."""
+    scene = rundir.scene_file(cfg.env.scene)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file; name a directory (new or empty, or a run with --resume)")
     config_path = out / "config.json"
-    if resume:
-        if not config_path.exists():
-            raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
-        try:  # through from_dict, so fields added since the run started take their defaults
-            saved = json.loads(json.dumps(TrainConfig.from_dict(json.loads(config_path.read_text())).to_dict()))
-        except (ValueError, KeyError, TypeError) as err:
-            raise ValueError(f"--resume: {config_path} is not a config this version can read ({err}); "
-                             "use another --out") from err
-        asked = json.loads(json.dumps(cfg.to_dict()))
-        saved.pop("devices", None), asked.pop("devices", None)  # a run may resume on other devices
-        if saved != asked:
-            diff = ", ".join(f"{k} (run: {a!r}, asked: {b!r})" for k, a, b in config_differences(saved, asked))
-            raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for in {diff}; "
-                             "resume with the same --method/--preset/--seed/--scene, ask for the run's "
-                             "values with `train --set FIELD=VALUE` (a preset may have changed since the "
-                             "run started), or use another --out")
-        return
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out} exists and is not empty; pass --resume to continue that run, "
-                              "or choose another --out (nothing was changed)")
+    if not resume:
+        if out.exists() and any(out.iterdir()):
+            raise FileExistsError(f"{out} exists and is not empty; pass --resume to continue that run, "
+                                  "or choose another --out (nothing was changed)")
+        return scene
+    if not config_path.exists():
+        raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
+    raw = rundir.read_run_config(out)
+    try:  # through from_dict, so fields added since the run started take their defaults
+        saved = json.loads(to_json(TrainConfig.from_dict(raw).to_dict()))
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--resume: {config_path} is not a config this version can read ({err}); "
+                         "use another --out") from err
+    asked = json.loads(to_json(cfg.to_dict()))
+    for d in (saved, asked):
+        d.pop("devices", None)  # a run may resume on other devices
+        d["env"].pop("scene", None)  # the scene is compared by content below, wherever it lies
+    if saved != asked:
+        diff = ", ".join(f"{k} (run: {a!r}, asked: {b!r})" for k, a, b in config_differences(saved, asked))
+        raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for in {diff}; "
+                         "resume with the same --method/--preset/--seed/--scene, ask for the run's "
+                         "values with `train --set FIELD=VALUE` (a preset may have changed since the "
+                         "run started), or use another --out")
+    copy = rundir.run_scene(out, raw)
+    if rundir.sha256(scene) != raw["scene_sha256"]:
+        raise ValueError(f"--resume: scene {scene} is not the scene the run in {out} trained on (kept as {copy}): "
+                         f"{rundir.first_difference(copy, scene)}; resume with --scene {copy}, or train the "
+                         "changed scene into another --out (nothing was changed)")
+    return scene
+
+
+def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> None:
+    """Create `out` or check it for --resume; never overwrite a finished or foreign run."""
+    scene = check_out_dir(cfg, out, resume)
+    if not resume:
+        start_out_dir(cfg, out, scene)
+
+
+def start_out_dir(cfg: TrainConfig, out: Path, scene: Path) -> None:
+    """Create `out` with the run's config.json and its copy of the scene."""
     out.mkdir(parents=True, exist_ok=True)
-    config_path.write_text(json.dumps(cfg.to_dict(), indent=2))
+    rundir.write_run_config(out, cfg.to_dict(), scene)
 
 
 def seed_dirs(cfg: TrainConfig, out: Path) -> list[Path]:
@@ -345,51 +362,101 @@ def _select(tree, i: int):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+@contextlib.contextmanager
+def _phase(on: bool, what: str):
+    """Say on stderr that `what` runs, and after how many seconds it is done."""
+    if not on:
+        yield
+        return
+    print(f"{what} ...", end="", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    yield
+    print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
+def _say(on: bool, text: str) -> None:
+    if on:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _pretrain_phase(cfg: TrainConfig) -> str:
+    if cfg.method in ("apf_mappo", "bctd_mappo"):
+        b = cfg.bctd
+        kind = "BCTD" if cfg.method == "bctd_mappo" else "BC"
+        return (f"pretraining: {kind}, {b.sweeps} sweeps over {b.num_envs} x {b.rollout_steps} expert steps "
+                "(compiled first)")
+    return "initialising the networks"
+
+
 def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> dict:
     """Train `cfg.seeds` seeds together, evaluate and write everything listed in the
-    module docstring. Returns the summary dict (with per-seed summaries for K > 1)."""
+    module docstring. Returns the summary dict (with per-seed summaries for K > 1).
+
+    Everything that can be checked is checked before anything is written: the devices,
+    the output directory (for --resume: the run's task version, config and scene), the
+    scene. A resume whose newest checkpoint does not restore is refused and changes
+    nothing. With `progress`, each phase is a line on stderr and the epochs a bar."""
     from tqdm.auto import tqdm
 
     out = Path(out)
-    prepare_out_dir(cfg, out, resume)
+    check_devices(cfg)
+    scene = check_out_dir(cfg, out, resume)
+    per_epoch = cfg.algo.env_steps_per_update * cfg.algo.updates_per_epoch
+    seeds = f"seed{'s' if cfg.seeds > 1 else ''} {', '.join(str(cfg.seed + i) for i in range(cfg.seeds))}"
+    _say(progress, f"train: {cfg.method}, {seeds}, {cfg.epochs} epochs of {per_epoch:,} env steps, "
+                   f"{'resuming the run in' if resume else 'writing to'} {out}")
     t_start = time.perf_counter()
-    tr = get_trainer(cfg)
+    with _phase(progress, "building the env"):
+        tr = get_trainer(cfg)
+    if not resume:
+        start_out_dir(cfg, out, scene)
     compile_start = tr.compile_s  # a cached trainer may have compiled for an earlier run
     dirs = seed_dirs(cfg, out)
     for i, d in enumerate(dirs):
-        if d != out:
+        if d != out and not (d / "member.json").exists():
             d.mkdir(exist_ok=True)
-            (d / "member.json").write_text(json.dumps({"group": "..", "index": i, "seed": cfg.seed + i}))
+            (d / "member.json").write_text(to_json({"group": "..", "index": i, "seed": cfg.seed + i}))
     ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
     metrics_paths = [d / "metrics.jsonl" for d in dirs]
     pre_paths = [d / "pretrain.jsonl" for d in dirs]
 
-    restored = ckpt.restore_latest(tr.template) if resume else None
+    restored = None
+    if resume:
+        with _phase(progress, "restoring the newest checkpoint"):
+            restored = ckpt.restore_latest(tr.template)  # refuses a newest step that does not restore
     if restored is not None:
         ts, meta = restored
         ts = tr.place(ts)
         epoch0, wall0, compile0 = meta["epoch"], meta["wall_s"], meta.get("compile_s", 0.0)
+        _say(progress, f"resumed at epoch {epoch0} of {cfg.epochs}")
         rows = []
         for path in metrics_paths:
-            rows.append([r for r in _read_jsonl(path) if r["epoch"] <= epoch0])
-            _write_jsonl(path, rows[-1])  # drop lines written after the last complete checkpoint
+            rows.append([r for r in read_jsonl(path) if r["epoch"] <= epoch0])
+            write_jsonl(path, rows[-1])  # drop lines written after the last complete checkpoint
     else:
+        # A fresh run, or a resume of a run killed before its first checkpoint was complete
+        # (its checkpoint directory holds no step, only orbax's temporary directories).
         for stale in metrics_paths + pre_paths:
             stale.unlink(missing_ok=True)
         if ckpt.directory.exists():
-            shutil.rmtree(ckpt.directory)  # a resume that found no complete checkpoint starts over
+            shutil.rmtree(ckpt.directory)
         ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
-        ts, pre_rows = tr.pretrain()
+        with _phase(progress, _pretrain_phase(cfg)):
+            ts, pre_rows = tr.pretrain()
+            jax.block_until_ready(ts)
         ts = tr.place(ts)
         epoch0, wall0, compile0 = 0, 0.0, 0.0
-        first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
+        with _phase(progress, f"first evaluation: {cfg.eval_episodes} episodes (compiled first)"):
+            first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
         wall, comp = time.perf_counter() - t_start, tr.compile_s - compile_start
         rows = []
         for i in range(cfg.seeds):
-            _write_jsonl(pre_paths[i], pre_rows[i])
+            write_jsonl(pre_paths[i], pre_rows[i])
             rows.append([_metrics_row(0, _select(ts, i), first[i], {}, wall, comp, pre_rows[i])])
-            _write_jsonl(metrics_paths[i], rows[i])
+            write_jsonl(metrics_paths[i], rows[i])
         ckpt.save(0, ts, {"epoch": 0, "wall_s": wall, "compile_s": comp})
+    if epoch0 < cfg.epochs:
+        _say(progress, "training (the first epoch compiles the epoch program)")
 
     bar = tqdm(total=cfg.epochs, initial=epoch0, unit="epoch", disable=not progress,
                desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
@@ -403,7 +470,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
             row = _metrics_row(epoch, _select(ts, i), res[i], _select(m, i), wall, comp, None)
             rows[i].append(row)
             with metrics_paths[i].open("a") as f:
-                f.write(json.dumps(row) + "\n")
+                f.write(to_json(row) + "\n")
         ckpt.save(epoch, ts, {"epoch": epoch, "wall_s": wall, "compile_s": comp})
         success = [r[-1]["success_rate"] for r in rows]
         bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
@@ -412,22 +479,25 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
     bar.close()
     ckpt.wait()
 
-    finals = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=7919)
+    with _phase(progress, f"final evaluation: {cfg.final_eval_episodes} episodes"):
+        finals = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=7919)
     wall = wall0 + time.perf_counter() - t_start
     comp = compile0 + tr.compile_s - compile_start
     summaries = [_summary(cfg, cfg.seed + i, rows[i], finals[i], wall, comp) for i in range(cfg.seeds)]
     from mjx_pursuit.runs.figures import plot_curves
 
     for d, summ in zip(dirs, summaries, strict=True):
-        (d / "summary.json").write_text(json.dumps(summ, indent=2))
+        (d / "summary.json").write_text(to_json(summ, indent=2))
         plot_curves(d)
+    _say(progress, f"outputs in {out}: config.json, scene.xml, metrics.jsonl, pretrain.jsonl, summary.json, "
+                   f"curves.png, checkpoints/{' (per seed in seed_<s>/)' if cfg.seeds > 1 else ''}")
     if cfg.seeds == 1:
         return summaries[0]
     group = {"method": cfg.method, "seeds": tr.seeds, "per_seed": summaries, "wall_s": wall,
              **{f"{name}_mean_std": mean_std([s["final_eval"][name]["mean"] for s in summaries])
                 for name in ("success_rate", "episode_length", "reward", "collisions_per_episode")},
              "episodes_to_converge_mean_std": mean_std([s["episodes_to_converge"] for s in summaries])}
-    (out / "summary.json").write_text(json.dumps(group, indent=2))
+    (out / "summary.json").write_text(to_json(group, indent=2))
     return group
 
 
