@@ -1,131 +1,237 @@
 """`mjx-pursuit`: eval, train and render from the command line.
 
 Only argument parsing lives here; each command calls a function of `mjx_pursuit.runs`.
-Bad arguments and bad inputs (a broken scene, a missing checkpoint, an output directory
-that holds another run) print one clear line and exit with code 2.
+Every bad argument or input (a broken scene, a missing or damaged checkpoint, a run of
+another task version, an output path that is a file or holds another run) prints one line
+naming the problem and exits with code 2; Ctrl-C prints one line and exits with 130.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import os
 import sys
+import types
+from pathlib import Path
+
+from mjx_pursuit.learning.checks import SEED_LIMIT
+
+METHODS = ["mappo", "apf_mappo", "bctd_mappo", "qmix", "maddpg"]
+PRESETS = ["smoke", "default", "paper"]
+COUNT_LIMIT = 2**31 - 1  # episodes, seeds and devices become int32 array sizes or keys
 
 
-def _quiet_imports():
-    # MJX tries to import its optional warp backend and logs when it is missing.
-    logging.getLogger("absl").setLevel(logging.ERROR)
+def _quiet():
+    """Keep library chatter off stderr, so that a command's errors are its own one line."""
+    # XLA's C++ logging (e.g. a warning per program loaded from the compilation cache);
+    # read when jaxlib loads, so set before JAX is imported. An explicit setting wins.
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    # MJX logs when its optional warp backend is missing; orbax logs each failed restore,
+    # which the command reports itself.
+    logging.getLogger("absl").setLevel(logging.CRITICAL)
     for name in ("mujoco.mjx", "mujoco.mjx._src.io", "mujoco.mjx.warp"):
         logging.getLogger(name).setLevel(logging.ERROR)
+    default_hook = sys.unraisablehook
+
+    def hook(unraisable):
+        # A failed orbax restore leaves TensorStore reads whose callbacks fire after their
+        # event loop closed, and coroutines never awaited: noise after the real error.
+        closed_loop = unraisable.exc_type is RuntimeError and "Event loop is closed" in str(unraisable.exc_value)
+        if not (closed_loop or isinstance(unraisable.object, types.CoroutineType)):
+            default_hook(unraisable)
+
+    sys.unraisablehook = hook
 
 
-def _positive(text: str) -> int:
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments are one line too: the error and where to find the usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each option's default, except where there is none to show."""
+
+    def _get_help_string(self, action):
+        if action.default is None or action.default is False or action.default == [] or \
+                action.default is argparse.SUPPRESS:
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _count(text: str, limit: int = COUNT_LIMIT) -> int:
     try:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    if not 1 <= v <= limit:
+        raise argparse.ArgumentTypeError(f"expected a positive integer up to {limit}, got {v}")
+    return v
+
+
+def _steps(text: str) -> int:
+    try:
+        return _count(str(int(float(text))) if "e" in text.lower() else text, limit=10**15)
+    except (ValueError, OverflowError):
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= v < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"seeds lie in [0, {SEED_LIMIT - 1}], got {v}")
+    return v
+
+
+def _step(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a checkpoint step (an integer), got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"checkpoint steps are 0 or more, got {v}")
     return v
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mjx-pursuit", description=__doc__.splitlines()[0])
+    p = _Parser(prog="mjx-pursuit", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
-    e = sub.add_parser("eval", help="evaluate APF, random pursuers or a trained checkpoint; prints JSON")
+    def command(name, help):
+        return sub.add_parser(name, help=help, description=help, formatter_class=_Help)
+
+    e = command("eval", "evaluate APF, random or chase pursuers or a trained checkpoint; prints JSON")
     src = e.add_mutually_exclusive_group(required=True)
     src.add_argument("--method", choices=["apf", "random", "chase"],
-                     help="chase: straight at the evader, blind to obstacles (a yardstick)")
-    src.add_argument("--checkpoint", metavar="DIR", help="a `train --out` directory")
-    e.add_argument("--episodes", type=_positive, default=1000)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--scene", metavar="PATH", help="MJCF scene (default: models/pursuit.xml)")
+                     help="a scripted policy: the APF expert, uniform random actions, or chase (straight "
+                          "at the evader, blind to obstacles; a yardstick)")
+    src.add_argument("--checkpoint", metavar="DIR", help="a `train --out` directory (or one seed_<s>/ of it)")
+    e.add_argument("--step", type=_step, metavar="N",
+                   help="the checkpoint step to evaluate (default: the newest that restores; an older one "
+                        "is named on stderr)")
+    e.add_argument("--episodes", type=_count, default=1000, help="evaluation episodes")
+    e.add_argument("--seed", type=_seed, default=0, help="seed of the evaluation episodes")
+    e.add_argument("--scene", metavar="PATH",
+                   help="MJCF scene (default: the run's own copy for --checkpoint, else models/pursuit.xml)")
+    _cache_flags(e)
 
-    t = sub.add_parser("train", help="train mappo, apf_mappo, bctd_mappo, qmix or maddpg")
-    t.add_argument("--method", choices=["mappo", "apf_mappo", "bctd_mappo", "qmix", "maddpg"], default="bctd_mappo")
-    t.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--seeds", type=_positive, default=1,
+    t = command("train", "train mappo, apf_mappo, bctd_mappo, qmix or maddpg into a run directory")
+    t.add_argument("--method", choices=METHODS, default="bctd_mappo", help="the learner")
+    t.add_argument("--preset", choices=PRESETS, default="default",
+                   help="smoke: seconds on a CPU; default: the README's CPU run; paper: one GPU")
+    t.add_argument("--out", required=True, metavar="DIR",
+                   help="the run directory: new or empty, or a run to continue with --resume")
+    t.add_argument("--seed", type=_seed, default=0, help="the first seed")
+    t.add_argument("--seeds", type=_count, default=1,
                    help="train seeds S..S+K-1 together in one compiled (vmapped) program")
-    t.add_argument("--devices", type=_positive, default=1,
+    t.add_argument("--devices", type=_count, default=1,
                    help="shard the env batch over this many devices (data parallel)")
     t.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first, for a run spanning several hosts")
-    t.add_argument("--out", required=True, metavar="DIR")
-    t.add_argument("--scene", metavar="PATH")
-    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    t.add_argument("--total-env-steps", type=_positive, help="override the preset's MAPPO env-step budget")
+    t.add_argument("--scene", metavar="PATH",
+                   help="MJCF scene (default: models/pursuit.xml); the run keeps a copy as DIR/scene.xml")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its newest checkpoint (same config and scene)")
+    t.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
     t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a learning field of the preset, e.g. ppo.compute_dtype=float32 or "
                         "ppo.actor_lr=3e-4 (repeatable; the task, env.*, is frozen)")
-    t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--no-progress", action="store_true", help="print no phase lines and no progress bar")
     _cache_flags(t)
 
-    tb = sub.add_parser("table2", help="train and evaluate every method of the paper's Table 2")
-    tb.add_argument("--preset", choices=["smoke", "default", "paper"], default="default")
-    tb.add_argument("--seeds", type=_positive, default=3)
-    tb.add_argument("--seed", type=int, default=0)
-    tb.add_argument("--out", required=True, metavar="DIR")
-    tb.add_argument("--total-env-steps", type=_positive, help="override the preset's env-step budget per method")
-    tb.add_argument("--no-progress", action="store_true")
+    tb = command("table2", "train and evaluate every method of the paper's Table 2")
+    tb.add_argument("--preset", choices=PRESETS, default="default",
+                    help="smoke: seconds on a CPU; default: the README's CPU run; paper: one GPU")
+    tb.add_argument("--seeds", type=_count, default=3, help="seeds per method")
+    tb.add_argument("--seed", type=_seed, default=0, help="the first seed")
+    tb.add_argument("--out", required=True, metavar="DIR", help="a new or empty directory")
+    tb.add_argument("--total-env-steps", type=_steps, metavar="N",
+                    help="override the preset's env-step budget per method")
+    tb.add_argument("--no-progress", action="store_true", help="print no phase lines and no progress bars")
     _cache_flags(tb)
 
-    r = sub.add_parser("render", help="render rollouts to mp4 and a trajectory figure")
+    r = command("render", "render rollouts to mp4 and a trajectory figure")
     src = r.add_mutually_exclusive_group(required=True)
-    src.add_argument("--method", choices=["apf", "random"])
+    src.add_argument("--method", choices=["apf", "random"], help="a scripted policy")
     src.add_argument("--checkpoint", metavar="DIR", action="append",
                      help="a `train --out` directory; repeat it to compare policies side by side")
-    r.add_argument("--with-apf", action="store_true", help="also render APF beside the checkpoints")
-    r.add_argument("--episodes", type=_positive, default=1)
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--scene", metavar="PATH")
-    r.add_argument("--out", required=True, metavar="DIR")
+    r.add_argument("--with-apf", action="store_true",
+                   help="also render APF beside the checkpoints (or beside --method random)")
+    r.add_argument("--step", type=_step, metavar="N",
+                   help="the checkpoint step of every --checkpoint (default: the newest that restores)")
+    r.add_argument("--episodes", type=_count, default=1, help="episodes to render, each its own files")
+    r.add_argument("--seed", type=_seed, default=0, help="seed of the evaluation episodes rendered")
+    r.add_argument("--scene", metavar="PATH",
+                   help="MJCF scene (default: the run's own copy for --checkpoint, else models/pursuit.xml)")
+    r.add_argument("--out", required=True, metavar="DIR", help="where the videos, figures and render.json go")
+    _cache_flags(r)
     return p
 
 
-DEFAULT_COMPILE_CACHE = "~/.cache/mjx_pursuit/xla"
-
-
 def _cache_flags(p):
-    p.add_argument("--compile-cache", metavar="DIR", default=None,
-                   help="JAX's persistent compilation cache: a second run of the same config loads "
-                        f"its programs instead of compiling them (default on a GPU: {DEFAULT_COMPILE_CACHE}; "
-                        "off on the CPU, where XLA warns about reloading CPU programs, unless DIR is given)")
+    p.add_argument("--compile-cache", metavar="DIR",
+                   default=os.environ.get("MJX_PURSUIT_COMPILE_CACHE", "~/.cache/mjx_pursuit/xla"),
+                   help="JAX's persistent compilation cache: a later run of the same programs loads them "
+                        "instead of compiling (on a CPU, in a subdirectory per CPU model and JAX version; "
+                        "the default can be set in $MJX_PURSUIT_COMPILE_CACHE)")
     p.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh")
 
 
 def _use_compile_cache(args):
-    import jax
-
-    if args.no_compile_cache or (args.compile_cache is None and jax.default_backend() == "cpu"):
+    if args.no_compile_cache:
         return
-    from mjx_pursuit.runs.train import enable_compile_cache
+    from mjx_pursuit.runs.compile_cache import enable_compile_cache
 
-    enable_compile_cache(args.compile_cache or DEFAULT_COMPILE_CACHE)
+    enable_compile_cache(args.compile_cache)
 
 
-def _env(scene, base=None):
+def _check_out(path: str) -> None:
+    if Path(path).exists() and not Path(path).is_dir():
+        raise FileExistsError(f"--out {path} is a file; name a directory")
+
+
+def _env(scene):
     from mjx_pursuit.env.config import EnvConfig
     from mjx_pursuit.env.pursuit import PursuitEnv
+    from mjx_pursuit.runs.rundir import scene_file
 
-    cfg = base or EnvConfig()
-    return PursuitEnv(cfg.replace(scene=scene) if scene else cfg)
+    return PursuitEnv(EnvConfig(scene=str(scene_file(scene))) if scene else EnvConfig())
+
+
+def _load(args, run_dir):
+    """The LoadedPolicy of one --checkpoint, saying on stderr when it is not the newest step."""
+    from mjx_pursuit.runs.policies import load_policy
+    from mjx_pursuit.runs.rundir import scene_file
+
+    got = load_policy(run_dir, scene=str(scene_file(args.scene)) if args.scene else None, step=args.step)
+    if got.note:
+        print(f"mjx-pursuit {args.command}: {got.note}", file=sys.stderr)
+    return got
 
 
 def cmd_eval(args) -> dict:
     from mjx_pursuit.runs import evaluate as ev
-    from mjx_pursuit.runs.policies import load_policy
+    from mjx_pursuit.runs.rundir import to_json
 
+    if args.step is not None and not args.checkpoint:
+        raise ValueError("--step picks a checkpoint step; it needs --checkpoint")
+    _use_compile_cache(args)
+    source = {}
     if args.checkpoint:
-        env, policy, _ = load_policy(args.checkpoint, scene=args.scene)
+        got = _load(args, args.checkpoint)
+        env, policy = got.env, got.policy
+        source = {"checkpoint": str(Path(args.checkpoint).resolve()), "step": got.step}
     else:
         env = _env(args.scene)
         policy = {"apf": ev.apf_policy, "random": ev.random_policy, "chase": ev.chase_policy}[args.method](env)
     out = ev.evaluate(env, policy, episodes=args.episodes, seed=args.seed)
-    out = {"method": args.method or "checkpoint", "scene": env.layout.path, **out}
-    print(json.dumps(out))
+    out = {"method": args.method or "checkpoint", **source, "scene": env.layout.path, **out}
+    print(to_json(out))
     return out
 
 
@@ -133,13 +239,10 @@ def cmd_train(args) -> dict:
     import dataclasses
 
     from mjx_pursuit.runs.overrides import apply_overrides
+    from mjx_pursuit.runs.rundir import to_json
     from mjx_pursuit.runs.train import PRESETS, train
 
-    if args.distributed:
-        import jax
-
-        jax.distributed.initialize()  # reads the cluster from the environment (SLURM, etc.)
-    _use_compile_cache(args)
+    _check_out(args.out)
     cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds,
                               devices=args.devices)
     if args.scene:
@@ -150,14 +253,20 @@ def cmd_train(args) -> dict:
         cfg = apply_overrides(cfg, args.set)
     except ValueError as err:
         raise ValueError(f"--set: {err}") from err
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()  # reads the cluster from the environment (SLURM, etc.)
+    _use_compile_cache(args)
     summary = train(cfg, args.out, resume=args.resume, progress=not args.no_progress)
-    print(json.dumps(summary))
+    print(to_json(summary))
     return summary
 
 
 def cmd_table2(args) -> dict:
     from mjx_pursuit.runs.table2 import run_table2, to_markdown
 
+    _check_out(args.out)
     _use_compile_cache(args)
     doc = run_table2(args.preset, args.seeds, args.out, seed=args.seed, total_env_steps=args.total_env_steps,
                      progress=not args.no_progress)
@@ -167,28 +276,38 @@ def cmd_table2(args) -> dict:
 
 def cmd_render(args) -> dict:
     from mjx_pursuit.runs import evaluate as ev
-    from mjx_pursuit.runs.policies import load_policy
     from mjx_pursuit.runs.render import render_command
+    from mjx_pursuit.runs.rundir import to_json
 
-    policies = {}
+    if args.method == "apf" and args.with_apf:
+        raise ValueError("--with-apf renders APF beside --checkpoint policies or --method random; "
+                         "--method apf renders APF already")
+    if args.step is not None and not args.checkpoint:
+        raise ValueError("--step picks a checkpoint step; it needs --checkpoint")
+    _check_out(args.out)
+    _use_compile_cache(args)
+    policies, sources = {}, {}
     if args.checkpoint:
         env = None
         for d in args.checkpoint:
-            env_d, pol, cfg = load_policy(d, scene=args.scene)
-            env = env or env_d
-            policies[cfg["method"] if cfg["method"] not in policies else d] = pol
-        if args.with_apf:
-            policies = {"apf": ev.apf_policy(env), **policies}
+            got = _load(args, d)
+            env = env or got.env
+            name = got.config["method"] if got.config["method"] not in policies else d
+            policies[name] = got.policy
+            sources[name] = {"checkpoint": str(Path(d).resolve()), "step": got.step}
     else:
         env = _env(args.scene)
         policies[args.method] = ev.apf_policy(env) if args.method == "apf" else ev.random_policy(env)
-    paths = render_command(env, policies, episodes=args.episodes, seed=args.seed, out_dir=args.out)
-    print(json.dumps({"written": [str(p) for p in paths]} if isinstance(paths, list) else paths, default=str))
+    if args.with_apf:
+        policies = {"apf": ev.apf_policy(env), **policies}
+    paths = render_command(env, policies, episodes=args.episodes, seed=args.seed, out_dir=args.out,
+                           sources=sources)
+    print(to_json({"written": list(paths.values()), "sources": sources}))
     return paths
 
 
 def main(argv: list[str] | None = None) -> int:
-    _quiet_imports()
+    _quiet()
     args = build_parser().parse_args(argv)
     from mjx_pursuit.runs.checkpoint import CheckpointError
     from mjx_pursuit.scene.layout import SceneError
@@ -196,8 +315,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         {"eval": cmd_eval, "train": cmd_train, "table2": cmd_table2, "render": cmd_render}[args.command](args)
     except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError) as e:
-        print(f"mjx-pursuit {args.command}: error: {e}", file=sys.stderr)
+        print(f"mjx-pursuit {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        hint = (f"; the run in {args.out} keeps its last complete checkpoint: continue it with the same "
+                "command and --resume") if args.command == "train" else ""
+        print(f"\nmjx-pursuit {args.command}: interrupted{hint}", file=sys.stderr)
+        return 130
     return 0
 
 

@@ -40,7 +40,8 @@ import jax  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
-from mjx_pursuit.runs.train import PRESETS, enable_compile_cache, train  # noqa: E402
+from mjx_pursuit.runs.compile_cache import enable_compile_cache  # noqa: E402
+from mjx_pursuit.runs.train import PRESETS, train  # noqa: E402
 
 RUN_FIELDS = ("wall_s", "compile_s", "wall_s_to_0.95", "wall_s_to_0.99", "wall_s_to_0.95_excl_compile",
               "wall_s_to_0.99_excl_compile", "episodes_to_converge", "rl_episodes_to_converge",

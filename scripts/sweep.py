@@ -42,8 +42,9 @@ def main(argv=None) -> dict:
     p.add_argument("--out", default="outputs/sweep")
     args = p.parse_args(argv)
 
+    from mjx_pursuit.runs.compile_cache import enable_compile_cache
     from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
-    from mjx_pursuit.runs.train import PRESETS, enable_compile_cache, train
+    from mjx_pursuit.runs.train import PRESETS, train
 
     if args.compile_cache:
         enable_compile_cache(args.compile_cache)
