@@ -11,12 +11,13 @@ logging.getLogger("absl").setLevel(logging.ERROR)
 
 
 def smoke_config():
-    """The smoke preset on the closed-form physics: the same pipeline with a cheaper
-    compile (MJX physics is checked against the closed form and C MuJoCo in test_env.py)."""
+    """The smoke preset on the pass-through physics (plain JAX, no contacts): the same
+    pipeline with a cheaper compile, for tests of the training and run machinery (the
+    task's MJX physics is checked in test_env.py)."""
     from mjx_pursuit.env.config import EnvConfig
     from mjx_pursuit.runs.train import PRESETS
 
-    return dataclasses.replace(PRESETS["smoke"], env=EnvConfig(physics="jax"))
+    return dataclasses.replace(PRESETS["smoke"], env=EnvConfig(physics="pass_through"))
 
 
 @pytest.fixture(scope="session", autouse=True)
