@@ -34,7 +34,7 @@ def main(argv=None) -> dict:
     p.add_argument("--envs", type=int, default=2048, help="envs of expert data (100 steps each)")
     p.add_argument("--sweeps", type=int, default=25)
     p.add_argument("--minibatches", type=int, default=200)
-    p.add_argument("--physics", default="jax", choices=["mjx", "jax"],
+    p.add_argument("--physics", default="mjx", choices=["mjx", "pass_through"],
                    help="env physics for the expert data (same kinematics; jax compiles faster)")
     p.add_argument("--out", default="outputs/bc_ablation.json")
     args = p.parse_args(argv)

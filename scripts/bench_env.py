@@ -1,10 +1,10 @@
-"""Env-steps per second of the full pursuit env step, physics="mjx" against physics="jax".
+"""Env-steps per second of the full pursuit env step: MJX with contacts against the
+pass-through reference in plain JAX.
 
---physics names: mjx (MJX as the env runs it: MJX's actuation and acceleration stages on
-position and velocity stages computed once, and the closed-form update, where the scene
-allows it; see EnvConfig.mjx_integration), mjx_forward (one `mjx.forward` per step and the
-closed-form update, mjx_integration="forward"), mjx_rk4 (`mjx.step` with the scene's RK4
-integrator, mjx_integration="model"), jax (the plain-JAX reference).
+--physics names: mjx (the env as it runs: MJX substeps with contacts, skipping the stages
+whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step` per
+substep, mjx_substep="step"), pass_through (no contacts, closed-form kinematics in plain
+JAX: not the task, the floor of what an env step costs).
 
 Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps steps on
 --batches envs (physics, evader, observation, reward, collisions, auto-reset), with the
@@ -15,7 +15,7 @@ best and the median of --repeats calls are reported. Out-of-memory at a batch is
 in the JSON and the larger batches of that (physics, policy) are skipped.
 
     python scripts/bench_env.py [--batches 256,1024,4096] [--steps 100] [--repeats 3]
-                                [--physics mjx,mjx_forward,mjx_rk4,jax] [--policy random[,apf]]
+                                [--physics mjx,mjx_step,pass_through] [--policy random[,apf]]
                                 [--out outputs/bench_env.json]
 
 Default batches: CPU 256,1024,4096; GPU 1024,4096,16384,65536,262144. Runs on JAX's
@@ -38,8 +38,8 @@ from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 from mjx_pursuit.runs import bench  # noqa: E402
 
-PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_forward": {"physics": "mjx", "mjx_integration": "forward"},
-           "mjx_rk4": {"physics": "mjx", "mjx_integration": "model"}, "jax": {"physics": "jax"}}
+PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_step": {"physics": "mjx", "mjx_substep": "step"},
+           "pass_through": {"physics": "pass_through"}}
 """--physics name -> EnvConfig fields."""
 
 
@@ -60,7 +60,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=100, help="scan length (env steps) per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per configuration")
     p.add_argument("--warmup", type=int, default=1, help="untimed calls after compiling")
-    p.add_argument("--physics", type=_csv(str), default=["mjx", "jax"], help="comma-separated: " + ",".join(PHYSICS))
+    p.add_argument("--physics", type=_csv(str), default=["mjx", "pass_through"], help="comma-separated: " + ",".join(PHYSICS))
     p.add_argument("--policy", type=_csv(str), default=["random"],
                    help="comma-separated: random (env only), apf (env + APF expert)")
     p.add_argument("--scene", default=None, help="MJCF path (default models/pursuit.xml)")
@@ -90,8 +90,8 @@ def print_table(results: list[dict], rows: list[dict], physics: list[str]) -> No
     head = f"{'policy':>7} {'batch':>8}"
     for ph in physics:
         head += f" | {ph + ' steps/s (median)':>28} {'[compile]':>9}"
-    if {"mjx", "jax"} <= set(physics):
-        head += f" | {'mjx/jax':>7}"
+    if {"mjx", "pass_through"} <= set(physics):
+        head += f" | {'mjx/pass':>7}"
     print(head, flush=True)
     print("-" * len(head), flush=True)
     by = {(r["physics"], r["policy"], r["batch"]): r for r in results}
@@ -107,10 +107,10 @@ def print_table(results: list[dict], rows: list[dict], physics: list[str]) -> No
                 cell = f"{r['env_steps_per_s_best']:,.0f} ({r['env_steps_per_s_median']:,.0f})"
                 comp = f"[{r['compile_s']:.1f}]"
             line += f" | {cell:>28} {comp:>9}"
-        if {"mjx", "jax"} <= set(physics):
+        if {"mjx", "pass_through"} <= set(physics):
             line += f" | {_fmt(row.get('ratio_mjx_over_jax'), '{:.3f}'):>7}"
         print(line, flush=True)
-    print("mjx/jax = mjx env-steps/s divided by jax env-steps/s (below 1: MJX is slower)", flush=True)
+    print("mjx/pass = mjx env-steps/s divided by pass_through env-steps/s (below 1: MJX is slower)", flush=True)
 
 
 def main(argv=None) -> dict:
@@ -151,9 +151,8 @@ def main(argv=None) -> dict:
 
     def save():
         report["table"] = bench.ratio_table(report["results"])
-        for other in ("mjx_forward", "mjx_rk4"):  # table_forward, table_rk4: their ratios to jax
-            if other in args.physics:
-                report[f"table_{other[4:]}"] = bench.ratio_table(report["results"], num=other)
+        if "mjx_step" in args.physics:  # table_step: mjx.step per substep against pass-through
+            report["table_step"] = bench.ratio_table(report["results"], num="mjx_step")
         out_path.write_text(json.dumps(report, indent=2))
 
     t_start = time.perf_counter()
@@ -162,7 +161,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **PHYSICS[ph]), check_placement=False)
         print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
-              f"M={envs[ph].n_obstacles} obstacles, closed-form MJX update {envs[ph].closed_form}, "
+              f"M={envs[ph].n_obstacles} obstacles, {envs[ph].n_substeps} substeps, "
               f"stages computed once {envs[ph].constant_stages}", flush=True)
 
     failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped

@@ -152,7 +152,7 @@ def main():
     p.add_argument("--epochs", type=int, default=3)
     p.add_argument("--updates", type=int, default=5)
     p.add_argument("--minibatches", type=int, default=4)
-    p.add_argument("--physics", default="mjx", choices=["mjx", "jax"])
+    p.add_argument("--physics", default="mjx", choices=["mjx", "pass_through"])
     p.add_argument("--parts", default=None, metavar="P1,P2",
                    help="instead: time rollout and update apart under these variants, each "
                         "'+'-joined tokens (default; bfloat16, tensorfloat32, float32: matmul precision; "

@@ -35,15 +35,27 @@ BASE = dict(n_obstacles=4, obstacle_radius=0.08, capture_radius=0.35, evader_max
             flee_gain=1.5, k_damp=1.0)
 CANDIDATES = [
     BASE,
-    dict(BASE, n_obstacles=8, obstacle_radius=0.1),
-    dict(BASE, n_obstacles=12, obstacle_radius=0.1),
-    dict(BASE, capture_radius=0.3),
-    dict(BASE, capture_radius=0.25),
-    dict(BASE, evader_max_accel=2.5),
     dict(BASE, evader_max_accel=4.0),
-    dict(BASE, flee_range=0.6),
-    dict(BASE, flee_gain=4.0),
-    dict(BASE, k_damp=0.5),
+    dict(BASE, evader_max_accel=6.0),
+    dict(BASE, evader_max_accel=4.0, capture_radius=0.3),
+    dict(BASE, evader_max_accel=6.0, capture_radius=0.3),
+    dict(BASE, evader_max_accel=4.0, n_obstacles=6, obstacle_radius=0.1),
+    dict(BASE, evader_max_accel=6.0, flee_range=0.5),
+    dict(BASE, evader_max_accel=6.0, n_obstacles=6),
+    dict(BASE, evader_max_accel=4.0, k_damp=2.0),
+    dict(BASE, evader_max_accel=6.0, flee_gain=3.0),
+    # Stage 2: around candidate 4 (d_c 0.3, evader acceleration 6), the first to meet every target.
+    dict(BASE, capture_radius=0.3, evader_max_accel=6.0, k_damp=2.0),
+    dict(BASE, capture_radius=0.3, evader_max_accel=6.0, k_damp=0.5),
+    dict(BASE, capture_radius=0.32, evader_max_accel=6.0),
+    dict(BASE, capture_radius=0.3, evader_max_accel=8.0),
+    dict(BASE, capture_radius=0.3, evader_max_accel=6.0, n_obstacles=6),
+    dict(BASE, capture_radius=0.32, evader_max_accel=6.0, n_obstacles=6, k_damp=2.0),
+    # Stage 3: between d_c 0.3 (APF at the band's floor) and 0.32 (chase just above 50 %).
+    dict(BASE, capture_radius=0.31, evader_max_accel=6.0),
+    dict(BASE, capture_radius=0.31, evader_max_accel=8.0),
+    dict(BASE, capture_radius=0.32, evader_max_accel=8.0),
+    dict(BASE, capture_radius=0.32, evader_max_accel=10.0),
 ]
 CHOSEN = BASE
 

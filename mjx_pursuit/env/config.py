@@ -45,6 +45,13 @@ class EnvConfig:
     with no contacts (bodies pass through obstacles and each other, walls clamp), kept
     only as a reference for benchmarks and comparisons; it is not the task."""
 
+    mjx_substep: Literal["auto", "step"] = "auto"
+    """How MJX advances a physics substep. 'step': `mjx.step`. 'auto': where the scene has
+    slide joints only and nothing else makes forces depend on the state
+    (`pursuit.constant_stages_blocker`), the stages whose results are the same in every
+    state are computed once and each substep runs the rest; otherwise `mjx.step`. Both
+    give the same steps."""
+
     # --- bodies (SPEC §1) ---
     pursuer_max_speed: float = 1.0
     evader_max_speed: float = 0.8
@@ -126,6 +133,8 @@ class EnvConfig:
                 raise ValueError(f"EnvConfig.{name} must be non-negative, got {getattr(self, name)!r}")
         if not 0 <= self.wander_accel <= 1:
             raise ValueError(f"EnvConfig.wander_accel must be in [0, 1], got {self.wander_accel}")
+        if self.mjx_substep not in ("auto", "step"):
+            raise ValueError(f"EnvConfig.mjx_substep must be 'auto' or 'step', got {self.mjx_substep!r}")
         if self.physics not in ("mjx", "pass_through"):
             raise ValueError(f"EnvConfig.physics must be 'mjx' or 'pass_through', got {self.physics!r}")
         if self.observed_obstacles is not None and self.observed_obstacles < 0:

@@ -225,7 +225,7 @@ class PursuitEnv:
             raise SceneError(f"{path}: contacts or constraints are disabled in <option><flag>; obstacles, walls "
                              "and bodies block only through them")
         self.mjx_model = mjx.put_model(self.physics_model)
-        self.constant_stages = constant_stages_blocker(self.physics_model) is None
+        self.constant_stages = config.mjx_substep == "auto" and constant_stages_blocker(self.physics_model) is None
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         self._mjx_data = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         # Per geom: the pursuer it belongs to (-1 for none) and whether it blocks (obstacle or wall).

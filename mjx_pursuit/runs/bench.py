@@ -35,6 +35,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import mujoco
 
 from mjx_pursuit.env.pursuit import PursuitEnv
 
@@ -123,8 +124,11 @@ def _check_args(batch: int, steps: int, repeats: int, policy: str) -> None:
 
 def physics_fields(env: PursuitEnv) -> dict:
     """How `env` steps its physics, for a benchmark record."""
-    return {"physics": env.config.physics, "closed_form": env.closed_form,
-            "constant_stages": env.constant_stages, "mjx_integration": env.config.mjx_integration}
+    m = env.physics_model.opt
+    return {"physics": env.config.physics, "constant_stages": env.constant_stages,
+            "mjx_substep": env.config.mjx_substep, "substeps": env.n_substeps,
+            "solver": mujoco.mjtSolver(m.solver).name, "iterations": int(m.iterations),
+            "ls_iterations": int(m.ls_iterations)}
 
 
 def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: str = "random",
@@ -203,7 +207,7 @@ def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -
         }
 
 
-def ratio_table(results: list[dict], num: str = "mjx", den: str = "jax",
+def ratio_table(results: list[dict], num: str = "mjx", den: str = "pass_through",
                 metric: str = "env_steps_per_s_best") -> list[dict]:
     """For each (policy, batch) measured ok under both physics: throughputs and their
     ratio num/den (below 1: `num` is slower)."""

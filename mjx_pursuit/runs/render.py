@@ -269,11 +269,10 @@ def rollout_states(env: PursuitEnv, policy: Policy, seed: int = 0, episodes: int
 
 # ---------------------------------------------------------------------- video frames
 def _episode_model(env: PursuitEnv, episode: Episode) -> mujoco.MjModel:
-    """A copy of the env's MjModel with the obstacle geoms moved to the episode's."""
+    """A copy of the env's MjModel with the obstacle bodies moved to the episode's places
+    (mocap bodies start where their body_pos says)."""
     model = copy.copy(env.mj_model)  # MjModel's copy is deep; env.mj_model is untouched
-    for k, g in enumerate(env.layout.obstacle_geom):
-        model.geom_pos[g, :2] = episode.obstacles[k, :2]
-        model.geom_size[g, 0] = episode.obstacles[k, 2]
+    model.body_pos[env.layout.obstacle_body, :2] = episode.obstacles[:, :2]
     # From straight above, vertical faces (walls' and obstacles' sides) get no diffuse
     # light and render black; more ambient and less diffuse headlight keeps the top
     # faces' brightness and makes the sides grey.
