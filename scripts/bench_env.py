@@ -60,7 +60,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=100, help="scan length (env steps) per timed call")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per configuration")
     p.add_argument("--warmup", type=int, default=1, help="untimed calls after compiling")
-    p.add_argument("--physics", type=_csv(str), default=["mjx", "pass_through"], help="comma-separated: " + ",".join(PHYSICS))
+    p.add_argument("--physics", type=_csv(str), default=["mjx", "pass_through"],
+                   help="comma-separated: " + ",".join(PHYSICS))
     p.add_argument("--policy", type=_csv(str), default=["random"],
                    help="comma-separated: random (env only), apf (env + APF expert)")
     p.add_argument("--scene", default=None, help="MJCF path (default models/pursuit.xml)")
