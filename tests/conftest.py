@@ -1,7 +1,6 @@
 """Shared, session-scoped envs and one smoke training run: on 2 CPU cores compilation
 dominates, so every test that can reuse a compiled function or a trained run does."""
 
-import dataclasses
 import logging
 import os
 
@@ -11,13 +10,11 @@ logging.getLogger("absl").setLevel(logging.ERROR)
 
 
 def smoke_config():
-    """The smoke preset on the pass-through physics (plain JAX, no contacts): the same
-    pipeline with a cheaper compile, for tests of the training and run machinery (the
-    task's MJX physics is checked in test_env.py)."""
-    from mjx_pursuit.env.config import EnvConfig
+    """The smoke preset on the task itself (MJX with contacts): the end-to-end run that
+    must learn, shared by the training and run-machinery tests."""
     from mjx_pursuit.runs.train import PRESETS
 
-    return dataclasses.replace(PRESETS["smoke"], env=EnvConfig(physics="pass_through"))
+    return PRESETS["smoke"]
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -35,11 +32,13 @@ def env():
 
 
 @pytest.fixture(scope="session")
-def jax_env():
+def pass_env():
+    """The pass-through reference (no contacts): for tests of shapes, networks and buffers,
+    where the physics does not matter and a cheaper compile does."""
     from mjx_pursuit.env.config import EnvConfig
     from mjx_pursuit.env.pursuit import PursuitEnv
 
-    return PursuitEnv(EnvConfig(physics="jax"))
+    return PursuitEnv(EnvConfig(physics="pass_through"))
 
 
 @pytest.fixture(scope="session")

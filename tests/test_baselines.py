@@ -27,8 +27,8 @@ def _sample(env, b, key):
         next_global_state=jax.random.normal(k[1], (b, s)))
 
 
-def test_mixer_is_monotonic(jax_env):
-    env = jax_env
+def test_mixer_is_monotonic(pass_env):
+    env = pass_env
     mixer = qmix.Mixer(env.n_agents, 8)
     params = jax.jit(mixer.init)(jax.random.PRNGKey(0), jnp.zeros(env.n_agents), jnp.zeros(env.state_size))
     k_q, k_s = jax.random.split(jax.random.PRNGKey(1))
@@ -52,8 +52,8 @@ def test_td_target_hand_worked():
         jnp.ones(1))[0]) == 0.0  # a target: no gradient into it
 
 
-def test_replay_insert_sample_and_wrap_around(jax_env):
-    env = jax_env
+def test_replay_insert_sample_and_wrap_around(pass_env):
+    env = pass_env
     buf = replay.init_for_env(env, 10)
     assert buf.capacity == 10 and int(buf.count) == 0
     insert = jax.jit(replay.insert)
@@ -78,12 +78,12 @@ def test_replay_insert_sample_and_wrap_around(jax_env):
         replay.insert(buf, _sample(env, 11, jax.random.PRNGKey(0)))
 
 
-def test_from_rollout_next_observation(jax_env):
+def test_from_rollout_next_observation(pass_env):
     from types import SimpleNamespace
 
     from mjx_pursuit.learning.rollout import Transition
 
-    env, t, b = jax_env, 2, 3
+    env, t, b = pass_env, 2, 3
     n, o, s = env.n_agents, env.obs_size, env.state_size
     obs = jnp.arange(t * b * n * o, dtype=jnp.float32).reshape(t, b, n, o)
     gs = -jnp.arange(t * b * s, dtype=jnp.float32).reshape(t, b, s)
@@ -101,18 +101,18 @@ def test_from_rollout_next_observation(jax_env):
 
 
 @pytest.fixture(scope="module")
-def smoke(jax_env):
+def smoke(pass_env):
     """Two compiled epochs of a tiny config of each baseline:
     {name: (module, config, actor params before, state after, metrics of epoch 1, of epoch 2)}."""
     algos = {"qmix": (qmix, qmix.QMIXConfig(**TINY, mixer_embed=8, target_update_period=2, eps_decay_steps=100)),
              "maddpg": (maddpg, maddpg.MADDPGConfig(**TINY, logit_reg=0.0))}
     # One compiled init for both (2x faster than eager, and the env resets are shared).
-    init = jax.jit(lambda k: {name: a.init_train_state(jax_env, c, k) for name, (a, c) in algos.items()})
+    init = jax.jit(lambda k: {name: a.init_train_state(pass_env, c, k) for name, (a, c) in algos.items()})
     out = {}
     for name, ts in init(jax.random.PRNGKey(0)).items():
         algo, cfg = algos[name]
         before = jax.device_get(ts.actor_params)
-        epoch = algo.make_train_epoch(jax_env, cfg)
+        epoch = algo.make_train_epoch(pass_env, cfg)
         ts, m1 = epoch(ts)
         ts, m2 = epoch(ts)
         out[name] = (algo, cfg, before, jax.device_get(ts), jax.device_get(m1), jax.device_get(m2))
@@ -120,7 +120,7 @@ def smoke(jax_env):
 
 
 @pytest.mark.parametrize("name", ["qmix", "maddpg"])
-def test_smoke_run_is_finite_and_learns_something(smoke, name, jax_env):
+def test_smoke_run_is_finite_and_learns_something(smoke, name, pass_env):
     algo, cfg, before, ts, m1, m2 = smoke[name]
     for m in (m1, m2):
         assert all(np.isfinite(v) for v in m.values()), m
@@ -131,10 +131,10 @@ def test_smoke_run_is_finite_and_learns_something(smoke, name, jax_env):
     changed = jax.tree.map(lambda a, b: float(np.abs(a - b).max()), before, ts.actor_params)
     assert max(jax.tree.leaves(changed)) > 0.0
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(ts.actor_params))
-    nets = algo.make_networks(jax_env, cfg)
+    nets = algo.make_networks(pass_env, cfg)
     states = jax.tree.map(lambda x: x[:2], ts.env_states)
     a = algo.greedy_policy(nets, ts.actor_params)(states, jax.random.PRNGKey(0))
-    assert a.shape == (2, jax_env.n_agents) and a.dtype == jnp.int32
+    assert a.shape == (2, pass_env.n_agents) and a.dtype == jnp.int32
 
 
 def test_maddpg_actor_gradient_flows_through_gumbel_softmax(smoke):

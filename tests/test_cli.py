@@ -59,33 +59,28 @@ def test_bad_scene_and_checkpoint_exit_2(tmp_path, capsys):
 
 
 def test_batched_mjx_rollout_does_not_deadlock():
-    """jaxlib 0.10.0 and 0.10.2 hang on 2 cores in the batched LAPACK Cholesky that
-    mjx.step calls for a dense-Jacobian model, from batch ~2048 (the default scene is
-    sparse and the default env factors its mass matrix once, so this test switches the env
-    to the dense path with a factorisation every step on purpose: one `mjx.forward` per
-    step, mjx_integration="forward", which calls the same Cholesky). Two dispatches
-    of a 4096-env rollout without waiting
-    in between, in a subprocess with a deadline, so a hang fails instead of stalling CI.
-    Checked: under jaxlib 0.10.2 this subprocess was still blocked after 240 s (16 s of
-    CPU time); under 0.9.2 it finishes in about 30 s on 2 busy cores."""
+    """jaxlib 0.10.0 and 0.10.2 hang on 2 cores in batch-parallel LAPACK factorisations
+    that MJX calls, from batch ~2048. The default env's constraint solver (Newton) factors
+    its Hessian by a batched Cholesky in every iteration of every substep; this test runs
+    the default env exactly so: two dispatches of a 4096-env rollout without waiting in
+    between, in a subprocess with a deadline, so a hang fails instead of stalling CI, and
+    it checks that the compiled program holds the Cholesky. Seen with the earlier env's
+    dense factorisation: under jaxlib 0.10.2 the subprocess was still blocked after 240 s;
+    under 0.9.2 it finished in about 30 s on 2 busy cores."""
     code = textwrap.dedent("""
-        import jax, jax.numpy as jnp, mujoco
-        from mujoco import mjx
+        import jax, jax.numpy as jnp
         from mjx_pursuit.env.config import EnvConfig
         from mjx_pursuit.env.pursuit import PursuitEnv
-        env = PursuitEnv(EnvConfig(mjx_integration="forward"), check_placement=False)
-        # The scene's sparse Jacobian avoids the Cholesky; the dense one is the path that hung.
-        dense = env.mj_model.__copy__()
-        dense.opt.jacobian = mujoco.mjtJacobian.mjJAC_DENSE
-        env.mjx_model = mjx.put_model(dense)
+        env = PursuitEnv(EnvConfig(), check_placement=False)
         states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4096))
         run = jax.jit(lambda s: jax.lax.scan(
-            lambda s, _: (jax.vmap(env.step)(s, jnp.zeros((4096, env.n_agents), jnp.int32)), None),
-            s, None, length=5)[0])
+            lambda s, _: (jax.vmap(env.step)(s, jnp.ones((4096, env.n_agents), jnp.int32)), None),
+            s, None, length=3)[0])
         a = run(states)
         b = run(a)  # dispatched before a is waited on
         jax.block_until_ready(b)
-        assert "cholesky" in run.lower(states).compile().as_text().lower()
+        text = run.lower(states).compile().as_text().lower()
+        assert "potrf" in text or "cholesky" in text, "the env no longer factors a matrix per step"
         print("ok", jax.__version__)
     """)
     try:

@@ -73,12 +73,12 @@ def test_bc_loss_and_accuracy():
     assert float(smooth) == pytest.approx(float(expected), rel=1e-5)
 
 
-def test_behaviour_cloning_learns_the_expert(jax_env):
+def test_behaviour_cloning_learns_the_expert(pass_env):
     """A short BC(+TD) run (about 100 s on a 2-core CPU): the actor agrees with APF on
     more than 90 % of held-out expert states, and the TD critic fits its targets."""
     from mjx_pursuit.algorithms import bctd, mappo
 
-    env = jax_env
+    env = pass_env
     cfg = bctd.BCTDConfig(num_envs=2048, rollout_steps=100, heldout_envs=256, sweeps=25, minibatches=200)
     nets = mappo.make_networks(env, (100, 100, 100))
     a0, c0 = mappo.init_params(env, nets, jax.random.PRNGKey(0))
@@ -94,30 +94,30 @@ def test_behaviour_cloning_learns_the_expert(jax_env):
     assert h["value_loss"][-1] < h["value_loss"][0]  # the TD critic fits its targets
 
 
-def test_raw_observation_actor_still_builds(jax_env):
+def test_raw_observation_actor_still_builds(pass_env):
     """obs_features=False gives the paper's plain input (observation + agent id)."""
     from mjx_pursuit.algorithms import mappo
 
-    raw = mappo.make_networks(jax_env, (8,), obs_features=False)
-    feat = mappo.make_networks(jax_env, (8,))
-    obs = jnp.zeros((jax_env.n_agents, jax_env.obs_size))
+    raw = mappo.make_networks(pass_env, (8,), obs_features=False)
+    feat = mappo.make_networks(pass_env, (8,))
+    obs = jnp.zeros((pass_env.n_agents, pass_env.obs_size))
     p_raw = raw.actor.init(jax.random.PRNGKey(0), obs)
     p_feat = feat.actor.init(jax.random.PRNGKey(0), obs)
     k_raw = p_raw["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
     k_feat = p_feat["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
-    assert k_raw == jax_env.obs_size + jax_env.n_agents
-    assert k_feat == k_raw + feature_size(jax_env.obs_layout)
+    assert k_raw == pass_env.obs_size + pass_env.n_agents
+    assert k_feat == k_raw + feature_size(pass_env.obs_layout)
 
 
-def test_bfloat16_networks_keep_float32_parameters_and_outputs(jax_env):
+def test_bfloat16_networks_keep_float32_parameters_and_outputs(pass_env):
     """compute_dtype="bfloat16": the same parameters (float32) give float32 outputs that
     agree with the float32 networks to bfloat16's precision; a bad dtype is refused."""
     from mjx_pursuit.algorithms import mappo
 
-    f32 = mappo.make_networks(jax_env, (32, 32))
-    bf16 = mappo.make_networks(jax_env, (32, 32), compute_dtype="bfloat16")
-    s = jax_env.reset(jax.random.PRNGKey(0))
-    a, c = mappo.init_params(jax_env, f32, jax.random.PRNGKey(1))
+    f32 = mappo.make_networks(pass_env, (32, 32))
+    bf16 = mappo.make_networks(pass_env, (32, 32), compute_dtype="bfloat16")
+    s = pass_env.reset(jax.random.PRNGKey(0))
+    a, c = mappo.init_params(pass_env, f32, jax.random.PRNGKey(1))
     assert all(x.dtype == jnp.float32 for x in jax.tree.leaves((a, c)))
     for net, params, x in ((f32.actor, a, s.obs), (f32.critic, c, s.global_state)):
         other = bf16.actor if net is f32.actor else bf16.critic
@@ -129,7 +129,7 @@ def test_bfloat16_networks_keep_float32_parameters_and_outputs(jax_env):
         mappo.PPOConfig(compute_dtype="float16")
 
 
-def test_actor_on_its_prebuilt_input_is_the_actor(jax_env):
+def test_actor_on_its_prebuilt_input_is_the_actor(pass_env):
     """The update and BC build the actor's input once and pass it with built=True: in
     both compute dtypes the logits are exactly those of the MLP on the float32 input built
     per call (the actor before the change), the parameters keep their names (checkpoints
@@ -138,17 +138,17 @@ def test_actor_on_its_prebuilt_input_is_the_actor(jax_env):
     from mjx_pursuit.algorithms import mappo
     from mjx_pursuit.learning.networks import MLP, agent_input
 
-    obs = jax.vmap(jax_env.reset)(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
+    obs = jax.vmap(pass_env.reset)(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
     n, o = obs.shape[-2:]
     for dtype in ("float32", "bfloat16"):
-        actor = mappo.make_networks(jax_env, (16, 16), compute_dtype=dtype).actor
+        actor = mappo.make_networks(pass_env, (16, 16), compute_dtype=dtype).actor
         params = actor.init(jax.random.PRNGKey(1), obs[0])
         assert set(params["params"]) == {"MLP_0"}
         x = actor.input(obs)
         assert x.dtype == mappo.COMPUTE_DTYPES[dtype]
-        assert x.shape == obs.shape[:-1] + (o + feature_size(jax_env.obs_layout) + n,)
-        per_call = MLP((16, 16), jax_env.n_actions, out_scale=0.01, dtype=actor.dtype).apply(
-            {"params": params["params"]["MLP_0"]}, agent_input(obs, jax_env.obs_layout))
+        assert x.shape == obs.shape[:-1] + (o + feature_size(pass_env.obs_layout) + n,)
+        per_call = MLP((16, 16), pass_env.n_actions, out_scale=0.01, dtype=actor.dtype).apply(
+            {"params": params["params"]["MLP_0"]}, agent_input(obs, pass_env.obs_layout))
         for logits in (actor.apply(params, x, built=True), actor.apply(params, obs)):
             np.testing.assert_array_equal(np.asarray(logits), np.asarray(per_call))
 
@@ -168,12 +168,12 @@ def test_inverse_distance_features_hand_worked():
     np.testing.assert_allclose(west[:, 0], -c(np.array([1.5, 1.5**2, 1.5**3]) ** -1), rtol=1e-5)
 
 
-def test_fresh_train_state_can_be_donated(jax_env):
+def test_fresh_train_state_can_be_donated(pass_env):
     """The compiled epoch donates its TrainState; two leaves sharing one buffer would fail
     at the first epoch of `mappo` from scratch (seen: 'donate the same buffer twice')."""
     from mjx_pursuit.algorithms import mappo
 
-    ts = mappo.init_train_state(jax_env, mappo.PPOConfig(num_envs=4), jax.random.PRNGKey(0))
+    ts = mappo.init_train_state(pass_env, mappo.PPOConfig(num_envs=4), jax.random.PRNGKey(0))
     leaves = jax.tree.leaves(ts)
     pointers = [x.unsafe_buffer_pointer() for x in leaves]
     assert len(set(pointers)) == len(pointers)

@@ -14,7 +14,7 @@ def test_two_devices_match_one():
         from mjx_pursuit.env.config import EnvConfig
         from mjx_pursuit.runs.train import PRESETS, Trainer
         assert len(jax.devices()) == 2, jax.devices()
-        base = dataclasses.replace(PRESETS["smoke"], method="mappo", env=EnvConfig(physics="jax"))
+        base = dataclasses.replace(PRESETS["smoke"], method="mappo", env=EnvConfig(physics="pass_through"))
         out = {}
         for n in (1, 2):
             tr = Trainer(dataclasses.replace(base, devices=n))

@@ -18,7 +18,7 @@ from mjx_pursuit.runs.rundir import RunError
 SMOKE = smoke_config()
 
 
-def test_smoke_training_beats_random_and_writes_outputs(smoke_run, jax_env):
+def test_smoke_training_beats_random_and_writes_outputs(smoke_run, pass_env):
     from mjx_pursuit.runs.evaluate import evaluate, random_policy
 
     out, summary = smoke_run
@@ -32,7 +32,7 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run, jax_env):
     np.testing.assert_allclose([r["episodes"] for r in rows[1:]],
                                np.cumsum([r["epoch_episodes"] for r in rows[1:]]))
     assert rows[-1]["episodes"] > rows[1]["episodes"] > 0
-    random = evaluate(jax_env, random_policy(jax_env), episodes=200)
+    random = evaluate(pass_env, random_policy(pass_env), episodes=200)
     final = summary["final_eval"]
     assert final["episodes"] == SMOKE.final_eval_episodes
     assert final["success_rate"]["mean"] > random["success_rate"]["mean"] + 0.3
@@ -47,7 +47,7 @@ def test_refuses_to_overwrite_a_run(smoke_run):
     assert (out / "metrics.jsonl").read_text() == before
 
 
-def test_checkpoint_round_trip_gives_identical_actions(smoke_run, jax_env):
+def test_checkpoint_round_trip_gives_identical_actions(smoke_run, pass_env):
     out, _ = smoke_run
     env, policy, *_ = load_policy(out)
     tr = train_mod.get_trainer(SMOKE)
@@ -104,7 +104,7 @@ def test_resume_reads_a_config_from_before_newer_fields(tmp_path):
     out = tmp_path / "old"
     train_mod.prepare_out_dir(SMOKE, out, resume=False)
     saved = json.loads((out / "config.json").read_text())
-    del saved["ppo"]["compute_dtype"], saved["env"]["mjx_integration"]
+    del saved["ppo"]["compute_dtype"], saved["env"]["mjx_substep"]
     (out / "config.json").write_text(json.dumps(saved))
     train_mod.prepare_out_dir(SMOKE, out, resume=True)  # no error
     saved["ppo"]["no_such_field"] = 1

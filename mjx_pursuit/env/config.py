@@ -125,12 +125,12 @@ class EnvConfig:
             "agent_repulsion_range", "flee_range",
         ]
         for name in positive:
-            if not getattr(self, name) > 0:
-                raise ValueError(f"EnvConfig.{name} must be positive, got {getattr(self, name)!r}")
+            if not 0 < getattr(self, name) < float("inf"):
+                raise ValueError(f"EnvConfig.{name} must be positive and finite, got {getattr(self, name)!r}")
         for name in ["k_att", "k_rep", "k_damp", "flee_gain", "wander_turn", "spawn_margin",
                      "obstacle_clearance", "w_track", "w_collide", "w_step", "r_success"]:
-            if getattr(self, name) < 0:
-                raise ValueError(f"EnvConfig.{name} must be non-negative, got {getattr(self, name)!r}")
+            if not 0 <= getattr(self, name) < float("inf"):
+                raise ValueError(f"EnvConfig.{name} must be non-negative and finite, got {getattr(self, name)!r}")
         if not 0 <= self.wander_accel <= 1:
             raise ValueError(f"EnvConfig.wander_accel must be in [0, 1], got {self.wander_accel}")
         if self.mjx_substep not in ("auto", "step"):
