@@ -1,9 +1,9 @@
 """Episodes to converge, recounted for runs written before the "episodes" fix.
 
-Until session 2 each metrics.jsonl row's "episodes" was overwritten by the number of
-episodes finished in that epoch, so "episodes to converge" in those runs' summaries was
-one epoch's count, not the running total SPEC §4 means. The per-epoch counts are exact, so
-the running total is their sum. This prints, per run directory (one holding
+In runs written before the fix, each metrics.jsonl row's "episodes" was overwritten by the
+number of episodes finished in that epoch, so "episodes to converge" in those runs'
+summaries was one epoch's count, not the running total docs/task.md means. The per-epoch
+counts are exact, so the running total is their sum. This prints, per run directory (one holding
 metrics.jsonl, or a table2 directory of method/seed_* runs), the corrected figure; it
 reads only and changes no file. Runs written after the fix (their rows carry
 "epoch_episodes") are counted as they are.

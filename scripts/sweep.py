@@ -3,9 +3,9 @@
 Each variant is a name and a list of overrides of the preset's TrainConfig, written as
 dotted field paths (`bctd.label_smoothing=0.5`, `ppo.ent_coef=0.02`, `total_env_steps=3e6`;
 `mjx_pursuit/runs/overrides.py`). The task itself (the `env.` fields) cannot be
-overridden: SPEC §1a freezes it, and a sweep exists to compare ways of learning it.
+overridden: it is frozen (docs/task.md), and a sweep exists to compare ways of learning it.
 Variants run one after another in this process, each into OUT/NAME; a table and
-OUT/sweep.json report, per variant, the episodes to converge (SPEC §4), the wall-clock
+OUT/sweep.json report, per variant, the episodes to converge (docs/task.md), the wall-clock
 to 0.95 and 0.99 success and the final success rate.
 
     python scripts/sweep.py --method bctd_mappo --preset paper --total-env-steps 3500000 \\

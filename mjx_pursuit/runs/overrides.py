@@ -1,8 +1,8 @@
 """Overrides of a TrainConfig written as dotted paths, for comparing learning configs
 (`scripts/sweep.py`): `bctd.label_smoothing=0.5`, `ppo.num_envs=1024`, `method=mappo`.
 
-The task itself (`env.*`) cannot be overridden: SPEC §1a freezes it, and a sweep exists
-to compare ways of learning it. Values are read as the type the field has now: ints
+The task itself (`env.*`) cannot be overridden: it is frozen (docs/task.md), and a sweep
+exists to compare ways of learning it. Values are read as the type the field has now: ints
 accept `3e6`, floats `none` only where the field may be None, tuples of ints as `a/b/c`.
 """
 
@@ -58,7 +58,7 @@ def apply_overrides(cfg, overrides: list[str]):
             raise ValueError(f"override {item!r}: expected FIELD=VALUE")
         names = path.strip().split(".")
         if names[0] == "env":
-            raise ValueError(f"override {item!r}: the task (env.*) is frozen (SPEC §1a); sweep the learning only")
+            raise ValueError(f"override {item!r}: the task (env.*) is frozen (docs/task.md); sweep the learning only")
         chain = [cfg]  # cfg and the configs down to the one holding the last name
         for i, name in enumerate(names):
             obj = chain[-1]

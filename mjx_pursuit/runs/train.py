@@ -43,7 +43,7 @@ from mjx_pursuit.runs.rundir import read_jsonl, to_json, write_jsonl
 
 PPO_METHODS = ("mappo", "apf_mappo", "bctd_mappo")
 METHODS = (*PPO_METHODS, "qmix", "maddpg")
-CONVERGED = 0.95  # SPEC §4: episodes to converge = first point after which success stays >= this
+CONVERGED = 0.95  # docs/task.md: episodes to converge = first point after which success stays >= this
 
 
 @dataclasses.dataclass(frozen=True)
