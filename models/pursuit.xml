@@ -1,4 +1,4 @@
-<mujoco model="pursuit_n3_m4">
+<mujoco model="pursuit_n3_m3">
   <compiler angle="radian"/>
 
   <option timestep="0.02" gravity="0 0 0" iterations="3" ls_iterations="3">
@@ -22,16 +22,13 @@
     <camera name="top" pos="0 0 2.9"/>
     <light name="sun" pos="0 0 4" diffuse="0.8 0.8 0.8"/>
     <body name="obstacle0" pos="-0.5 -0.25 0.1" mocap="true">
-      <geom name="obstacle0" size="0.08 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
+      <geom name="obstacle0" size="0.1 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
     </body>
     <body name="obstacle1" pos="0 -0.25 0.1" mocap="true">
-      <geom name="obstacle1" size="0.08 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
+      <geom name="obstacle1" size="0.1 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
     </body>
     <body name="obstacle2" pos="0.5 -0.25 0.1" mocap="true">
-      <geom name="obstacle2" size="0.08 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
-    </body>
-    <body name="obstacle3" pos="-0.5 0.25 0.1" mocap="true">
-      <geom name="obstacle3" size="0.08 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
+      <geom name="obstacle2" size="0.1 0.1" type="cylinder" contype="2" conaffinity="0" condim="1" margin="0.005" rgba="0.25 0.25 0.25 1"/>
     </body>
     <body name="pursuer0" pos="0 0 0.05">
       <joint name="pursuer0_x" type="slide" axis="1 0 0"/>

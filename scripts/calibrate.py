@@ -27,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 SCENE_KEYS = ("n_obstacles", "obstacle_radius")
-# Stage 1 varies one number at a time from the previous defaults (4 obstacles of radius 0.08,
-# d_c 0.35, evader acceleration 1.2, flee range 0.3, gain 1.5, damping 1.0); stage 2 combines
-# the moves that brought chase down while keeping APF within its band. The row marked
-# CHOSEN became EnvConfig's defaults and models/pursuit.xml.
+# Stage 1 varies one or two numbers from the previous defaults (4 obstacles of radius 0.08,
+# d_c 0.35, evader acceleration 1.2, flee range 0.3, gain 1.5, damping 1.0); stages 2-4
+# combine the moves that brought chase down while keeping APF within its band. CHOSEN
+# became EnvConfig's defaults and models/pursuit.xml (3 obstacles of radius 0.1).
 BASE = dict(n_obstacles=4, obstacle_radius=0.08, capture_radius=0.35, evader_max_accel=1.2, flee_range=0.3,
             flee_gain=1.5, k_damp=1.0)
 CANDIDATES = [
@@ -56,8 +56,14 @@ CANDIDATES = [
     dict(BASE, capture_radius=0.31, evader_max_accel=8.0),
     dict(BASE, capture_radius=0.32, evader_max_accel=8.0),
     dict(BASE, capture_radius=0.32, evader_max_accel=10.0),
+    # Stage 4, at 1000 episodes: candidates 4 and 16 put chase at 0.52 and 0.54, so fewer
+    # obstacles (which close gaps for blind chase) and less expert damping.
+    dict(BASE, capture_radius=0.31, evader_max_accel=6.0, n_obstacles=3),
+    dict(BASE, capture_radius=0.31, evader_max_accel=6.0, n_obstacles=2),
+    dict(BASE, capture_radius=0.3, evader_max_accel=6.0, k_damp=0.25),
+    dict(BASE, capture_radius=0.3, evader_max_accel=6.0, n_obstacles=3, obstacle_radius=0.1),
 ]
-CHOSEN = BASE
+CHOSEN = CANDIDATES[23]
 
 
 def measure(setting: dict, episodes: int, scene_dir: Path) -> dict:

@@ -38,10 +38,12 @@ if [[ $parts == *2* ]]; then
   timeout ${TABLE_S:-560} python3 -m mjx_pursuit.cli table2 --preset paper --seeds ${SEEDS:-3} $budget \
     --out /tmp/table2 > "$out/table2.log" 2>&1; quiet "$out/table2.log" 20
   cp /tmp/table2/table2.json /tmp/table2/table2.md /tmp/table2/curves.png "$out/" 2>/dev/null
+  (cd /tmp/table2 && find . -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl | tar czf "$out/table2_runs.tgz" -T -)
 fi
 if [[ $parts == *D* ]]; then
   timeout ${DENSITY_S:-560} python3 scripts/density_sweep.py --preset paper --seeds ${SEEDS:-3} $budget \
     --out /tmp/density > "$out/density.log" 2>&1; quiet "$out/density.log" 8
   cp /tmp/density/density.json /tmp/density/density.png "$out/" 2>/dev/null
+  (cd /tmp/density && find . -name summary.json -o -name metrics.jsonl | tar czf "$out/density_runs.tgz" -T -)
 fi
 ls "$out"

@@ -19,7 +19,7 @@ MAX_PENETRATION = 0.015
 # shapes overlap, so the contact margin does not act early: up to one substep of travel at
 # full speed (1.0 x 0.02).
 MAX_PENETRATION_CONVEX = 0.025
-FAR = [[0.8, 0.8, 0.08], [0.8, -0.8, 0.08], [-0.8, 0.8, 0.08], [-0.8, -0.8, 0.08]]
+FAR = [[0.8, 0.8, 0.1], [0.8, -0.8, 0.1], [-0.8, -0.8, 0.1]]  # the default scene's 3 obstacles, out of the way
 
 
 def _state(env, pos, vel=None, obstacles=None, t=0):
@@ -35,8 +35,8 @@ def _state(env, pos, vel=None, obstacles=None, t=0):
 
 def _box_scene(tmp_path):
     """The default scene with obstacle0 a box of half sides 0.1 x 0.05, written by hand."""
-    xml = build_xml(3, 4)
-    old = '<geom name="obstacle0" size="0.08 0.1" type="cylinder"'
+    xml = build_xml()
+    old = '<geom name="obstacle0" size="0.1 0.1" type="cylinder"'
     assert old in xml
     path = tmp_path / "box.xml"
     path.write_text(xml.replace(old, '<geom name="obstacle0" size="0.1 0.05 0.1" type="box"'))
@@ -63,26 +63,30 @@ def test_pursuer_stops_at_an_obstacle_and_slides_past_it(env, tmp_path, shape):
     capsule; the box as MuJoCo collides boxes); driven along a line that grazes it, it
     slides round and goes on."""
     e = env if shape == "cylinder" else PursuitEnv(EnvConfig(scene=_box_scene(tmp_path)), check_placement=False)
-    obst = jnp.asarray([[0.3, 0.0, 0.08]] + FAR[1:], jnp.float32)
-    half_x = 0.08 if shape == "cylinder" else 0.1  # the surface facing the pursuer
+    obst = jnp.asarray([[0.3, 0.0, 0.1]] + FAR[1:], jnp.float32)
+    half_x = 0.1  # the surface facing the pursuer: the cylinder's radius, the box's half side
     accel = jnp.asarray([[2.0, 0.0], [0, 0], [0, 0], [0, 0]], jnp.float32)
     r = float(e.radius[0])
     for y0 in (0.0, 0.03):  # head on, and slightly off centre (still on a box's flat face)
         traj = _drive(e, [[-0.4, y0], *_PARKED], jnp.zeros((4, 2)), accel, obst, 25)
         if shape == "cylinder":
-            gap = np.linalg.norm(traj[:, 0] - np.array([0.3, 0.0]), axis=1) - 0.08 - r  # < 0: penetration
+            gap = np.linalg.norm(traj[:, 0] - np.array([0.3, 0.0]), axis=1) - 0.1 - r  # < 0: penetration
         else:
             gap = (0.3 - half_x) - (traj[:, 0, 0] + r)
         bound = MAX_PENETRATION if shape == "cylinder" else MAX_PENETRATION_CONVEX
         assert gap.min() > -bound, (shape, y0, gap.min())
         if shape == "box" or y0 == 0.0:
             assert gap[-1] < 0.02 and traj[-1, 0, 0] < 0.3  # it got there and stays there, blocked
-    # Grazing: aimed 0.1 off the centre line, inside the obstacle's reach (r + 0.08 = 0.14).
-    traj = _drive(e, [[-0.4, 0.1], *_PARKED], jnp.zeros((4, 2)), accel, obst, 25)
+    # At an angle: the cylinder aimed 0.12 off its centre line (inside its reach 0.1 + r),
+    # the box's flat face hit by a drive up and to the right; each slides round and goes on.
+    y0, drive = (0.12, [2.0, 0.0]) if shape == "cylinder" else (-0.03, [1.9, 0.6])
+    accel = jnp.asarray([drive, [0, 0], [0, 0], [0, 0]], jnp.float32)
+    traj = _drive(e, [[-0.4, y0], *_PARKED], jnp.zeros((4, 2)), accel, obst, 25)
     assert traj[-1, 0, 0] > 0.6  # went past the obstacle
-    assert traj[:, 0, 1].max() > 0.1 + 0.01  # deflected round it, not through it
+    touched = (0.3 - half_x) - (traj[:, 0, 0] + r) < 0.02
+    assert touched.any() and traj[:, 0, 1].max() > 0.05 + r  # on its surface, then round it
     if shape == "cylinder":
-        dist = np.linalg.norm(traj[:, 0] - np.array([0.3, 0.0]), axis=1) - 0.08 - r
+        dist = np.linalg.norm(traj[:, 0] - np.array([0.3, 0.0]), axis=1) - 0.1 - r
         assert dist.min() > -MAX_PENETRATION
 
 
@@ -91,7 +95,7 @@ def test_mjx_with_contacts_matches_c_mujoco(env):
     control step by control step, with bodies pressed into obstacles, walls and each other."""
     lay, model = env.layout, env.physics_model
     data = mujoco.MjData(model)
-    obst = np.array([[0.3, 0.0, 0.08], [-0.5, 0.5, 0.08], [0.5, -0.6, 0.08], [-0.6, -0.3, 0.08]], np.float32)
+    obst = np.array([[0.3, 0.0, 0.1], [-0.5, 0.5, 0.1], [0.5, -0.6, 0.1]], np.float32)
     data.mocap_pos[lay.obstacle_mocap, :2] = obst[:, :2]
     pos = np.array([[0.1, 0.02], [-0.3, 0.45], [0.85, -0.85], [0.55, -0.35]], np.float32)
     data.qpos[lay.qpos_adr] = pos
@@ -127,7 +131,7 @@ def test_constant_stages_equal_mjx_step(env):
     lean, full = jax.jit(env._substep), jax.jit(lambda d: mjx.step(env.mjx_model, d))
     for _ in range(3):
         pos = rng.uniform(-0.9, 0.9, (4, 2)).astype(np.float32)
-        obst = np.concatenate([pos[:, :2] + rng.uniform(-0.12, 0.12, (4, 2)), np.full((4, 1), 0.08)], 1)
+        obst = np.concatenate([pos[:3] + rng.uniform(-0.12, 0.12, (3, 2)), np.full((3, 1), 0.1)], 1)
         d = env._data(jnp.asarray(pos), jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32),
                       jnp.asarray(obst, jnp.float32))
         d = d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
@@ -174,7 +178,7 @@ def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(
 def test_speed_is_capped_and_walls_hold(env):
     traj = []
     p, v = jnp.asarray([[0.5, 0.5], [-0.5, 0.5], [0.5, -0.5], [-0.5, -0.5]], jnp.float32), jnp.zeros((4, 2))
-    obst = jnp.asarray([[-0.8, -0.8, 0.08]] * 4, jnp.float32)
+    obst = jnp.asarray([[-0.8, -0.8, 0.1]] * env.n_obstacles, jnp.float32)
     move = jax.jit(lambda p, v: env.move(p, v, jnp.full((4, 2), 2.0), obst))
     for _ in range(40):  # full acceleration towards the corner (1, 1)
         p, v = move(p, v)
@@ -249,7 +253,7 @@ def test_apf_expert_matches_numpy_reference(env):
     for _ in range(30):
         pos = rng.uniform(-0.9, 0.9, (4, 2))
         vel = rng.uniform(-0.7, 0.7, (4, 2))
-        obst = np.concatenate([rng.uniform(-0.8, 0.8, (4, 2)), rng.uniform(0.05, 0.08, (4, 1))], 1)
+        obst = np.concatenate([rng.uniform(-0.8, 0.8, (3, 2)), rng.uniform(0.05, 0.1, (3, 1))], 1)
         s = _state(env, pos, vel, obst)
         ref_f, ref_a = _np_expert(pos[:3], vel[:3], pos[3], obst, cfg, env.half)
         np.testing.assert_allclose(np.asarray(force_fn(s)), ref_f, rtol=1e-4, atol=1e-3)
@@ -258,7 +262,7 @@ def test_apf_expert_matches_numpy_reference(env):
 
 def test_evader_flees_pursuers(env):
     env = env
-    s = _state(env, [[-0.2, 0.0], [-0.2, 0.1], [-0.2, -0.1], [0.0, 0.0]], obstacles=[[0.5, 0.6, 0.05]] * 4)
+    s = _state(env, [[-0.2, 0.0], [-0.2, 0.1], [-0.2, -0.1], [0.0, 0.0]], obstacles=[[0.5, 0.6, 0.05]] * 3)
     a = env.evader_accel(s, jnp.zeros(()))
     assert a[0] > 0.5 * env.config.evader_max_accel  # pushed away from the pursuers at -x
     assert np.linalg.norm(a) <= env.config.evader_max_accel + 1e-5
@@ -277,32 +281,34 @@ def test_observation_and_state_shapes(tmp_path, n, m):
 
 def test_obstacles_beyond_sensing_range_are_zero_padded(env):
     env = env
-    obst = [[0.0, 0.5, 0.05], [0.9, -0.9, 0.06], [-0.9, 0.9, 0.07], [0.2, 0.0, 0.08]]
+    obst = [[0.0, 0.5, 0.05], [-0.9, 0.9, 0.07], [0.2, 0.0, 0.08]]
     s = _state(env, [[0.0, 0.0], [0.5, 0.5], [-0.5, -0.5], [0.3, 0.3]], obstacles=obst)
-    o = np.asarray(s.obs[0, 16:28]).reshape(4, 3)  # pursuer 0's obstacle block
+    o = np.asarray(s.obs[0, 16:25]).reshape(3, 3)  # pursuer 0's obstacle block
     np.testing.assert_allclose(o[0], [0.2, 0.0, 0.08], atol=1e-6)  # nearest first
     np.testing.assert_allclose(o[1], [0.0, 0.5, 0.05], atol=1e-6)
-    # The two far corners are 1.27 - r > sensing range 1.0 from pursuer 0: zeros.
+    # The far corner is 1.27 - r > sensing range 1.0 from pursuer 0: zeros.
     np.testing.assert_array_equal(o[2:], 0.0)
 
 
 def test_collision_count_and_penalty_on_hand_built_contact_states(env):
-    """Collisions come from MuJoCo's contacts: a pursuer resting on an obstacle (within the
-    contact margin) or against a wall collides, and so do two pursuers closer than 2 d_s;
-    the step's penalty is -w_collide per colliding pursuer."""
+    """Collisions come from MuJoCo's contacts: a pursuer resting on an obstacle, a wall or
+    another pursuer (within the contact margin) collides, and so do two pursuers closer than
+    2 d_s; the step's penalty is -w_collide per colliding pursuer."""
     cfg, r = env.config, float(env.radius[0])
-    obst = jnp.asarray([[-0.5, -0.5 + 0.08 + r + 0.004, 0.08]] + FAR[1:], jnp.float32)  # 0.004 from pursuer 2
+    obst = jnp.asarray([[-0.5, -0.5 + 0.1 + r + 0.004, 0.1]] + FAR[1:], jnp.float32)  # 0.004 from pursuer 2
     pos = jnp.asarray([[0.0, 0.0], [0.1, 0.0], [-0.5, -0.5], [0.5, 0.3]], jnp.float32)
     geom, dist, margin = env.contacts(pos, obst)
     assert float(np.min(np.asarray(dist))) < 0.005 and float(np.asarray(margin).max()) > 0.004
     np.testing.assert_array_equal(np.asarray(env.collisions(pos, obst)), [True, True, True])
-    clear = jnp.asarray([[0.0, 0.0], [0.2, 0.0], [-0.5, -0.3], [0.5, 0.3]], jnp.float32)  # all apart
+    clear = jnp.asarray([[0.0, 0.0], [0.2, 0.0], [-0.2, 0.3], [0.5, 0.3]], jnp.float32)  # all apart
     np.testing.assert_array_equal(np.asarray(env.collisions(clear, obst)), [False, False, False])
     wall = clear.at[2].set(jnp.asarray([-1.0 + r + 0.003, 0.3]))  # resting on the west wall
     np.testing.assert_array_equal(np.asarray(env.collisions(wall, obst)), [False, False, True])
-    # The penalty: pursuers 0 and 1 touch each other, pursuer 2 rests on the obstacle.
+    touching = clear.at[1].set(jnp.asarray([0.125, 0.0]))  # in contact, 0.005 apart: not closer than 2 d_s
+    np.testing.assert_array_equal(np.asarray(env.collisions(touching, obst)), [True, True, False])
+    # The penalty: pursuers 0 and 1 pushed into each other, pursuer 2 into the obstacle.
     s = _state(env, pos, obstacles=obst, t=3)
-    nxt = jax.jit(env.step)(s, jnp.zeros(3, jnp.int32))
+    nxt = jax.jit(env.step)(s, jnp.array([4, 3, 1], jnp.int32))
     assert int(nxt.info.collisions) == 3 and float(nxt.info.reward_collide) == -3 * cfg.w_collide
     assert int(nxt.info.episode_collisions) == 3
 
@@ -372,13 +378,13 @@ def _add_obstacle(xml: str, k: int, geom: dict) -> str:
 
 def test_an_obstacle_added_to_the_xml_is_read_and_blocks(tmp_path):
     path = tmp_path / "edited.xml"
-    path.write_text(_add_obstacle(build_xml(3, 4), 4, dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.07, 0.1, 0])))
+    path.write_text(_add_obstacle(build_xml(), 3, dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.07, 0.1, 0])))
     edited = PursuitEnv(EnvConfig(scene=str(path)))
     default = PursuitEnv(EnvConfig(physics="pass_through"), check_placement=False)
-    assert edited.n_obstacles == 5 and edited.obs_size == default.obs_size + 3
+    assert edited.n_obstacles == 4 and edited.obs_size == default.obs_size + 3
     s = edited.reset(jax.random.PRNGKey(0))
-    assert s.obstacles.shape == (5, 3) and float(s.obstacles[4, 2]) == pytest.approx(0.07)
-    assert np.asarray(edited._geom_blocker)[edited.layout.obstacle_geom[4]]
+    assert s.obstacles.shape == (4, 3) and float(s.obstacles[3, 2]) == pytest.approx(0.07)
+    assert np.asarray(edited._geom_blocker)[edited.layout.obstacle_geom[3]]
 
 
 @pytest.mark.parametrize("remove,message", [
@@ -475,7 +481,7 @@ def test_pooled_auto_reset_takes_a_pool_member(env):
     this step's reward and totals carried); an unfinished one is stepped as without it."""
     env = env
     far = FAR
-    s = _state(env, [[0.3, 0.0], [-0.3, 0.0], [0.0, 0.3], [0.0, 0.0]], obstacles=far, t=9)
+    s = _state(env, [[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17], [0.0, 0.0]], obstacles=far, t=9)  # surrounded
     pool = env.sample_starts(jax.random.PRNGKey(3), 5)
     a = jnp.zeros(3, jnp.int32)
     nxt = jax.jit(lambda s, a, p: env.step(s, a, starts=p))(s, a, pool)

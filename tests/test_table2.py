@@ -6,7 +6,7 @@ import pytest
 
 
 @pytest.mark.slow
-def test_table2_smoke_produces_all_six_rows(tmp_path):
+def test_table2_smoke_produces_every_row(tmp_path):
     from mjx_pursuit.runs.table2 import ROWS, run_table2
 
     doc = run_table2("smoke", 1, tmp_path / "t2", progress=False)

@@ -56,12 +56,13 @@ class EnvConfig:
     pursuer_max_speed: float = 1.0
     evader_max_speed: float = 0.8
     pursuer_max_accel: float = 2.0
-    evader_max_accel: float = 1.2
-    """Calibrated."""
+    evader_max_accel: float = 6.0
+    """Calibrated: an agile evader (it turns within a few substeps) slips out of a blind
+    chase; its speed stays capped at evader_max_speed."""
 
     # --- task (SPEC §2) ---
-    capture_radius: float = 0.35
-    """d_c, centre to centre. Calibrated."""
+    capture_radius: float = 0.3
+    """d_c, centre to centre: every pursuer within it, and the evader surrounded. Calibrated."""
     safety_radius: float = 0.06
     """d_s: pursuers collide closer than 2 d_s (centre to centre); a pursuer collides with
     an obstacle or a wall when its centre is closer than d_s to the surface, or when they

@@ -465,23 +465,27 @@ class PursuitEnv:
         return _cap_norm(force + wander, jnp.asarray(cfg.evader_max_accel))
 
     def collisions(self, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
-        """Which pursuers collide [N] bool: with another pursuer (centres closer than
-        2 d_s), or with an obstacle or a wall, by MuJoCo's contacts (`contacts`)."""
+        """Which pursuers collide [N] bool: touching an obstacle, a wall or another pursuer
+        by MuJoCo's contacts (`contacts`), or closer than d_s to a blocker's surface, or
+        closer than 2 d_s to another pursuer (centre to centre)."""
         geom, dist, margin = self.contacts(pos, obstacles)
         return self.collisions_from_contacts(pos, geom, dist, margin)
 
     def collisions_from_contacts(self, pos, geom, dist, margin) -> jax.Array:
-        """`collisions` given the contact candidates: a pursuer touches a blocker when their
-        contact is active (dist below its margin) or its centre is within d_s of the surface."""
+        """`collisions` given the contact candidates: a contact counts when it is active
+        (dist below its margin) or, against a blocker, when the pursuer's centre is within
+        d_s of the surface."""
         ds, n = self.config.safety_radius, self.n_agents
         p = pos[:n]
         pair = jnp.linalg.norm(p[:, None] - p[None], axis=-1) < 2 * ds
         pair = jnp.any(pair & ~jnp.eye(n, dtype=bool), axis=1)
-        who = jnp.max(self._geom_pursuer[geom], axis=1)  # [C], -1: no pursuer in the pair
+        ids = self._geom_pursuer[geom]  # [C, 2], -1 where the geom is no pursuer's
+        who = jnp.max(ids, axis=1)
         blocks = jnp.any(self._geom_blocker[geom], axis=1) & (who >= 0)
-        reach = jnp.maximum(margin, ds - self.radius[jnp.maximum(who, 0)])
-        hit = blocks & (dist < reach)
-        touching = jnp.zeros(n + 1, bool).at[jnp.where(who >= 0, who, n)].max(hit)[:n]
+        reach = jnp.where(blocks, jnp.maximum(margin, ds - self.radius[jnp.maximum(who, 0)]), margin)
+        hit = (blocks | (jnp.min(ids, axis=1) >= 0)) & (dist < reach)  # [C]
+        slots = jnp.where(ids >= 0, ids, n)  # a pursuer-pursuer contact marks both
+        touching = jnp.zeros(n + 1, bool).at[slots[:, 0]].max(hit).at[slots[:, 1]].max(hit)[:n]
         return pair | touching
 
     # ------------------------------------------------------------------ step

@@ -3,7 +3,7 @@ same code, on the same env, budget and evaluation.
 
     mjx-pursuit table2 --preset P --seeds K --out DIR
 
-writes DIR/<method>/ (each a `train` run directory of K seeds; APF is evaluated only),
+writes DIR/<method>/ (each a `train` run directory of K seeds; chase and APF are evaluated only),
 DIR/table2.json, DIR/table2.md (mean ± std over seeds beside the paper's numbers) and
 DIR/curves.png (every method's success and reward against env steps and wall-clock,
 like the paper's Fig. 4). Evaluation uses 1000 episodes from seeds no run trained on.
@@ -16,16 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_pursuit.runs.evaluate import apf_policy, evaluate
+from mjx_pursuit.runs.evaluate import apf_policy, chase_policy, evaluate
 from mjx_pursuit.runs.rundir import read_jsonl, to_json
 from mjx_pursuit.runs.train import PRESETS, PursuitEnv, mean_std, seed_dirs, train
 
 # Rows in the paper's order; the paper's numbers (success / episode length / reward /
 # training episodes) from its Table 2, "—" where it gives none.
-ROWS = ["apf", "maddpg", "qmix", "mappo", "apf_mappo", "bctd_mappo"]
-NAMES = {"apf": "APF", "maddpg": "MADDPG", "qmix": "QMIX", "mappo": "MAPPO", "apf_mappo": "APF + MAPPO",
+ROWS = ["chase", "apf", "maddpg", "qmix", "mappo", "apf_mappo", "bctd_mappo"]
+NAMES = {"chase": "chase (straight at the evader)", "apf": "APF", "maddpg": "MADDPG", "qmix": "QMIX",
+         "mappo": "MAPPO", "apf_mappo": "APF + MAPPO",
          "bctd_mappo": "BCTD + MAPPO"}
 PAPER = {
+    "chase": None,
     "apf": None,
     "maddpg": ("0.00 ± 0.0", "50 ± 0", "−2.7 ± 1", "1000k"),
     "qmix": ("0.72 ± 0.15", "36.2 ± 2.1", "14.6 ± 3.2", "300k"),
@@ -33,6 +35,8 @@ PAPER = {
     "apf_mappo": ("1.00 ± 0.08", "20.2 ± 0.8", "31.3 ± 3.5", "150k"),
     "bctd_mappo": ("1.00 ± 0.0", "19.6 ± 0.2", "32.4 ± 1.2", "65k"),
 }
+RULES = {"chase": chase_policy, "apf": apf_policy}
+"""Rows that are a fixed rule, evaluated without training."""
 METRICS = ("success_rate", "episode_length", "reward", "collisions_per_episode")
 
 
@@ -53,12 +57,12 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
         base = dataclasses.replace(base, total_env_steps=total_env_steps)
     results = {}
     for method in methods:
-        if method == "apf":
+        if method in RULES:  # evaluated only
             env = PursuitEnv(base.env)
-            finals = [evaluate(env, apf_policy(env), episodes=base.final_eval_episodes, seed=seed + i + 7919)
+            finals = [evaluate(env, RULES[method](env), episodes=base.final_eval_episodes, seed=seed + i + 7919)
                       for i in range(seeds)]
-            (out / "apf").mkdir()
-            (out / "apf" / "summary.json").write_text(to_json(finals, indent=2))
+            (out / method).mkdir()
+            (out / method / "summary.json").write_text(to_json(finals, indent=2))
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
             continue
         cfg = dataclasses.replace(base, method=method)
@@ -78,7 +82,7 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
            "rows": table, "paper": {m: PAPER[m] for m in table}}
     (out / "table2.json").write_text(to_json(doc, indent=2))
     (out / "table2.md").write_text(to_markdown(doc) + "\n")
-    plot_all(out, [m for m in methods if m != "apf"], base)
+    plot_all(out, [m for m in methods if m not in RULES], base)
     return doc
 
 
@@ -92,7 +96,7 @@ def to_markdown(doc: dict) -> str:
     for m, row in doc["rows"].items():
         paper = doc["paper"][m] or ("—",) * 4
         conv = row["episodes_to_converge"]
-        conv_s = "not converged" if conv is None and m != "apf" else ("—" if conv is None else
+        conv_s = "not converged" if conv is None and m not in RULES else ("—" if conv is None else
                                                                          f"{conv[0]:,.0f} ± {conv[1]:,.0f}")
         lines.append(f"| {NAMES[m]} | {_fmt(row['success_rate'])} | {_fmt(row['episode_length'], 1)} | "
                      f"{_fmt(row['reward'], 1)} | {_fmt(row['collisions_per_episode'], 1)} | {conv_s} | "

@@ -50,7 +50,7 @@ CONTACT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 SOLVER_ITERATIONS = 3
 SOLVER_LS_ITERATIONS = 3
 OBSTACLE_HALF_HEIGHT = 0.1
-DEFAULT_OBSTACLE_RADII = (0.08,) * 4
+DEFAULT_OBSTACLE_RADII = (0.1,) * 3
 
 
 # Collision bits: moving bodies collide with each other and with static geoms (obstacles,
