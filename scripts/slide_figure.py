@@ -47,13 +47,13 @@ def main():
         traj.append(np.asarray(pos[:, 0]))
     traj = np.stack(traj, axis=1)  # [offsets, T + 1, 2]
     r = float(env.radius[0])
-    fig, ax = plt.subplots(figsize=(7, 3.2))
+    fig, ax = plt.subplots(figsize=(7, 3.9))
     ax.add_patch(plt.Circle(centre, r_obst, color="0.25"))
     ax.add_patch(plt.Circle(centre, r_obst + r, fill=False, ls=":", color="0.5"))
     for k, y in enumerate(offsets):
         line, = ax.plot(traj[k, :, 0], traj[k, :, 1], ".-", ms=4, label=f"start {y:+.2f} off centre")
         ax.add_patch(plt.Circle(traj[k, -1], r, fill=False, color=line.get_color()))
-    ax.set(xlim=(-0.55, 0.75), ylim=(-0.25, 0.35), aspect="equal",
+    ax.set(xlim=(-0.55, 0.85), ylim=(-0.2, 0.55), aspect="equal",
            title=f"pursuers at full acceleration, {args.steps} steps of {env.dt:g} s, MJX contacts")
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()

@@ -218,7 +218,7 @@ def _np_rep(offset, dist, gain, d0):
 
 
 def _np_expert(pos, vel, evader, obst, cfg, half):
-    """A NumPy reference of SPEC §3, written loop by loop."""
+    """A NumPy reference of the expert of docs/task.md, written loop by loop."""
     n = pos.shape[0]
     forces, actions = np.zeros((n, 2)), np.zeros(n, int)
     dirs = np.array(apf.ACTION_DIRECTIONS)

@@ -1,4 +1,4 @@
-"""Artificial potential fields: the pursuers' expert and the evader's flee rule (SPEC §3).
+"""Artificial potential fields: the pursuers' expert and the evader's flee rule (docs/task.md).
 
 Pure functions on one env's arrays; `jax.vmap` batches them. Bodies are a leading axis.
 Repulsion law (the standard form the paper describes), at distance d below a range d0:

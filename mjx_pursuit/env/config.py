@@ -2,7 +2,7 @@
 
 Geometry (arena, radii, counts, dt) comes from the scene XML; everything here is what an
 MJCF file cannot say. The defaults marked "calibrated" were fixed once by
-`scripts/calibrate.py` (SPEC §1a; the README has the table) and are frozen: learning
+`scripts/calibrate.py` (docs/task.md has the table) and are frozen: learning
 targets are met by better learning, never by retuning these.
 """
 
@@ -52,7 +52,7 @@ class EnvConfig:
     state are computed once and each substep runs the rest; otherwise `mjx.step`. Both
     give the same steps."""
 
-    # --- bodies (SPEC §1) ---
+    # --- bodies (docs/task.md) ---
     pursuer_max_speed: float = 1.0
     evader_max_speed: float = 0.8
     pursuer_max_accel: float = 2.0
@@ -60,7 +60,7 @@ class EnvConfig:
     """Calibrated: an agile evader (it turns within a few substeps) slips out of a blind
     chase; its speed stays capped at evader_max_speed."""
 
-    # --- task (SPEC §2) ---
+    # --- task ---
     capture_radius: float = 0.3
     """d_c, centre to centre: every pursuer within it, and the evader surrounded. Calibrated."""
     safety_radius: float = 0.06
@@ -84,7 +84,7 @@ class EnvConfig:
     placement_tries: int = 64
     """Candidate positions drawn per spawn point or obstacle."""
 
-    # --- APF expert (SPEC §3; the paper's k_att, k_rep, d0) ---
+    # --- APF expert (the paper's k_att, k_rep, d0) ---
     k_att: float = 2.0
     k_rep: float = 1.5
     d0: float = 0.5
@@ -99,7 +99,7 @@ class EnvConfig:
     apf_static_force: float = 1e-3
     """Below this |F| the expert chooses the static action."""
 
-    # --- evader (SPEC §2) ---
+    # --- evader ---
     flee_range: float = 0.3
     """Pursuers farther than this do not repel the evader. Calibrated."""
     flee_gain: float = 1.5
@@ -109,7 +109,7 @@ class EnvConfig:
     wander_accel: float = 0.5
     """Wandering acceleration as a fraction of the evader's max."""
 
-    # --- reward (SPEC §2; paper §3.2 (5)) ---
+    # --- reward (paper §3.2 (5)) ---
     w_track: float = 10.0
     """Weight of the distance decrease d_{t-1} - d_t, per pursuer."""
     w_collide: float = 1.0
