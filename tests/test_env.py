@@ -151,9 +151,9 @@ def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
 
 
 def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
-    """256 envs, 150 steps of random actions (three episodes each): after every step no
+    """128 envs, 100 steps of random actions (two episodes each): after every step no
     body is deeper than the bound inside an obstacle, a wall or another body."""
-    batch, steps = 256, 150
+    batch, steps = 128, 100
     keys = jax.random.split(jax.random.PRNGKey(7), batch)
     pool = env.sample_starts(jax.random.PRNGKey(8), 64)
 

@@ -7,23 +7,20 @@ import numpy as np
 import pytest
 
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.env.pursuit import PursuitEnv, surrounded
 from mjx_pursuit.runs import render
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, apf_policy, episode_stats
 from mjx_pursuit.scene.builder import BODY_HEIGHT
 
-MAX_STEPS = 12  # APF captures evaluation episode 0 of seed 0 in 10 steps; the others time out
-# The default scene with the closed-form physics: rendering does not depend on which
-# physics stepped the rollout, and it compiles in a third of MJX's time on 2 CPU cores.
-PHYSICS = "jax"
-EPISODES = 4
+MAX_STEPS = 34  # APF captures evaluation episode 4 of seed 0 in 33 steps; episodes 0-3 time out
+EPISODES = 5
 SIZE = 128
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.fixture(scope="module")
 def small_env():
-    return PursuitEnv(EnvConfig(max_steps=MAX_STEPS, physics=PHYSICS), check_placement=False)
+    return PursuitEnv(EnvConfig(max_steps=MAX_STEPS), check_placement=False)
 
 
 @pytest.fixture(scope="module")
@@ -74,8 +71,8 @@ def test_rollout_records_each_episode_up_to_its_pre_reset_terminal_state(small_e
         # No jump to a fresh episode anywhere, the terminal frame included.
         jumps = np.linalg.norm(np.diff(e.pos, axis=0), axis=-1) > step_cap  # [T, N + 1]
         assert not jumps.any(), f"episode {k} jumps at steps {np.flatnonzero(jumps.any(axis=1)) + 1}"
-        dist = np.linalg.norm(e.pos[:, :-1] - e.pos[:, None, -1], axis=-1)  # [T + 1, N]
-        np.testing.assert_array_equal(e.captured, np.all(dist < env.config.capture_radius, axis=1))
+        surround = jax.vmap(lambda p: surrounded(p[-1], p[:-1], e.obstacles, env.half, env.config.capture_radius))
+        np.testing.assert_array_equal(e.captured[1:], np.asarray(surround(e.pos[1:])))
         assert not e.captured[:-1].any() and (e.success or e.length == MAX_STEPS)
 
 
@@ -85,12 +82,27 @@ def test_frames_show_every_body_where_the_camera_sees_it(small_env, episodes, fr
     below_text = frames[:, SIZE // 3:].astype(int)
     assert np.all(np.abs(np.diff(below_text, axis=0)).sum(axis=(1, 2, 3)) > 0), "a frame repeats"
     assert frames.mean() > 60, "frames are (nearly) black"
+    r = small_env.layout.body_radius
+    checked = 0
     for t in range(e.length + 1):
         for i in range(small_env.n_agents + 1):
+            # Bodies now touch one another and the obstacles, which stand taller than them:
+            # at this resolution a neighbour bleeds into a small disc, or the camera's
+            # perspective hides its edge. Check each body where it stands clear.
+            others = np.linalg.norm(e.pos[t] - e.pos[t, i], axis=1) - r - r[i]
+            others[i] = np.inf
+            walls = small_env.half - np.abs(e.pos[t, i]) - r[i]
+            surface = np.linalg.norm(e.obstacles[:, :2] - e.pos[t, i], axis=1) - e.obstacles[:, 2] - r[i]
+            if min(others.min(), surface.min(), walls.min()) < 0.04:
+                continue
             u, v, scale = _pixel(small_env, e.pos[t, i], SIZE)
+            if v < SIZE // 3 + 3:  # under the text overlay's rows
+                continue
+            checked += 1
             radius = max(1.5, small_env.layout.body_radius[i] * scale)
             here = _colour_distance(frames[t], u, v, radius, e.colours[i, :3])
             assert here < 25, f"body {i} not seen at frame {t} (colour distance {here:.0f})"
+    assert checked > (e.length + 1) * (small_env.n_agents + 1) // 4  # most frames of most bodies
     # ... and not where it was at the start, once it has moved away (only its lighter
     # trail lies there).
     for i in range(small_env.n_agents + 1):
