@@ -71,8 +71,9 @@ def test_rollout_records_each_episode_up_to_its_pre_reset_terminal_state(small_e
         # No jump to a fresh episode anywhere, the terminal frame included.
         jumps = np.linalg.norm(np.diff(e.pos, axis=0), axis=-1) > step_cap  # [T, N + 1]
         assert not jumps.any(), f"episode {k} jumps at steps {np.flatnonzero(jumps.any(axis=1)) + 1}"
-        surround = jax.vmap(lambda p: surrounded(p[-1], p[:-1], e.obstacles, env.half, env.config.capture_radius))
-        np.testing.assert_array_equal(e.captured[1:], np.asarray(surround(e.pos[1:])))
+        surround = jax.vmap(surrounded, in_axes=(0, 0, None, None, None))
+        frames_surrounded = surround(e.pos[1:, -1], e.pos[1:, :-1], e.obstacles, env.half, env.config.capture_radius)
+        np.testing.assert_array_equal(e.captured[1:], np.asarray(frames_surrounded))
         assert not e.captured[:-1].any() and (e.success or e.length == MAX_STEPS)
 
 
