@@ -7,6 +7,6 @@ bash scripts/setup.sh
 . .venv/bin/activate
 run="outputs/quickstart-$(date +%Y%m%d-%H%M%S)"
 mjx-pursuit eval --method apf --episodes 1000
-mjx-pursuit train --method bctd_mappo --preset default --total-env-steps 1280000 --out "$run"
+mjx-pursuit train --method bctd_mappo --preset default --total-env-steps 640000 --out "$run"
 mjx-pursuit render --checkpoint "$run" --with-apf --episodes 2 --out "$run/video"
 echo "metrics: $run/metrics.jsonl  summary: $run/summary.json  curves: $run/curves.png  videos: $run/video/"

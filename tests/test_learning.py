@@ -73,9 +73,11 @@ def test_bc_loss_and_accuracy():
     assert float(smooth) == pytest.approx(float(expected), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_behaviour_cloning_learns_the_expert(pass_env):
-    """A short BC(+TD) run (about 100 s on a 2-core CPU): the actor agrees with APF on
-    more than 90 % of held-out expert states, and the TD critic fits its targets."""
+    """The `default` preset's BC(+TD) pretraining (slow: 2048 x 100 expert steps): the
+    actor agrees with APF on more than 90 % of held-out expert states, and the TD critic
+    fits its targets. The default run checks pretraining on the smoke run instead."""
     from mjx_pursuit.algorithms import bctd, mappo
 
     env = pass_env

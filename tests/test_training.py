@@ -40,6 +40,10 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
     # budget (BC from APF, then 10k env steps of MAPPO) learns a clear fraction of it.
     assert final["success_rate"]["mean"] > random["success_rate"]["mean"] + 0.05
     assert json.loads((out / "config.json").read_text())["method"] == "bctd_mappo"
+    # BCTD pretraining learned: the clone agrees with the expert more, the critic fits better.
+    pre = [json.loads(x) for x in (out / "pretrain.jsonl").read_text().splitlines()]
+    assert pre[-1]["heldout_accuracy"] > pre[0]["heldout_accuracy"] + 0.05 and pre[-1]["heldout_accuracy"] > 0.4
+    assert pre[-1]["value_loss"] < pre[0]["value_loss"]
 
 
 def test_refuses_to_overwrite_a_run(smoke_run):

@@ -116,7 +116,7 @@ PRESETS: dict[str, TrainConfig] = {
                              learning_starts=1000, eps_decay_steps=5000),
         maddpg=maddpg.MADDPGConfig(num_envs=64, rollout_steps=10, updates_per_epoch=5, buffer_capacity=10_000,
                                    learning_starts=1000)),
-    # The 2-core CPU run of the README (<= 15 minutes).
+    # The 2-core CPU runs of the README (their budgets are given with --total-env-steps).
     "default": TrainConfig(
         total_env_steps=3_000_000, eval_episodes=500,
         ppo=mappo.PPOConfig(num_envs=512, rollout_steps=50, epochs=4, minibatches=4, updates_per_epoch=5),
