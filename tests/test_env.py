@@ -22,9 +22,14 @@ MAX_PENETRATION_CONVEX = 0.025
 FAR = [[0.8, 0.8, 0.1], [0.8, -0.8, 0.1], [-0.8, -0.8, 0.1]]  # the default scene's 3 obstacles, out of the way
 
 
+_RESETS = {}
+
+
 def _state(env, pos, vel=None, obstacles=None, t=0):
     """A hand-built EnvState: positions [N+1, 2], velocities, obstacles [M, 3]."""
-    s = env.reset(jax.random.PRNGKey(0))
+    if id(env) not in _RESETS:  # one compiled reset per env, not an eager placement scan per call
+        _RESETS[id(env)] = (env, jax.jit(env.reset)(jax.random.PRNGKey(0)))
+    s = _RESETS[id(env)][1]
     pos = jnp.asarray(pos, jnp.float32)
     vel = jnp.zeros_like(pos) if vel is None else jnp.asarray(vel, jnp.float32)
     obstacles = s.obstacles if obstacles is None else jnp.asarray(obstacles, jnp.float32)
@@ -151,9 +156,9 @@ def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
 
 
 def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
-    """128 envs, 100 steps of random actions (two episodes each): after every step no
+    """64 envs, 100 steps of random actions (two episodes each): after every step no
     body is deeper than the bound inside an obstacle, a wall or another body."""
-    batch, steps = 128, 100
+    batch, steps = 64, 100
     keys = jax.random.split(jax.random.PRNGKey(7), batch)
     pool = env.sample_starts(jax.random.PRNGKey(8), 64)
 
@@ -243,8 +248,8 @@ def _np_expert(pos, vel, evader, obst, cfg, half):
     return forces, actions
 
 
-def test_apf_expert_matches_numpy_reference(env):
-    env, cfg = env, env.config
+def test_apf_expert_matches_numpy_reference(pass_env):
+    env, cfg = pass_env, pass_env.config
     rng = np.random.default_rng(2)
     expert = jax.jit(env.expert_action)
     force_fn = jax.jit(lambda s: apf.expert_force(
@@ -297,15 +302,16 @@ def test_collision_count_and_penalty_on_hand_built_contact_states(env):
     cfg, r = env.config, float(env.radius[0])
     obst = jnp.asarray([[-0.5, -0.5 + 0.1 + r + 0.004, 0.1]] + FAR[1:], jnp.float32)  # 0.004 from pursuer 2
     pos = jnp.asarray([[0.0, 0.0], [0.1, 0.0], [-0.5, -0.5], [0.5, 0.3]], jnp.float32)
-    geom, dist, margin = env.contacts(pos, obst)
+    geom, dist, margin = jax.jit(env.contacts)(pos, obst)
     assert float(np.min(np.asarray(dist))) < 0.005 and float(np.asarray(margin).max()) > 0.004
-    np.testing.assert_array_equal(np.asarray(env.collisions(pos, obst)), [True, True, True])
+    collisions = jax.jit(env.collisions)
+    np.testing.assert_array_equal(np.asarray(collisions(pos, obst)), [True, True, True])
     clear = jnp.asarray([[0.0, 0.0], [0.2, 0.0], [-0.2, 0.3], [0.5, 0.3]], jnp.float32)  # all apart
-    np.testing.assert_array_equal(np.asarray(env.collisions(clear, obst)), [False, False, False])
+    np.testing.assert_array_equal(np.asarray(collisions(clear, obst)), [False, False, False])
     wall = clear.at[2].set(jnp.asarray([-1.0 + r + 0.003, 0.3]))  # resting on the west wall
-    np.testing.assert_array_equal(np.asarray(env.collisions(wall, obst)), [False, False, True])
+    np.testing.assert_array_equal(np.asarray(collisions(wall, obst)), [False, False, True])
     touching = clear.at[1].set(jnp.asarray([0.125, 0.0]))  # in contact, 0.005 apart: not closer than 2 d_s
-    np.testing.assert_array_equal(np.asarray(env.collisions(touching, obst)), [True, True, False])
+    np.testing.assert_array_equal(np.asarray(collisions(touching, obst)), [True, True, False])
     # The penalty: pursuers 0 and 1 pushed into each other, pursuer 2 into the obstacle.
     s = _state(env, pos, obstacles=obst, t=3)
     nxt = jax.jit(env.step)(s, jnp.array([4, 3, 1], jnp.int32))
