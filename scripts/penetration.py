@@ -73,8 +73,9 @@ def main():
         path = Path(tmp) / "box.xml"
         path.write_text(xml)
         box_env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
-        report = {"physics_dt": env.layout.physics_dt, "substeps": env.n_substeps, "pursuer_radius": float(env.radius[0]),
-                  "cylinder scene": measure(env, False), "box obstacle": measure(box_env, True)}
+        report = {"physics_dt": env.layout.physics_dt, "substeps": env.n_substeps,
+                  "pursuer_radius": float(env.radius[0]), "cylinder scene": measure(env, False),
+                  "box obstacle": measure(box_env, True)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
