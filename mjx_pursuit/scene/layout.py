@@ -25,15 +25,31 @@ without being an obstacle or a wall is an error that names the element. The XML'
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import copy
 import dataclasses
+import importlib.resources
 import re
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-DEFAULT_SCENE = Path(__file__).resolve().parents[2] / "models" / "pursuit.xml"
+
+def _packaged_scene(name: str) -> Path:
+    """A scene shipped as package data in `mjx_pursuit/models/`, as a file on disk (MuJoCo
+    compiles from a path). An installed package is a folder, so this is the file itself; a
+    package imported from a zip gets a copy extracted for the life of the process."""
+    resource = importlib.resources.files("mjx_pursuit").joinpath("models", name)
+    if isinstance(resource, Path):
+        return resource
+    stack = contextlib.ExitStack()
+    atexit.register(stack.close)
+    return stack.enter_context(importlib.resources.as_file(resource))
+
+
+DEFAULT_SCENE = _packaged_scene("pursuit.xml")
 
 
 class SceneError(ValueError):
