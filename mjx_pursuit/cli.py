@@ -15,10 +15,8 @@ import sys
 import types
 from pathlib import Path
 
-from mjx_pursuit.learning.checks import SEED_LIMIT
+from mjx_pursuit.checks import SEED_LIMIT
 
-METHODS = ["mappo", "apf_mappo", "bctd_mappo", "qmix", "maddpg"]
-PRESETS = ["smoke", "default", "paper"]
 COUNT_LIMIT = 2**31 - 1  # episodes, seeds and devices become int32 array sizes or keys
 
 
@@ -99,6 +97,11 @@ def _step(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from mjx_pursuit.algorithms.registry import METHODS, PRETRAINING
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.runs.evaluate import RULES
+
+    methods = ", ".join(METHODS)
     p = _Parser(prog="mjx-pursuit", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -107,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = command("eval", "evaluate APF, random or chase pursuers or a trained checkpoint; prints JSON")
     src = e.add_mutually_exclusive_group(required=True)
-    src.add_argument("--method", choices=["apf", "random", "chase"],
+    src.add_argument("--method", choices=list(RULES),
                      help="a scripted policy: the APF expert, uniform random actions, or chase (straight "
                           "at the evader, blind to obstacles; a yardstick)")
     src.add_argument("--checkpoint", metavar="DIR", help="a `train --out` directory (or one seed_<s>/ of it)")
@@ -120,9 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MJCF scene (default: the run's own copy for --checkpoint, else models/pursuit.xml)")
     _cache_flags(e)
 
-    t = command("train", "train mappo, apf_mappo, bctd_mappo, qmix or maddpg into a run directory")
-    t.add_argument("--method", choices=METHODS, default="bctd_mappo", help="the learner")
-    t.add_argument("--preset", choices=PRESETS, default="default",
+    t = command("train", f"train a method ({methods}) into a run directory")
+    t.add_argument("--method", choices=list(METHODS), default="bctd_mappo",
+                   help="the learner and its pretraining: apf_mappo and bctd_mappo are MAPPO after BC "
+                        "and after BCTD from the APF expert")
+    t.add_argument("--pretrain", choices=PRETRAINING,
+                   help="override the method's pretraining (default: the method's own)")
+    t.add_argument("--preset", choices=list(PRESETS), default="default",
                    help="smoke: seconds on a CPU; default: the README's CPU run; paper: one GPU")
     t.add_argument("--out", required=True, metavar="DIR",
                    help="the run directory: new or empty, or a run to continue with --resume")
@@ -145,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     _cache_flags(t)
 
     tb = command("table2", "train and evaluate every method of the paper's Table 2")
-    tb.add_argument("--preset", choices=PRESETS, default="default",
+    tb.add_argument("--preset", choices=list(PRESETS), default="default",
                     help="smoke: seconds on a CPU; default: the README's CPU run; paper: one GPU")
     tb.add_argument("--seeds", type=_count, default=3, help="seeds per method")
     tb.add_argument("--seed", type=_seed, default=0, help="the first seed")
@@ -157,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = command("render", "render rollouts to mp4 and a trajectory figure")
     src = r.add_mutually_exclusive_group(required=True)
-    src.add_argument("--method", choices=["apf", "random"], help="a scripted policy")
+    src.add_argument("--method", choices=list(RULES), help="a scripted policy")
     src.add_argument("--checkpoint", metavar="DIR", action="append",
                      help="a `train --out` directory; repeat it to compare policies side by side")
     r.add_argument("--with-apf", action="store_true",
@@ -216,7 +223,7 @@ def _load(args, run_dir):
 
 def cmd_eval(args) -> dict:
     from mjx_pursuit.runs import evaluate as ev
-    from mjx_pursuit.runs.rundir import to_json
+    from mjx_pursuit.runs.records import to_json
 
     if args.step is not None and not args.checkpoint:
         raise ValueError("--step picks a checkpoint step; it needs --checkpoint")
@@ -228,7 +235,7 @@ def cmd_eval(args) -> dict:
         source = {"checkpoint": str(Path(args.checkpoint).resolve()), "step": got.step}
     else:
         env = _env(args.scene)
-        policy = {"apf": ev.apf_policy, "random": ev.random_policy, "chase": ev.chase_policy}[args.method](env)
+        policy = ev.RULES[args.method](env)
     out = ev.evaluate(env, policy, episodes=args.episodes, seed=args.seed)
     out = {"method": args.method or "checkpoint", **source, "scene": env.layout.path, **out}
     print(to_json(out))
@@ -236,19 +243,20 @@ def cmd_eval(args) -> dict:
 
 
 def cmd_train(args) -> dict:
-    import dataclasses
-
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.overrides import apply_overrides
-    from mjx_pursuit.runs.rundir import to_json
-    from mjx_pursuit.runs.train import PRESETS, train
+    from mjx_pursuit.runs.records import to_json
 
     _check_out(args.out)
-    cfg = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds,
-                              devices=args.devices)
+    cfg = PRESETS[args.preset].with_method(args.method)
+    if args.pretrain:
+        cfg = cfg.replace(pretrain=args.pretrain)
+    cfg = cfg.replace(seed=args.seed, seeds=args.seeds, devices=args.devices)
     if args.scene:
-        cfg = dataclasses.replace(cfg, env=cfg.env.replace(scene=args.scene))
+        cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
     if args.total_env_steps:
-        cfg = dataclasses.replace(cfg, total_env_steps=args.total_env_steps)
+        cfg = cfg.replace(total_env_steps=args.total_env_steps)
     try:
         cfg = apply_overrides(cfg, args.set)
     except ValueError as err:
@@ -275,9 +283,9 @@ def cmd_table2(args) -> dict:
 
 
 def cmd_render(args) -> dict:
+    from mjx_pursuit.render.job import render_command
     from mjx_pursuit.runs import evaluate as ev
-    from mjx_pursuit.runs.render import render_command
-    from mjx_pursuit.runs.rundir import to_json
+    from mjx_pursuit.runs.records import to_json
 
     if args.method == "apf" and args.with_apf:
         raise ValueError("--with-apf renders APF beside --checkpoint policies or --method random; "
@@ -292,12 +300,12 @@ def cmd_render(args) -> dict:
         for d in args.checkpoint:
             got = _load(args, d)
             env = env or got.env
-            name = got.config["method"] if got.config["method"] not in policies else d
+            name = got.method if got.method not in policies else d
             policies[name] = got.policy
             sources[name] = {"checkpoint": str(Path(d).resolve()), "step": got.step}
     else:
         env = _env(args.scene)
-        policies[args.method] = ev.apf_policy(env) if args.method == "apf" else ev.random_policy(env)
+        policies[args.method] = ev.RULES[args.method](env)
     if args.with_apf:
         policies = {"apf": ev.apf_policy(env), **policies}
     paths = render_command(env, policies, episodes=args.episodes, seed=args.seed, out_dir=args.out,

@@ -27,6 +27,7 @@ import jax  # noqa: E402
 from mjx_pursuit.algorithms import bctd, mappo  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
+from mjx_pursuit.learning.networks import make_actor_critic  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -43,7 +44,7 @@ def main(argv=None) -> dict:
                           minibatches=args.minibatches)
     report = {"device": jax.devices()[0].device_kind, "bctd": dataclasses.asdict(cfg), "runs": {}}
     for features in (False, True):
-        nets = mappo.make_networks(env, (100, 100, 100), obs_features=features)
+        nets = make_actor_critic(env, (100, 100, 100), obs_features=features)
         a0, c0 = mappo.init_params(env, nets, jax.random.PRNGKey(0))
         t0 = time.perf_counter()
         res = jax.jit(lambda a, c, k, nets=nets: bctd.pretrain(env, cfg, nets.actor, nets.critic, a, c, k,

@@ -35,13 +35,14 @@ for path in (ROOT, ROOT / "scripts"):
 
 import bench_env  # noqa: E402
 import bench_train  # noqa: E402
+import benchlib as bench  # noqa: E402
 import jax  # noqa: E402
 
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
-from mjx_pursuit.runs import bench  # noqa: E402
 from mjx_pursuit.runs.compile_cache import enable_compile_cache  # noqa: E402
-from mjx_pursuit.runs.train import PRESETS, train  # noqa: E402
+from mjx_pursuit.runs.config import PRESETS  # noqa: E402
+from mjx_pursuit.runs.loop import train  # noqa: E402
 
 RUN_FIELDS = ("wall_s", "compile_s", "wall_s_to_0.95", "wall_s_to_0.99", "wall_s_to_0.95_excl_compile",
               "wall_s_to_0.99_excl_compile", "episodes_to_converge", "rl_episodes_to_converge",
@@ -68,7 +69,7 @@ def train_runs(args, out: Path) -> list[dict]:
         enable_compile_cache(out / "xla_cache")
     rows = []
     for method in args.methods.split(","):
-        cfg = dataclasses.replace(PRESETS[args.preset], method=method)
+        cfg = PRESETS[args.preset].with_method(method)
         if args.total_env_steps:
             cfg = dataclasses.replace(cfg, total_env_steps=args.total_env_steps)
         run_dir = out / f"run_{method}"

@@ -30,7 +30,8 @@ METHODS = ("mappo", "bctd_mappo")
 def run(preset: str, seeds: int, counts: list[int], out: Path, total_env_steps: int | None) -> dict:
     import numpy as np
 
-    from mjx_pursuit.runs.train import PRESETS, train
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.runs.loop import train
     from mjx_pursuit.scene.builder import write_scene
 
     base = dataclasses.replace(PRESETS[preset], seeds=seeds)
@@ -41,7 +42,7 @@ def run(preset: str, seeds: int, counts: list[int], out: Path, total_env_steps: 
         scene = write_scene(out / f"scene_m{m}.xml", n_obstacles=m, overwrite=True)
         row = {"obstacles": m}
         for method in METHODS:
-            cfg = dataclasses.replace(base, method=method, env=base.env.replace(scene=str(scene.resolve())))
+            cfg = base.with_method(method).replace(env=base.env.replace(scene=str(scene.resolve())))
             print(f"== {m} obstacles, {method}", flush=True)
             summary = train(cfg, out / f"m{m}_{method}", progress=False)
             per_seed = summary.get("per_seed", [summary])

@@ -27,11 +27,11 @@ for path in (ROOT, ROOT / "scripts"):
         sys.path.insert(0, str(path))
 
 import bench_train  # noqa: E402
+import benchlib as bench  # noqa: E402
 import jax  # noqa: E402
 
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
-from mjx_pursuit.runs import bench  # noqa: E402
 
 
 def _traced(fn, args, trace_dir: Path, top: int) -> dict:

@@ -43,12 +43,13 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
 
     from mjx_pursuit.runs.compile_cache import enable_compile_cache
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
-    from mjx_pursuit.runs.train import PRESETS, train
 
     if args.compile_cache:
         enable_compile_cache(args.compile_cache)
-    base = dataclasses.replace(PRESETS[args.preset], method=args.method, seed=args.seed, seeds=args.seeds)
+    base = PRESETS[args.preset].with_method(args.method).replace(seed=args.seed, seeds=args.seeds)
     if args.total_env_steps:
         base = dataclasses.replace(base, total_env_steps=int(args.total_env_steps))
     try:  # every error before any run

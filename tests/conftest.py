@@ -12,7 +12,7 @@ logging.getLogger("absl").setLevel(logging.ERROR)
 def smoke_config():
     """The smoke preset on the task itself (MJX with contacts): the end-to-end run that
     must learn, shared by the training and run-machinery tests."""
-    from mjx_pursuit.runs.train import PRESETS
+    from mjx_pursuit.runs.config import PRESETS
 
     return PRESETS["smoke"]
 
@@ -49,7 +49,7 @@ def batch_step(env):
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory):
     """(run directory, summary) of a finished smoke run (`smoke_config()`, seed 0)."""
-    from mjx_pursuit.runs.train import train
+    from mjx_pursuit.runs.loop import train
 
     out = tmp_path_factory.mktemp("run") / "bctd"
     return out, train(smoke_config(), out, progress=False)

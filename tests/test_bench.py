@@ -8,10 +8,10 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from mjx_pursuit.runs import bench
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import bench_train  # noqa: E402
+import benchlib as bench  # noqa: E402
 
 
 def test_trace_summary_sums_the_traced_ops(tmp_path):

@@ -36,14 +36,15 @@ def test_bad_arguments_exit_2(argv, capsys):
 def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, monkeypatch):
     """`train --set FIELD=VALUE` reaches the config train gets; an override of the frozen
     task or a bad value exits 2 naming it, before anything is written."""
-    from mjx_pursuit.runs import train as train_mod
+    from mjx_pursuit.runs import loop as train_mod
+    from mjx_pursuit.runs.config import PRESETS
 
     got = {}
     monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: got.setdefault("cfg", cfg) and {})
     main(["train", "--preset", "paper", "--out", str(tmp_path / "a"),
           "--set", "ppo.compute_dtype=float32", "--set", "ppo.actor_lr=3e-4"])
     assert got["cfg"].ppo.compute_dtype == "float32" and got["cfg"].ppo.actor_lr == 3e-4
-    assert got["cfg"].ppo.num_envs == train_mod.PRESETS["paper"].ppo.num_envs
+    assert got["cfg"].ppo.num_envs == PRESETS["paper"].ppo.num_envs
     for item, message in [("env.capture_radius=0.3", "frozen"), ("ppo.compute_dtype=float16", "compute_dtype")]:
         assert main(["train", "--out", str(tmp_path / "b"), "--set", item]) == 2
         err = capsys.readouterr().err

@@ -9,7 +9,7 @@ import pytest
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv, constant_stages_blocker, surrounded
+from mjx_pursuit.env.pursuit import PursuitEnv, autoreset, constant_stages_blocker, surrounded
 from mjx_pursuit.scene.builder import build_xml, write_scene
 from mjx_pursuit.scene.layout import SceneError
 
@@ -164,8 +164,8 @@ def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(
 
     def body(states, k):
         actions = jax.random.randint(k, (batch, env.n_agents), 0, env.n_actions)
-        nxt = jax.vmap(lambda s, a: env.step(s, a, starts=pool))(states, actions)
-        stepped = jax.vmap(lambda s, a: env.step(s, a, auto_reset=False))(states, actions)
+        nxt = jax.vmap(autoreset(env, pool))(states, actions)
+        stepped = jax.vmap(env.step)(states, actions)
         return nxt, (stepped.pos, states.obstacles)
 
     _, (pos, obst) = jax.jit(lambda s, ks: jax.lax.scan(body, s, ks))(
@@ -324,7 +324,7 @@ def test_capture_by_surround_ends_the_episode_with_its_reward(env):
     pos = [[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17], [0.0, 0.0]]  # surrounded within d_c
     nxt = jax.jit(env.step)(_state(env, pos, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
     i = nxt.info
-    assert bool(i.captured) and bool(i.near) and bool(nxt.done) and int(nxt.t) == 0
+    assert bool(i.captured) and bool(i.near) and bool(nxt.done) and int(nxt.t) == 10  # step never resets
     assert float(i.reward_success) == cfg.r_success
     assert float(i.reward_step) == pytest.approx(-cfg.w_step * 3 * 10 / cfg.max_steps)
     one_side = [[0.2, 0.05], [0.2, -0.05], [0.15, 0.12], [0.0, 0.0]]  # near, not surrounding
@@ -490,9 +490,9 @@ def test_pooled_auto_reset_takes_a_pool_member(env):
     s = _state(env, [[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17], [0.0, 0.0]], obstacles=far, t=9)  # surrounded
     pool = env.sample_starts(jax.random.PRNGKey(3), 5)
     a = jnp.zeros(3, jnp.int32)
-    nxt = jax.jit(lambda s, a, p: env.step(s, a, starts=p))(s, a, pool)
-    ref = jax.jit(env.step)(s, a)  # the same step, fresh start built inside
-    assert bool(nxt.done) and int(nxt.t) == 0
+    nxt = jax.jit(lambda s, a, p: autoreset(env, p)(s, a))(s, a, pool)
+    ref = jax.jit(autoreset(env))(s, a)  # the same step, fresh start built inside
+    assert bool(nxt.done) and int(nxt.t) == 0 and int(ref.t) == 0
     member = [k for k in range(5) if np.allclose(np.asarray(pool.pos[k]), np.asarray(nxt.pos))]
     assert len(member) == 1
     np.testing.assert_array_equal(np.asarray(nxt.obstacles), np.asarray(pool.obstacles[member[0]]))
@@ -502,7 +502,7 @@ def test_pooled_auto_reset_takes_a_pool_member(env):
     assert float(nxt.info.episode_return) == pytest.approx(float(ref.info.episode_return))
     # Far from capture: identical to the step without a pool.
     s2 = _state(env, [[0.9, 0.9], [-0.9, 0.9], [0.9, -0.9], [0.0, 0.0]], obstacles=far, t=3)
-    with_pool = jax.jit(lambda s, a, p: env.step(s, a, starts=p))(s2, a, pool)
+    with_pool = jax.jit(lambda s, a, p: autoreset(env, p)(s, a))(s2, a, pool)
     without = jax.jit(env.step)(s2, a)
     assert not bool(with_pool.done)
     np.testing.assert_allclose(np.asarray(with_pool.pos), np.asarray(without.pos), atol=1e-6)

@@ -8,6 +8,7 @@ import pytest
 from mjx_pursuit.env.pursuit import ObsLayout
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.features import feature_size, inverse_distance_features
+from mjx_pursuit.learning.networks import make_actor_critic
 
 
 def test_gae_hand_worked():
@@ -82,7 +83,7 @@ def test_behaviour_cloning_learns_the_expert(pass_env):
 
     env = pass_env
     cfg = bctd.BCTDConfig(num_envs=2048, rollout_steps=100, heldout_envs=256, sweeps=25, minibatches=200)
-    nets = mappo.make_networks(env, (100, 100, 100))
+    nets = make_actor_critic(env, (100, 100, 100))
     a0, c0 = mappo.init_params(env, nets, jax.random.PRNGKey(0))
     res = jax.jit(lambda a, c, k: bctd.pretrain(env, cfg, nets.actor, nets.critic, a, c, k))(
         a0, c0, jax.random.PRNGKey(1))
@@ -98,10 +99,9 @@ def test_behaviour_cloning_learns_the_expert(pass_env):
 
 def test_raw_observation_actor_still_builds(pass_env):
     """obs_features=False gives the paper's plain input (observation + agent id)."""
-    from mjx_pursuit.algorithms import mappo
 
-    raw = mappo.make_networks(pass_env, (8,), obs_features=False)
-    feat = mappo.make_networks(pass_env, (8,))
+    raw = make_actor_critic(pass_env, (8,), obs_features=False)
+    feat = make_actor_critic(pass_env, (8,))
     obs = jnp.zeros((pass_env.n_agents, pass_env.obs_size))
     p_raw = raw.actor.init(jax.random.PRNGKey(0), obs)
     p_feat = feat.actor.init(jax.random.PRNGKey(0), obs)
@@ -116,8 +116,8 @@ def test_bfloat16_networks_keep_float32_parameters_and_outputs(pass_env):
     agree with the float32 networks to bfloat16's precision; a bad dtype is refused."""
     from mjx_pursuit.algorithms import mappo
 
-    f32 = mappo.make_networks(pass_env, (32, 32))
-    bf16 = mappo.make_networks(pass_env, (32, 32), compute_dtype="bfloat16")
+    f32 = make_actor_critic(pass_env, (32, 32))
+    bf16 = make_actor_critic(pass_env, (32, 32), compute_dtype="bfloat16")
     s = pass_env.reset(jax.random.PRNGKey(0))
     a, c = mappo.init_params(pass_env, f32, jax.random.PRNGKey(1))
     assert all(x.dtype == jnp.float32 for x in jax.tree.leaves((a, c)))
@@ -143,7 +143,7 @@ def test_actor_on_its_prebuilt_input_is_the_actor(pass_env):
     obs = jax.vmap(pass_env.reset)(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
     n, o = obs.shape[-2:]
     for dtype in ("float32", "bfloat16"):
-        actor = mappo.make_networks(pass_env, (16, 16), compute_dtype=dtype).actor
+        actor = make_actor_critic(pass_env, (16, 16), compute_dtype=dtype).actor
         params = actor.init(jax.random.PRNGKey(1), obs[0])
         assert set(params["params"]) == {"MLP_0"}
         x = actor.input(obs)

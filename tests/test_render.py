@@ -8,7 +8,7 @@ import pytest
 
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv, surrounded
-from mjx_pursuit.runs import render
+from mjx_pursuit.render import figures, gl, job, record, video
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, apf_policy, episode_stats
 from mjx_pursuit.scene.builder import BODY_HEIGHT
 
@@ -25,12 +25,12 @@ def small_env():
 
 @pytest.fixture(scope="module")
 def episodes(small_env):
-    return render.rollout_states(small_env, apf_policy(small_env), seed=0, episodes=EPISODES)
+    return record.rollout_states(small_env, apf_policy(small_env), seed=0, episodes=EPISODES)
 
 
 @pytest.fixture(scope="module")
 def frames(small_env, episodes):
-    return render.render_episode(small_env, episodes[0], SIZE, SIZE)
+    return video.render_episode(small_env, episodes[0], SIZE, SIZE)
 
 
 def _pixel(env, xy, size):
@@ -116,20 +116,20 @@ def test_frames_show_every_body_where_the_camera_sees_it(small_env, episodes, fr
 def test_trajectory_figure_is_a_png_of_the_set_size(small_env, episodes, tmp_path):
     from PIL import Image
 
-    path = render.trajectory_figure(episodes[0], small_env.layout, tmp_path / "traj.png", title="APF")
+    path = figures.trajectory_figure(episodes[0], small_env.layout, tmp_path / "traj.png", title="APF")
     assert path.read_bytes()[:8] == PNG_SIGNATURE
     img = np.asarray(Image.open(path).convert("RGB"))
     assert img.shape == (600, 600, 3)
     for rgb in episodes[0].colours[:, :3]:  # every body's path is drawn in its colour
         assert (np.linalg.norm(img - 255 * rgb, axis=-1) < 20).sum() > 100
     with pytest.raises(FileExistsError, match="traj.png"):
-        render.trajectory_figure(episodes[0], small_env.layout, path)
+        figures.trajectory_figure(episodes[0], small_env.layout, path)
 
 
 def test_side_by_side_labels_and_pads_panels():
     a = np.full((5, 32, 40, 3), 10, np.uint8)
     b = np.full((3, 32, 24, 3), 200, np.uint8)
-    out = render.side_by_side({"APF": a, "BCTD+MAPPO": b}, gap=4)
+    out = video.side_by_side({"APF": a, "BCTD+MAPPO": b}, gap=4)
     header = out.shape[1] - 32
     assert out.shape == (5, 32 + header, 40 + 4 + 24, 3) and out.dtype == np.uint8
     np.testing.assert_array_equal(out[:, header:, :40], a)
@@ -142,9 +142,9 @@ def test_render_command_writes_videos_figures_and_refuses_to_overwrite(small_env
     import mediapy
 
     # The rollout is tested above; reuse it instead of compiling one per policy.
-    monkeypatch.setattr(render, "rollout_states", lambda env, policy, seed, n: episodes[:n])
+    monkeypatch.setattr(job, "rollout_states", lambda env, policy, seed, n: episodes[:n])
     policies = {"APF": None, "BCTD+MAPPO": None}
-    paths = render.render_command(small_env, policies, episodes=1, out_dir=tmp_path, width=64, height=48)
+    paths = job.render_command(small_env, policies, episodes=1, out_dir=tmp_path, width=64, height=48)
     assert sorted(paths) == ["apf_ep0.mp4", "apf_ep0.png", "bctd_mappo_ep0.mp4", "bctd_mappo_ep0.png",
                              "comparison_ep0.mp4", "render.json"]
     assert all(p.is_file() and p.parent == tmp_path for p in paths.values())
@@ -152,14 +152,14 @@ def test_render_command_writes_videos_figures_and_refuses_to_overwrite(small_env
     assert video.shape == (episodes[0].length + 1, 48, 64, 3)
     assert mediapy.read_video(paths["comparison_ep0.mp4"]).shape[2] >= 128
     with pytest.raises(FileExistsError, match="apf_ep0"):
-        render.render_command(small_env, policies, episodes=1, out_dir=tmp_path, width=64, height=48)
-    assert render.render_command(small_env, policies, episodes=1, out_dir=tmp_path, width=64, height=48,
+        job.render_command(small_env, policies, episodes=1, out_dir=tmp_path, width=64, height=48)
+    assert job.render_command(small_env, policies, episodes=1, out_dir=tmp_path, width=64, height=48,
                                  overwrite=True).keys() == paths.keys()
 
 
 def test_gl_backend_is_chosen_and_kept():
-    backend = render.choose_gl_backend()
-    assert backend == render.choose_gl_backend()
+    backend = gl.choose_gl_backend()
+    assert backend == gl.choose_gl_backend()
     import os
 
     assert os.environ["MUJOCO_GL"] == backend

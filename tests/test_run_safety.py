@@ -23,7 +23,7 @@ from conftest import smoke_config
 from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix
 from mjx_pursuit.cli import build_parser, main
 from mjx_pursuit.env.config import TASK_VERSION
-from mjx_pursuit.runs import train as train_mod
+from mjx_pursuit.runs import loop as train_mod
 from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
 from mjx_pursuit.runs.policies import load_policy
 from mjx_pursuit.runs.rundir import TASKS, RunError, read_jsonl, to_json, write_jsonl

@@ -12,9 +12,10 @@ def test_two_devices_match_one():
         os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
         import dataclasses, jax, numpy as np
         from mjx_pursuit.env.config import EnvConfig
-        from mjx_pursuit.runs.train import PRESETS, Trainer
+        from mjx_pursuit.runs.config import PRESETS
+        from mjx_pursuit.runs.trainer import Trainer
         assert len(jax.devices()) == 2, jax.devices()
-        base = dataclasses.replace(PRESETS["smoke"], method="mappo", env=EnvConfig(physics="pass_through"))
+        base = dataclasses.replace(PRESETS["smoke"].with_method("mappo"), env=EnvConfig(physics="pass_through"))
         out = {}
         for n in (1, 2):
             tr = Trainer(dataclasses.replace(base, devices=n))

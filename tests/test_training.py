@@ -10,7 +10,7 @@ import pytest
 from conftest import smoke_config
 
 from mjx_pursuit.algorithms import mappo
-from mjx_pursuit.runs import train as train_mod
+from mjx_pursuit.runs import loop as train_mod
 from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
 from mjx_pursuit.runs.policies import load_policy
 from mjx_pursuit.runs.rundir import RunError
@@ -162,7 +162,7 @@ def test_corrupt_checkpoint_falls_back_by_name_or_fails_clearly(smoke_run, tmp_p
 
 @pytest.mark.slow
 def test_several_seeds_train_together(tmp_path):
-    cfg = dataclasses.replace(SMOKE, method="mappo", seeds=2, seed=3)
+    cfg = dataclasses.replace(SMOKE.with_method("mappo"), seeds=2, seed=3)
     out = tmp_path / "group"
     summary = train_mod.train(cfg, out, progress=False)
     assert [s["seed"] for s in summary["per_seed"]] == [3, 4]

@@ -15,14 +15,15 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mjx_pursuit import checks
 from mjx_pursuit.env.pursuit import PursuitEnv
-from mjx_pursuit.learning import checks, losses
+from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, rollout
 
 
 @dataclasses.dataclass(frozen=True)
-class BCTDConfig:
+class BCTDConfig(checks.Config):
     num_envs: int = 2048
     """Envs the expert is rolled out in."""
     rollout_steps: int = 100

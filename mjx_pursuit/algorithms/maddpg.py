@@ -8,7 +8,7 @@ concatenated with every agent's one-hot (or relaxed) action. Each agent's policy
 is taken as in MADDPG: its own action relaxed from the actor, the others' from the buffer.
 Target networks follow by soft updates (tau); exploration samples from the actor, mixed
 with uniform actions with probability explore_eps. `make_train_epoch` compiles collection
-and gradient steps together as a scan (the off-policy loop of `learning.replay`).
+and gradient steps together as a scan (the off-policy loop of `learning.offpolicy`).
 """
 
 from __future__ import annotations
@@ -20,15 +20,16 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mjx_pursuit.algorithms import mappo
+from mjx_pursuit import checks
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import checks, losses, replay
-from mjx_pursuit.learning.replay import td_target
+from mjx_pursuit.learning import losses, offpolicy, replay
+from mjx_pursuit.learning.networks import ActorCritic, greedy, make_actor_critic
+from mjx_pursuit.learning.offpolicy import td_target
 from mjx_pursuit.learning.rollout import Act
 
 
 @dataclasses.dataclass(frozen=True)
-class MADDPGConfig(replay.OffPolicyConfig):
+class MADDPGConfig(offpolicy.OffPolicyConfig):
     """MADDPG's fields after the shared ones (collection, replay, gamma, hidden, ...).
     Each gradient step is one critic step and then one actor step."""
 
@@ -57,8 +58,7 @@ class MADDPGConfig(replay.OffPolicyConfig):
         checks.require_in(self, "explore_eps", 0.0, 1.0)
 
 
-Networks = mappo.Networks  # the shared Actor and a Critic, which here reads `critic_input`
-greedy_policy = mappo.greedy_policy  # argmax of `nets.actor`: (nets, actor_params) -> (states, key) -> [B, N]
+Networks = ActorCritic  # the shared Actor and a Critic, which here reads `critic_input`
 
 
 @struct.dataclass
@@ -71,11 +71,16 @@ class Learner:
     critic_opt: optax.OptState
 
 
-TrainState = replay.OffPolicyState  # with a `Learner`
+TrainState = offpolicy.OffPolicyState  # with a `Learner`
 
 
 def make_networks(env: PursuitEnv, cfg: MADDPGConfig) -> Networks:
-    return mappo.make_networks(env, cfg.hidden, cfg.obs_features)
+    return make_actor_critic(env, cfg.hidden, cfg.obs_features)
+
+
+def greedy_policy(nets: Networks, actor_params):
+    """Deterministic evaluation policy: argmax of the actor. (states, key) -> [B, N]."""
+    return greedy(nets.actor, actor_params)
 
 
 def make_optimizers(cfg: MADDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
@@ -106,7 +111,7 @@ def init_train_state(env: PursuitEnv, cfg: MADDPGConfig, key: jax.Array) -> Trai
     copy = lambda p: jax.tree.map(jnp.copy, p)  # targets get their own buffers: the epoch donates its input
     learner = Learner(actor_params, critic_params, copy(actor_params), copy(critic_params),
                       opt_a.init(actor_params), opt_c.init(critic_params))
-    return replay.init_state(env, cfg, learner, key)
+    return offpolicy.init_state(env, cfg, learner, key)
 
 
 def gumbel_softmax(key: jax.Array, logits: jax.Array, temperature: float, straight_through: bool) -> jax.Array:
@@ -183,9 +188,9 @@ def make_train_epoch(env: PursuitEnv, cfg: MADDPGConfig):
         (la, ma), ga = actor_grad(ln.actor_params, critic_params, batch, k_a)
         ua, actor_opt = opt_a.update(ga, ln.actor_opt, ln.actor_params)
         actor_params = optax.apply_updates(ln.actor_params, ua)
-        ln = Learner(actor_params, critic_params, replay.soft_update(ln.target_actor_params, actor_params, cfg.tau),
-                     replay.soft_update(ln.target_critic_params, critic_params, cfg.tau), actor_opt, critic_opt)
+        ln = Learner(actor_params, critic_params, offpolicy.soft_update(ln.target_actor_params, actor_params, cfg.tau),
+                     offpolicy.soft_update(ln.target_critic_params, critic_params, cfg.tau), actor_opt, critic_opt)
         return ln, dict(mc, **ma, critic_loss=lc, actor_loss=la, critic_grad_norm=optax.tree.norm(gc),
                         actor_grad_norm=optax.tree.norm(ga))
 
-    return replay.make_train_epoch(env, cfg, behaviour, grad_step)
+    return offpolicy.make_train_epoch(env, cfg, behaviour, grad_step)

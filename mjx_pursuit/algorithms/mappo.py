@@ -12,16 +12,15 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from mjx_pursuit import checks
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import checks, losses
-from mjx_pursuit.learning.networks import Actor, Critic
+from mjx_pursuit.learning import losses
+from mjx_pursuit.learning.networks import COMPUTE_DTYPES, ActorCritic, greedy, make_actor_critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
-
-COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
+class PPOConfig(checks.Config):
     num_envs: int = 256
     """Envs stepped in parallel (B)."""
     rollout_steps: int = 50
@@ -56,9 +55,7 @@ class PPOConfig:
         if self.value_clip is not None:
             checks.require_positive(self, ["value_clip"])
         checks.require_widths(self, "hidden")
-        if self.compute_dtype not in COMPUTE_DTYPES:
-            raise ValueError(f"PPOConfig.compute_dtype must be one of {sorted(COMPUTE_DTYPES)}, "
-                             f"got {self.compute_dtype!r}")
+        checks.require_one_of(self, "compute_dtype", COMPUTE_DTYPES)
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
                 f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "
@@ -70,10 +67,7 @@ class PPOConfig:
         return self.num_envs * self.rollout_steps
 
 
-@struct.dataclass
-class Networks:
-    actor: Actor = struct.field(pytree_node=False)
-    critic: Critic = struct.field(pytree_node=False)
+Networks = ActorCritic
 
 
 @struct.dataclass
@@ -89,10 +83,8 @@ class TrainState:
     episodes: jax.Array  # [] float32, training episodes finished
 
 
-def make_networks(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True,
-                  compute_dtype: str = "float32") -> Networks:
-    layout, dtype = (env.obs_layout if obs_features else None), COMPUTE_DTYPES[compute_dtype]
-    return Networks(Actor(env.n_actions, tuple(hidden), layout, dtype), Critic(tuple(hidden), dtype))
+def make_networks(env: PursuitEnv, cfg: PPOConfig) -> Networks:
+    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype)
 
 
 def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
@@ -110,7 +102,7 @@ def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> tuple[dict, 
 def init_train_state(env: PursuitEnv, cfg: PPOConfig, key: jax.Array, actor_params=None,
                      critic_params=None, value_norm: losses.ValueNorm | None = None) -> TrainState:
     """A fresh TrainState; pretrained parameters (BC / BCTD) may be passed in."""
-    nets = make_networks(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype)
+    nets = make_networks(env, cfg)
     k_init, k_env, key = jax.random.split(key, 3)
     a0, c0 = init_params(env, nets, k_init)
     actor_params = a0 if actor_params is None else actor_params
@@ -143,7 +135,7 @@ def sample_act(nets: Networks, actor_params, critic_params, value_norm, value_no
 
 def greedy_policy(nets: Networks, actor_params):
     """Deterministic evaluation policy: argmax of the actor. (states, key) -> [B, N]."""
-    return lambda states, key: jnp.argmax(nets.actor.apply(actor_params, states.obs), -1).astype(jnp.int32)
+    return greedy(nets.actor, actor_params)
 
 
 def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
@@ -152,7 +144,7 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
     TrainState gets the new env states and key; k_perm is the key that shuffles the
     minibatches), and learn(ts, tr, last_v, k_perm) -> (ts, metrics): GAE, value
     normalisation and `epochs` x `minibatches` gradient steps."""
-    nets = make_networks(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype)
+    nets = make_networks(env, cfg)
     opt_a, opt_c = make_optimizers(cfg)
     n_samples = cfg.num_envs * cfg.rollout_steps
     mb_size = n_samples // cfg.minibatches

@@ -6,7 +6,7 @@ not the paper's GRU: the env's observations are complete per step (positions and
 velocities), so there is no history to remember. Double-Q targets, a hard-updated target
 network, epsilon-greedy exploration with a linear schedule and a replay buffer on the
 device. `make_train_epoch` compiles collection and gradient steps together as a scan
-(the off-policy loop of `learning.replay`).
+(the off-policy loop of `learning.offpolicy`).
 """
 
 from __future__ import annotations
@@ -19,15 +19,16 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from mjx_pursuit import checks
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import checks, losses, replay
-from mjx_pursuit.learning.networks import MLP, QNetwork
-from mjx_pursuit.learning.replay import td_target
+from mjx_pursuit.learning import losses, offpolicy, replay
+from mjx_pursuit.learning.networks import MLP, QNetwork, greedy
+from mjx_pursuit.learning.offpolicy import td_target
 from mjx_pursuit.learning.rollout import Act
 
 
 @dataclasses.dataclass(frozen=True)
-class QMIXConfig(replay.OffPolicyConfig):
+class QMIXConfig(offpolicy.OffPolicyConfig):
     """QMIX's fields after the shared ones (collection, replay, gamma, hidden, ...)."""
 
     lr: float = 5e-4
@@ -90,7 +91,7 @@ class Learner:
         return self.params["agent"]
 
 
-TrainState = replay.OffPolicyState  # with a `Learner`
+TrainState = offpolicy.OffPolicyState  # with a `Learner`
 
 
 def make_networks(env: PursuitEnv, cfg: QMIXConfig) -> Networks:
@@ -113,7 +114,7 @@ def init_train_state(env: PursuitEnv, cfg: QMIXConfig, key: jax.Array) -> TrainS
     params = init_params(env, make_networks(env, cfg), k_init)
     # The target gets its own buffers: the compiled epoch donates its input.
     learner = Learner(params, jax.tree.map(jnp.copy, params), make_optimizer(cfg).init(params))
-    return replay.init_state(env, cfg, learner, key)
+    return offpolicy.init_state(env, cfg, learner, key)
 
 
 def mix(mixer: Mixer, mixer_params, q: jax.Array, state: jax.Array) -> jax.Array:
@@ -149,7 +150,7 @@ def epsilon_greedy_act(nets: Networks, agent_params, eps: jax.Array, n_actions: 
 
 def greedy_policy(nets: Networks, agent_params):
     """Deterministic evaluation policy: each agent's argmax Q. (states, key) -> [B, N]."""
-    return lambda states, key: jnp.argmax(nets.agent.apply(agent_params, states.obs), -1).astype(jnp.int32)
+    return greedy(nets.agent, agent_params)
 
 
 def loss_fn(nets: Networks, cfg: QMIXConfig, params: dict, target_params: dict, batch: replay.Sample):
@@ -182,7 +183,7 @@ def make_train_epoch(env: PursuitEnv, cfg: QMIXConfig):
         (loss, m), g = grad_fn(learner.params, learner.target_params, batch)
         u, opt = tx.update(g, learner.opt, learner.params)
         params = optax.apply_updates(learner.params, u)
-        target = replay.tree_where(step % cfg.target_update_period == 0, params, learner.target_params)
+        target = offpolicy.tree_where(step % cfg.target_update_period == 0, params, learner.target_params)
         return Learner(params, target, opt), dict(m, loss=loss, grad_norm=optax.tree.norm(g))
 
-    return replay.make_train_epoch(env, cfg, behaviour, grad_step)
+    return offpolicy.make_train_epoch(env, cfg, behaviour, grad_step)

@@ -9,8 +9,9 @@ targets are met by better learning, never by retuning these.
 from __future__ import annotations
 
 import dataclasses
-import json
 from typing import Literal
+
+from mjx_pursuit import checks
 
 TASK_VERSION = 2
 """The task's version, written into every run's config.json. 1: obstacles that bodies
@@ -19,17 +20,8 @@ block through MuJoCo contacts, and capture means surround. A checkpoint of anoth
 version trained on another task and is refused."""
 
 
-def require_at_least_1(cfg, names) -> None:
-    """Raise, naming the config class and field, if any of `names` is below 1. Shared by
-    every frozen config dataclass of the package."""
-    for name in names:
-        value = getattr(cfg, name)
-        if value < 1:
-            raise ValueError(f"{type(cfg).__name__}.{name} must be at least 1, got {value}")
-
-
 @dataclasses.dataclass(frozen=True)
-class EnvConfig:
+class EnvConfig(checks.Config):
     # --- scene ---
     scene: str | None = None
     """MJCF path; None is the default scene `models/pursuit.xml`."""
@@ -119,41 +111,16 @@ class EnvConfig:
     r_success: float = 10.0
 
     def __post_init__(self):
-        positive = [
-            "max_steps", "pursuer_max_speed", "evader_max_speed", "pursuer_max_accel",
-            "evader_max_accel", "capture_radius", "safety_radius", "sensing_range",
-            "spawn_separation", "control_dt", "placement_tries", "d0",
-            "agent_repulsion_range", "flee_range",
-        ]
-        for name in positive:
-            if not 0 < getattr(self, name) < float("inf"):
-                raise ValueError(f"EnvConfig.{name} must be positive and finite, got {getattr(self, name)!r}")
-        for name in ["k_att", "k_rep", "k_damp", "flee_gain", "wander_turn", "spawn_margin",
-                     "obstacle_clearance", "w_track", "w_collide", "w_step", "r_success"]:
-            if not 0 <= getattr(self, name) < float("inf"):
-                raise ValueError(f"EnvConfig.{name} must be non-negative and finite, got {getattr(self, name)!r}")
-        if not 0 <= self.wander_accel <= 1:
-            raise ValueError(f"EnvConfig.wander_accel must be in [0, 1], got {self.wander_accel}")
-        if self.mjx_substep not in ("auto", "step"):
-            raise ValueError(f"EnvConfig.mjx_substep must be 'auto' or 'step', got {self.mjx_substep!r}")
-        if self.physics not in ("mjx", "pass_through"):
-            raise ValueError(f"EnvConfig.physics must be 'mjx' or 'pass_through', got {self.physics!r}")
-        if self.observed_obstacles is not None and self.observed_obstacles < 0:
-            raise ValueError(f"EnvConfig.observed_obstacles must be >= 0 or None, got {self.observed_obstacles}")
-
-    def replace(self, **changes) -> EnvConfig:
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> EnvConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"unknown EnvConfig fields: {sorted(unknown)}")
-        return cls(**d)
-
-    def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2)
+        checks.require_int(self, ["max_steps", "placement_tries"])
+        checks.require_positive(self, [
+            "pursuer_max_speed", "evader_max_speed", "pursuer_max_accel", "evader_max_accel",
+            "capture_radius", "safety_radius", "sensing_range", "spawn_separation", "control_dt", "d0",
+            "agent_repulsion_range", "flee_range"])
+        checks.require_non_negative(self, [
+            "k_att", "k_rep", "k_damp", "flee_gain", "wander_turn", "spawn_margin", "obstacle_clearance",
+            "w_track", "w_collide", "w_step", "r_success"])
+        checks.require_in(self, "wander_accel", 0.0, 1.0)
+        checks.require_one_of(self, "mjx_substep", ("auto", "step"))
+        checks.require_one_of(self, "physics", ("mjx", "pass_through"))
+        if self.observed_obstacles is not None:
+            checks.require_int(self, ["observed_obstacles"], low=0)

@@ -13,12 +13,14 @@ substep the commanded acceleration is cut so the velocity at the substep's end i
 the body's max speed. Collisions are MuJoCo's contacts between a pursuer and an obstacle
 or a wall (plus pursuers closer than 2 d_s); capture is a surround (`surrounded`).
 
-Auto-reset: under `vmap` every env computes the branch it does not take, so a fresh start
-built inside `step` (a scan placing N + 1 + M items) would be paid by every env at every
-step. `step` can instead take a pool of starts drawn once by `sample_starts` (the rollout
-draws one per env per rollout): a finished env takes a uniformly chosen pool member with a
-fresh PRNG key. Every episode still starts from the start distribution; episodes that share
-a pool member within one rollout share their first state (not their evader's noise).
+Stepping and reset are apart, as in JaxMARL: `step` is the transition alone, and
+`autoreset(env, starts)` wraps it so that a finished env starts again. Under `vmap` every
+env computes the branch it does not take, so a fresh start built inside the step (a scan
+placing N + 1 + M items) would be paid by every env at every step; the wrapper instead
+takes a pool of starts drawn once by `sample_starts` (the rollout draws one per env per
+rollout): a finished env takes a uniformly chosen pool member with a fresh PRNG key. Every
+episode still starts from the start distribution; episodes that share a pool member
+within one rollout share their first state (not their evader's noise).
 """
 
 from __future__ import annotations
@@ -489,18 +491,13 @@ class PursuitEnv:
         return pair | touching
 
     # ------------------------------------------------------------------ step
-    def step(self, state: EnvState, actions: jax.Array, auto_reset: bool = True,
-             starts: EnvState | None = None) -> EnvState:
-        """One control step for pursuer actions [N] int32, with auto-reset: when the step
-        ends the episode, the returned state is a fresh episode carrying this step's
-        reward, done=True and the finished episode's totals in `info`.
-
-        starts: None builds the fresh episode here (`reset`); a pool EnvState [P] from
-        `sample_starts` (not batched with the env) gives it a uniformly chosen member
-        instead, far cheaper under vmap (module docstring). `auto_reset=False` returns
-        the stepped state even when done (benchmarks use it to price the reset)."""
+    def step(self, state: EnvState, actions: jax.Array) -> EnvState:
+        """One control step for pursuer actions [N] int32, without reset: the returned
+        state is the one the step reached, with its reward, `done` and, in `info`, the
+        episode's totals so far (the finished episode's where done). `autoreset` wraps
+        it for training."""
         cfg, n = self.config, self.n_agents
-        key, k_turn, k_reset = jax.random.split(state.key, 3)
+        key, k_turn, _ = jax.random.split(state.key, 3)  # the third: `autoreset`'s
         heading = state.heading + cfg.wander_turn * jax.random.normal(k_turn, ())
         a_p = apf.ACTION_DIRECTIONS[actions] * cfg.pursuer_max_accel  # [N, 2]
         accel = jnp.concatenate([a_p, self.evader_accel(state, heading)[None]], axis=0)
@@ -534,23 +531,13 @@ class PursuitEnv:
             episode_collisions=state.episode_collisions + n_coll,
             episode_near=state.episode_near | near,
         )
-        stepped = EnvState(
+        return EnvState(
             pos=pos, vel=vel, obstacles=state.obstacles, heading=heading, t=t, key=key,
             episode_return=info.episode_return, episode_collisions=info.episode_collisions,
             episode_near=info.episode_near, placement_ok=state.placement_ok,
             obs=self.observe(pos, vel, state.obstacles),
             global_state=self.global_state(pos, vel, state.obstacles, t),
             reward=reward, done=done, info=info)
-        if not auto_reset:
-            return stepped
-        if starts is None:
-            fresh = self.reset(k_reset)
-        else:
-            k_pick, k_fresh = jax.random.split(k_reset)
-            pick = jax.random.randint(k_pick, (), 0, starts.t.shape[0])
-            fresh = jax.tree.map(lambda x: x[pick], starts).replace(key=k_fresh)
-        fresh = fresh.replace(reward=reward, done=done, info=info)
-        return jax.tree.map(lambda a, b: jax.lax.select(done, a, b), fresh, stepped)
 
     # ------------------------------------------------------------------ batched
     @functools.cached_property
@@ -560,5 +547,29 @@ class PursuitEnv:
 
     @functools.cached_property
     def batch_step(self):
-        """jit(vmap(step)): (EnvState [B], actions [B, N]) -> EnvState [B]."""
-        return jax.jit(jax.vmap(self.step))
+        """jit(vmap(autoreset(self))): (EnvState [B], actions [B, N]) -> EnvState [B]."""
+        return jax.jit(jax.vmap(autoreset(self)))
+
+
+def autoreset(env: PursuitEnv, starts: EnvState | None = None):
+    """`env.step` with auto-reset: (state, actions) -> state. When the step ends the
+    episode, the returned state is a fresh episode carrying the step's reward, done=True
+    and the finished episode's totals in `info`.
+
+    starts: None builds the fresh episode here (`env.reset`); a pool EnvState [P] from
+    `sample_starts` (not batched with the env) gives it a uniformly chosen member instead,
+    far cheaper under vmap (module docstring)."""
+
+    def step(state: EnvState, actions: jax.Array) -> EnvState:
+        stepped = env.step(state, actions)
+        k_reset = jax.random.split(state.key, 3)[2]  # the key `step` leaves for the reset
+        if starts is None:
+            fresh = env.reset(k_reset)
+        else:
+            k_pick, k_fresh = jax.random.split(k_reset)
+            pick = jax.random.randint(k_pick, (), 0, starts.t.shape[0])
+            fresh = jax.tree.map(lambda x: x[pick], starts).replace(key=k_fresh)
+        fresh = fresh.replace(reward=stepped.reward, done=stepped.done, info=stepped.info)
+        return jax.tree.map(lambda a, b: jax.lax.select(stepped.done, a, b), fresh, stepped)
+
+    return step

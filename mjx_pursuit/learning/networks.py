@@ -1,4 +1,6 @@
-"""The shared actor and the centralised critic (paper Table 1: hidden (100, 100, 100)).
+"""The networks every algorithm builds from: the shared actor and the centralised critic
+(paper Table 1: hidden (100, 100, 100)), their pair `ActorCritic`, a per-agent Q-network,
+and `greedy`, the evaluation policy of any per-agent network.
 
 Per-agent networks (the actor, QMIX's agent network) see the observation plus the agent's
 one-hot id and, when given the observation's `ObsLayout`, its inverse-distance features
@@ -18,9 +20,12 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
-from mjx_pursuit.env.pursuit import ObsLayout
+from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
 from mjx_pursuit.learning.features import inverse_distance_features
+
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 
 
 class MLP(nn.Module):
@@ -57,9 +62,8 @@ class Actor(nn.Module):
     """One policy shared by all pursuers: obs [..., N, O] -> logits [..., N, A].
 
     `input(obs)` is what the MLP sees ([..., N, I]: `agent_input` in the dtype the first layer
-    casts it to anyway); `__call__(x, built=True)` takes it ready made. An update that passes
-    over the same samples epoch after epoch builds it once: built in every minibatch, it took
-    7 to 10 % of a PPO update's time on an H100 (README, "Performance").
+    casts it to anyway); `__call__(x, built=True)` takes it ready made, so an update that
+    passes over the same samples epoch after epoch builds it once.
     """
 
     n_actions: int
@@ -99,3 +103,27 @@ class QNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         return MLP(self.hidden, self.n_actions)(agent_input(obs, self.layout))
+
+
+@struct.dataclass
+class ActorCritic:
+    """The shared actor and a centralised critic (MAPPO's; MADDPG's critic reads the
+    global state with the actions appended)."""
+
+    actor: Actor = struct.field(pytree_node=False)
+    critic: Critic = struct.field(pytree_node=False)
+
+
+def make_actor_critic(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True,
+                      compute_dtype: str = "float32") -> ActorCritic:
+    """The pair for `env`'s agents; `obs_features` adds the inverse-distance features to
+    the actor's input, `compute_dtype` ('float32' or 'bfloat16') is what the hidden layers
+    compute in."""
+    layout, dtype = (env.obs_layout if obs_features else None), COMPUTE_DTYPES[compute_dtype]
+    return ActorCritic(Actor(env.n_actions, tuple(hidden), layout, dtype), Critic(tuple(hidden), dtype))
+
+
+def greedy(net: nn.Module, params):
+    """The deterministic evaluation policy of a per-agent network (an actor's logits or
+    a Q-network's values): each agent's argmax. (states, key) -> actions [B, N] int32."""
+    return lambda states, key: jnp.argmax(net.apply(params, states.obs), -1).astype(jnp.int32)

@@ -1,4 +1,6 @@
-"""The one rollout: a `lax.scan` over the batched env that returns a `Transition`.
+"""The one unroll: a `lax.scan` of a policy over a batched step function. Training's
+rollouts, evaluation, rendering and the benchmarks all step the env through `unroll`;
+what each keeps of a step is its `record` function.
 
 Axis order everywhere in learning: [T, B, N, ...] (time, env batch, agent).
 """
@@ -11,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+from mjx_pursuit.env.pursuit import EnvState, PursuitEnv, autoreset
 
 
 class Transition(NamedTuple):
@@ -34,31 +36,55 @@ class Act(NamedTuple):
 
 
 ActFn = Callable[[EnvState, jax.Array], Act]
+StepFn = Callable[[EnvState, jax.Array], EnvState]  # (states [B], actions [B, N]) -> states [B]
+RecordFn = Callable[[EnvState, Act, EnvState], object]  # (before, act, after) -> what a step keeps
 
 
-def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_steps: int,
-            pooled_resets: bool = True) -> tuple[EnvState, Transition]:
-    """Step the batch `states` [B] for n_steps under `act`; returns the last states and
-    the Transition [n_steps, B, ...].
+def transition(before: EnvState, a: Act, after: EnvState) -> Transition:
+    """A training step's record (`after` is past the auto-reset where the step was done)."""
+    return Transition(
+        obs=before.obs, global_state=before.global_state, action=a.action,
+        log_prob=a.log_prob, value=a.value, reward=after.reward, done=after.done,
+        success=after.info.captured & after.done,
+        episode_return=after.info.episode_return, episode_length=after.info.episode_length)
 
-    pooled_resets: envs that finish start again from a pool of B starts drawn once for
-    this rollout (`PursuitEnv.step`'s `starts`); False builds every fresh start inside
-    the step, which under vmap every env pays at every step."""
-    k_pool, key = jax.random.split(key)
-    starts = env.sample_starts(k_pool, states.t.shape[0]) if pooled_resets else None
-    step = jax.vmap(lambda s, a: env.step(s, a, starts=starts))
+
+def unroll(step: StepFn, act: ActFn, states: EnvState, keys: jax.Array,
+           record: RecordFn = transition) -> tuple[EnvState, object]:
+    """Step the batch `states` [B] once per key of `keys` [T] under `act`: at step t the
+    policy sees the states and keys[t], `step` moves them. Returns the last states and
+    the stacked records [T, ...]."""
 
     def body(states, k):
         a = act(states, k)
         nxt = step(states, a.action)
-        tr = Transition(
-            obs=states.obs, global_state=states.global_state, action=a.action,
-            log_prob=a.log_prob, value=a.value, reward=nxt.reward, done=nxt.done,
-            success=nxt.info.captured & nxt.done,
-            episode_return=nxt.info.episode_return, episode_length=nxt.info.episode_length)
-        return nxt, tr
+        return nxt, record(states, a, nxt)
 
-    return jax.lax.scan(body, states, jax.random.split(key, n_steps))
+    return jax.lax.scan(body, states, keys)
+
+
+def policy_act(policy: Callable[[EnvState, jax.Array], jax.Array]) -> ActFn:
+    """An `ActFn` of a policy that gives actions only ((states, key) -> [B, N] int32)."""
+
+    def act(states, key):
+        action = policy(states, key)
+        zeros = jnp.zeros(action.shape[:1], jnp.float32)
+        return Act(action, jnp.zeros(action.shape, jnp.float32), zeros)
+
+    return act
+
+
+def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_steps: int,
+            pooled_resets: bool = True) -> tuple[EnvState, Transition]:
+    """Training's rollout: `unroll` with auto-reset for n_steps; returns the last states
+    and the Transition [n_steps, B, ...].
+
+    pooled_resets: envs that finish start again from a pool of B starts drawn once for
+    this rollout (`autoreset`'s `starts`); False builds every fresh start inside the step,
+    which under vmap every env pays at every step."""
+    k_pool, key = jax.random.split(key)
+    starts = env.sample_starts(k_pool, states.t.shape[0]) if pooled_resets else None
+    return unroll(jax.vmap(autoreset(env, starts)), act, states, jax.random.split(key, n_steps))
 
 
 def episode_summary(tr: Transition) -> dict[str, jax.Array]:

@@ -1,9 +1,9 @@
 """Evaluate a policy on held-out episodes: success, episode length, reward, collisions.
 
 A policy is any function `(states: EnvState [B], key) -> actions [B, N] int32`. Each of
-the B envs runs exactly one episode (T_max steps cover the longest; what happens after
-an env's first `done` is ignored, so no env is reset), and B episodes cost one compiled
-scan.
+the B envs runs exactly one episode (T_max steps of `env.step`, which never resets, cover
+the longest; what happens after an env's first `done` is ignored), and B episodes cost
+one compiled scan.
 """
 
 from __future__ import annotations
@@ -17,11 +17,20 @@ import numpy as np
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+from mjx_pursuit.learning.rollout import policy_act, unroll
 
 Policy = Callable[[EnvState, jax.Array], jax.Array]
 
-# Keys for evaluation come from this stream, training keys never do (see runs/train).
 EVAL_SEED_OFFSET = 1_000_003
+"""Evaluation keys come from seed + this stream; training keys never do."""
+FINAL_EVAL_OFFSET = 7919
+"""A run's final evaluation adds this to its seed, so it plays episodes that no
+evaluation during training played."""
+
+
+def evaluation_keys(seed: int, episodes: int) -> jax.Array:
+    """The reset keys [episodes] of the evaluation episodes of `seed`."""
+    return jax.random.split(jax.random.PRNGKey(seed + EVAL_SEED_OFFSET), episodes)
 
 
 def apf_policy(env: PursuitEnv) -> Policy:
@@ -49,32 +58,28 @@ def random_policy(env: PursuitEnv) -> Policy:
     return act
 
 
+def _outcome(before: EnvState, a, after: EnvState) -> dict[str, jax.Array]:
+    info = after.info
+    return {"done": after.done, "success": info.captured, "length": info.episode_length,
+            "reward": info.episode_return, "collisions": info.episode_collisions, "near": info.episode_near}
+
+
+RULES = {"apf": apf_policy, "random": random_policy, "chase": chase_policy}
+"""The scripted policies by name: (env) -> policy."""
+
+
 def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
     """Run one episode per key [B]; returns per-episode arrays [B]: success (bool, the
     evader surrounded), length (int), reward (return), collisions (pursuer-steps in
-    collision), near (bool: every pursuer within d_c at some step, the looser rule)."""
+    collision), near (bool: every pursuer within d_c at some step, the looser rule).
+    A reduction over `unroll`: each env's outcome is read at its first done."""
     k_act = jax.random.split(keys[0])[1]
-    states = jax.vmap(env.reset)(keys)
-    batch = keys.shape[0]
-    zeros_f, zeros_i = jnp.zeros(batch, jnp.float32), jnp.zeros(batch, jnp.int32)
-    init = (states, jnp.zeros(batch, bool), zeros_i.astype(bool), zeros_i, zeros_f, zeros_i, zeros_i.astype(bool))
-
-    def body(carry, k):
-        states, finished, success, length, ret, coll, near = carry
-        states = jax.vmap(lambda s, a: env.step(s, a, auto_reset=False))(states, policy(states, k))
-        first = states.done & ~finished
-        info = states.info
-        success = jnp.where(first, info.captured, success)
-        length = jnp.where(first, info.episode_length, length)
-        ret = jnp.where(first, info.episode_return, ret)
-        coll = jnp.where(first, info.episode_collisions, coll)
-        near = jnp.where(first, info.episode_near, near)
-        return (states, finished | states.done, success, length, ret, coll, near), None
-
     step_keys = jax.random.split(k_act, env.config.max_steps)
-    (_, finished, success, length, ret, coll, near), _ = jax.lax.scan(body, init, step_keys)
-    return {"success": success, "length": length, "reward": ret, "collisions": coll, "near": near,
-            "finished": finished}
+    _, out = unroll(jax.vmap(env.step), policy_act(policy), jax.vmap(env.reset)(keys), step_keys, _outcome)
+    done = out.pop("done")  # [T, B]
+    first = jnp.argmax(done, axis=0)  # [B], 0 where never done
+    stats = {k: jnp.take_along_axis(v, first[None], axis=0)[0] for k, v in out.items()}
+    return stats | {"finished": done.any(axis=0)}
 
 
 def summarize(stats: dict[str, np.ndarray]) -> dict:
@@ -94,7 +99,7 @@ def evaluate(env: PursuitEnv, policy: Policy, episodes: int = 1000, seed: int = 
     """Evaluate `policy` on `episodes` episodes drawn from the evaluation key stream of
     `seed`. Returns the summary dict with `wall_s` (compile included)."""
     t0 = time.perf_counter()
-    keys = jax.random.split(jax.random.PRNGKey(seed + EVAL_SEED_OFFSET), episodes)
+    keys = evaluation_keys(seed, episodes)
     run = jax.jit(lambda k: episode_stats(env, policy, k))
     parts = [jax.device_get(run(keys[i:i + batch])) for i in range(0, episodes, batch)]
     stats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

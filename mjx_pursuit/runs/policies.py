@@ -10,6 +10,7 @@ import jax
 
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
+from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.evaluate import Policy
 from mjx_pursuit.runs.rundir import read_run_config, run_scene
 
@@ -19,6 +20,8 @@ class LoadedPolicy(NamedTuple):
     policy: Policy
     config: dict
     """The run's config.json."""
+    method: str
+    """The method's name (`TrainConfig.method`)."""
     step: int
     """The checkpoint step the policy comes from."""
     note: str | None
@@ -33,8 +36,6 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     The env is the run's own config on the run's own copy of its scene, or on `scene` when
     given. A scene whose observation or agent count differs from what the actor was
     trained on is refused by name."""
-    from mjx_pursuit.runs.train import TrainConfig, policy_parts
-
     run_dir = Path(run_dir)
     index = 0
     member = run_dir / "member.json"
@@ -55,13 +56,14 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
             f"size {trained_env.obs_size} ({trained_env.layout.path}); scene {env.layout.path} gives "
             f"{env.n_agents} pursuers and size {env.obs_size}. Evaluate it on a scene with the same "
             "number of pursuers and observed obstacles (EnvConfig.observed_obstacles), or retrain")
-    nets, greedy, actor_template = policy_parts(cfg, trained_env)
+    algo = cfg.learner
+    nets = algo.make_networks(trained_env, cfg.algo)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
-    template = jax.vmap(actor_template)(keys)  # [K, ...]
+    template = jax.vmap(lambda k: algo.init_actor(trained_env, nets, k))(keys)  # [K, ...]
     got = Checkpointer(run_dir / "checkpoints").restore_actor(template, step)
     params = jax.tree.map(lambda x: x[index], got.params)
     note = None
     if got.skipped:
         why = "; ".join(f"step {s} cannot be restored ({r})" for s, r in got.skipped)
         note = f"using checkpoint step {got.step} of {run_dir}, not the newest: {why}"
-    return LoadedPolicy(env, greedy(nets, params), raw, got.step, note)
+    return LoadedPolicy(env, algo.greedy_policy(nets, params), raw, cfg.method, got.step, note)

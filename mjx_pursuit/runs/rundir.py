@@ -1,5 +1,5 @@
-"""A run directory's own records: `config.json` with the task version and the scene's
-hash, the copy of the scene the run trains on, and JSON written without NaN.
+"""A run directory's identity: `config.json` with the task version and the scene's hash,
+and the copy of the scene the run trains on.
 
 A run owns its scene: `scene.xml` in the run directory is a copy of the MJCF it trained
 on and `config.json` holds its sha256, so `--resume` can refuse a scene edited since and
@@ -12,12 +12,11 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
-import math
-import numbers
 import shutil
 from pathlib import Path
 
 from mjx_pursuit.env.config import TASK_VERSION
+from mjx_pursuit.runs.records import to_json
 from mjx_pursuit.scene.layout import DEFAULT_SCENE
 
 SCENE_COPY = "scene.xml"
@@ -32,40 +31,6 @@ TASKS = {
 
 class RunError(ValueError):
     """A run directory that cannot be used as asked; the message names it and what to do."""
-
-
-# ---------------------------------------------------------------------- JSON
-def json_safe(obj):
-    """`obj` with every non-finite float (NaN, +-inf) as None and paths as strings, so it
-    is valid JSON."""
-    if isinstance(obj, numbers.Real) and not isinstance(obj, numbers.Integral):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, dict):
-        return {k: json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_safe(v) for v in obj]
-    return obj
-
-
-def to_json(obj, indent: int | None = None) -> str:
-    """Strict JSON of `obj`: non-finite floats become null, never NaN or Infinity."""
-    return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    """The rows of a JSONL file, [] when it does not exist."""
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
-def write_jsonl(path: Path, rows: list[dict]) -> None:
-    """Replace `path` with `rows`, through a temporary file so a kill leaves either."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text("".join(to_json(r) + "\n" for r in rows))
-    tmp.replace(path)
 
 
 # ---------------------------------------------------------------------- scene

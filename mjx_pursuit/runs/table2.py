@@ -16,13 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_pursuit.runs.evaluate import apf_policy, chase_policy, evaluate
-from mjx_pursuit.runs.rundir import read_jsonl, to_json
-from mjx_pursuit.runs.train import PRESETS, PursuitEnv, mean_std, seed_dirs, train
+from mjx_pursuit.algorithms.registry import METHODS
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.runs.config import PRESETS
+from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, RULES, evaluate
+from mjx_pursuit.runs.loop import seed_dirs, train
+from mjx_pursuit.runs.records import mean_std, read_jsonl, to_json
 
-# Rows in the paper's order; the paper's numbers (success / episode length / reward /
-# training episodes) from its Table 2, "—" where it gives none.
-ROWS = ["chase", "apf", "maddpg", "qmix", "mappo", "apf_mappo", "bctd_mappo"]
+# The paper's numbers (success / episode length / reward / training episodes) from its
+# Table 2, in its order, None where it gives none (the rules chase and APF are ours).
 NAMES = {"chase": "chase (straight at the evader)", "apf": "APF", "maddpg": "MADDPG", "qmix": "QMIX",
          "mappo": "MAPPO", "apf_mappo": "APF + MAPPO",
          "bctd_mappo": "BCTD + MAPPO"}
@@ -35,8 +37,9 @@ PAPER = {
     "apf_mappo": ("1.00 ± 0.08", "20.2 ± 0.8", "31.3 ± 3.5", "150k"),
     "bctd_mappo": ("1.00 ± 0.0", "19.6 ± 0.2", "32.4 ± 1.2", "65k"),
 }
-RULES = {"chase": chase_policy, "apf": apf_policy}
-"""Rows that are a fixed rule, evaluated without training."""
+ROWS = list(PAPER)
+"""The rows: the scripted rules (evaluated without training), then the trained methods."""
+assert set(ROWS) == {"chase", "apf"} | set(METHODS), "every method has a row"
 METRICS = ("success_rate", "episode_length", "reward", "collisions_per_episode")
 
 
@@ -52,20 +55,20 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; choose another --out (nothing was changed)")
     out.mkdir(parents=True, exist_ok=True)
-    base = dataclasses.replace(PRESETS[preset], seed=seed, seeds=seeds)
+    base = PRESETS[preset].replace(seed=seed, seeds=seeds)
     if total_env_steps:
-        base = dataclasses.replace(base, total_env_steps=total_env_steps)
+        base = base.replace(total_env_steps=total_env_steps)
     results = {}
     for method in methods:
         if method in RULES:  # evaluated only
             env = PursuitEnv(base.env)
-            finals = [evaluate(env, RULES[method](env), episodes=base.final_eval_episodes, seed=seed + i + 7919)
-                      for i in range(seeds)]
+            finals = [evaluate(env, RULES[method](env), episodes=base.final_eval_episodes,
+                               seed=seed + i + FINAL_EVAL_OFFSET) for i in range(seeds)]
             (out / method).mkdir()
             (out / method / "summary.json").write_text(to_json(finals, indent=2))
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
             continue
-        cfg = dataclasses.replace(base, method=method)
+        cfg = base.with_method(method)
         summary = train(cfg, out / method, progress=progress)
         per_seed = [summary] if seeds == 1 else summary["per_seed"]
         results[method] = {"finals": [s["final_eval"] for s in per_seed],

@@ -4,14 +4,9 @@ against env steps and wall-clock, the MAPPO losses, and the BC/BCTD pretraining 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-
-def _rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+from mjx_pursuit.runs.records import read_jsonl
 
 
 def plot_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
@@ -21,7 +16,7 @@ def plot_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    rows, pre = _rows(run_dir / "metrics.jsonl"), _rows(run_dir / "pretrain.jsonl")
+    rows, pre = read_jsonl(run_dir / "metrics.jsonl"), read_jsonl(run_dir / "pretrain.jsonl")
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     steps = [r["env_steps"] for r in rows]
     wall = [r["wall_s"] for r in rows]

@@ -1,19 +1,20 @@
-"""Throughput of the full env step: env-steps per second of `jax.vmap(env.step)`.
+"""The benchmark library of the scripts beside it: throughput of the full env step,
+env-steps per second of the batched env under `unroll`.
 
-What one timed call runs: `jax.jit` of a `lax.scan` over `steps` control steps of
-`jax.vmap(env.step)` on `batch` envs (physics, evader, observation, global state, reward,
-collisions and auto-reset: everything `PursuitEnv.step` does). Pursuer actions come from
-inside the compiled loop, so nothing crosses the host boundary between steps:
+What one timed call runs: `jax.jit` of `unroll` over `steps` control steps of the batched
+env on `batch` envs (physics, evader, observation, global state, reward, collisions and
+auto-reset). Pursuer actions come from inside the compiled loop, so nothing crosses the
+host boundary between steps:
 
 - `policy="random"`: uniform random actions drawn with `jax.random` in the scan (the
   measurement is the env alone, plus one small `randint`), with the auto-reset training
   uses: a pool of `batch` starts drawn once per timed call (= per rollout) that finished
-  envs take from (`PursuitEnv.step`'s `starts`);
+  envs take from (`autoreset`'s `starts`);
 - `policy="apf"`: the APF expert's actions (`env.expert_action`), i.e. env plus expert,
   reset as for "random";
 - `policy="random_fresh"`: random actions, every fresh start built inside the step (what
   every env pays at every step under vmap);
-- `policy="random_noreset"`: random actions with the auto-reset switched off, so the
+- `policy="random_noreset"`: random actions on `env.step` without auto-reset, so the
   differences to the two above are the prices of the two resets.
 
 The program is lowered and compiled once per (env, batch, policy) ahead of time, so the
@@ -24,7 +25,6 @@ no sharding). No rendering module (mediapy) is imported here.
 
 from __future__ import annotations
 
-import functools
 import gc
 import glob
 import importlib.metadata
@@ -37,7 +37,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 
-from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
+from mjx_pursuit.learning.rollout import policy_act, unroll
 
 POLICIES = ("random", "apf", "random_fresh", "random_noreset")
 
@@ -95,21 +96,18 @@ def make_rollout(env: PursuitEnv, batch: int, steps: int, policy: str = "random"
     expert = jax.vmap(env.expert_action)
     n_agents, n_actions = env.n_agents, env.n_actions
 
+    def act(states, key):
+        if policy == "apf":
+            return expert(states)
+        return jax.random.randint(key, (batch, n_agents), 0, n_actions, dtype=jnp.int32)
+
     def rollout(states, key):
-        key, k_pool = jax.random.split(key)
-        starts = env.sample_starts(k_pool, batch) if policy in ("random", "apf") else None
-        step = jax.vmap(functools.partial(env.step, auto_reset=policy != "random_noreset", starts=starts))
-
-        def body(carry, _):
-            states, key = carry
-            key, k_act = jax.random.split(key)
-            if policy == "apf":
-                actions = expert(states)
-            else:
-                actions = jax.random.randint(k_act, (batch, n_agents), 0, n_actions, dtype=jnp.int32)
-            return (step(states, actions), key), None
-
-        (states, key), _ = jax.lax.scan(body, (states, key), None, length=steps)
+        key, k_pool, k_steps = jax.random.split(key, 3)
+        if policy == "random_noreset":
+            step = jax.vmap(env.step)
+        else:
+            step = jax.vmap(autoreset(env, env.sample_starts(k_pool, batch) if policy != "random_fresh" else None))
+        states, _ = unroll(step, policy_act(act), states, jax.random.split(k_steps, steps), lambda *_: None)
         return states, key
 
     return rollout

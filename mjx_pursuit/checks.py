@@ -1,5 +1,7 @@
-"""Range checks for the fields of the learning configs (PPOConfig, BCTDConfig, the
-off-policy configs, TrainConfig), called from their `__post_init__`.
+"""The one config idiom: range checks for the fields of every frozen config dataclass
+(EnvConfig, PPOConfig, BCTDConfig, the off-policy configs, TrainConfig), called from their
+`__post_init__`, and `Config`, the base that gives each `replace`, `to_dict` and a generic
+nested `from_dict`.
 
 Each raises ValueError naming the config class and the field, so a bad value (NaN, a
 negative learning rate, a probability above 1, a seed JAX would silently truncate) is
@@ -10,8 +12,10 @@ imports JAX.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
+import typing
 
 SEED_LIMIT = 2**31
 """Seeds lie in [0, SEED_LIMIT). JAX keeps 32 bits of a seed (2**32 gives the key of 0),
@@ -32,6 +36,13 @@ def require_int(cfg, names, low: int = 1) -> None:
         value = getattr(cfg, name)
         if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < low:
             _fail(cfg, name, f"an integer of at least {low}", value)
+
+
+def require_one_of(cfg, name: str, choices) -> None:
+    """The field is one of `choices`."""
+    value = getattr(cfg, name)
+    if value not in choices:
+        _fail(cfg, name, f"one of {tuple(choices)}", value)
 
 
 def require_positive(cfg, names) -> None:
@@ -83,3 +94,39 @@ def seed_problem(value: int, count: int = 1) -> str | None:
         return None
     return f"seeds must lie in [0, {SEED_LIMIT - 1}], got {value}" + (
         f" with {count} seeds from it" if count > 1 else "")
+
+
+def from_dict(cls, d: dict):
+    """An instance of the config dataclass `cls` from `dataclasses.asdict` output or its
+    JSON: nested configs are built from their dicts, lists become tuples, fields missing
+    from `d` take their defaults, and an unknown field is a ValueError naming it."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{cls.__name__}: expected a dict of fields, got {type(d).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(d) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields: {unknown}")
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for name, value in d.items():
+        kind = hints.get(name)
+        if isinstance(kind, type) and dataclasses.is_dataclass(kind) and isinstance(value, dict):
+            value = from_dict(kind, value)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+class Config:
+    """Base of the frozen config dataclasses: `replace`, `to_dict` and `from_dict`."""
+
+    def replace(self, **changes):
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        return from_dict(cls, d)

@@ -1,0 +1,246 @@
+"""The training run: pretraining (BC / BCTD), the learner's epochs, evaluation,
+checkpoints, resume, metrics, summary and curves. A thin Python loop around the compiled
+epochs of `runs.trainer`.
+
+Output directory layout:
+  config.json      the resolved TrainConfig (env config included), the task version and
+                   the scene's sha256
+  scene.xml        a copy of the scene the run trains on (evaluation and rendering use it)
+  pretrain.jsonl   per BC/BCTD sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss
+  metrics.jsonl    one line per evaluation: env_steps, episodes, wall_s, compile_s (compile
+                   time within wall_s so far), success_rate, ...
+  checkpoints/     orbax checkpoints (the last few epochs)
+  summary.json     final evaluation and the episodes to converge
+  curves.png       the curves of both files above
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+from mjx_pursuit.runs import checkpoint, records, rundir
+from mjx_pursuit.runs.config import TrainConfig
+from mjx_pursuit.runs.curves import plot_curves
+from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET
+from mjx_pursuit.runs.records import read_jsonl, to_json, write_jsonl
+from mjx_pursuit.runs.trainer import check_devices, get_trainer
+
+
+def config_differences(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """The dotted fields where two config dicts (`TrainConfig.to_dict`) differ, with both values."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += config_differences(x, y, f"{prefix}{k}.")
+        elif x != y:
+            out.append((f"{prefix}{k}", x, y))
+    return out
+
+
+def check_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> Path:
+    """Check, writing nothing, that `out` can take this run: new or empty, or for --resume
+    a run of this task version with the same config and the same scene (by content).
+    Returns the scene file the run trains on."""
+    scene = rundir.scene_file(cfg.env.scene)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file; name a directory (new or empty, or a run with --resume)")
+    config_path = out / "config.json"
+    if not resume:
+        if out.exists() and any(out.iterdir()):
+            raise FileExistsError(f"{out} exists and is not empty; pass --resume to continue that run, "
+                                  "or choose another --out (nothing was changed)")
+        return scene
+    if not config_path.exists():
+        raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
+    raw = rundir.read_run_config(out)
+    try:  # through from_dict, so fields added since the run started take their defaults
+        saved = json.loads(to_json(TrainConfig.from_dict(raw).to_dict()))
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--resume: {config_path} is not a config this version can read ({err}); "
+                         "use another --out") from err
+    asked = json.loads(to_json(cfg.to_dict()))
+    for d in (saved, asked):
+        d.pop("devices", None)  # a run may resume on other devices
+        d["env"].pop("scene", None)  # the scene is compared by content below, wherever it lies
+    if saved != asked:
+        diff = ", ".join(f"{k} (run: {a!r}, asked: {b!r})" for k, a, b in config_differences(saved, asked))
+        raise ValueError(f"--resume: the config of the run in {out} differs from the one asked for in {diff}; "
+                         "resume with the same --method/--preset/--seed/--scene, ask for the run's "
+                         "values with `train --set FIELD=VALUE` (a preset may have changed since the "
+                         "run started), or use another --out")
+    copy = rundir.run_scene(out, raw)
+    if rundir.sha256(scene) != raw["scene_sha256"]:
+        raise ValueError(f"--resume: scene {scene} is not the scene the run in {out} trained on (kept as {copy}): "
+                         f"{rundir.first_difference(copy, scene)}; resume with --scene {copy}, or train the "
+                         "changed scene into another --out (nothing was changed)")
+    return scene
+
+
+def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> None:
+    """Create `out` or check it for --resume; never overwrite a finished or foreign run."""
+    scene = check_out_dir(cfg, out, resume)
+    if not resume:
+        start_out_dir(cfg, out, scene)
+
+
+def start_out_dir(cfg: TrainConfig, out: Path, scene: Path) -> None:
+    """Create `out` with the run's config.json and its copy of the scene."""
+    out.mkdir(parents=True, exist_ok=True)
+    rundir.write_run_config(out, cfg.to_dict(), scene)
+
+
+def seed_dirs(cfg: TrainConfig, out: Path) -> list[Path]:
+    """Where each seed's metrics, summary and curves go: `out` itself for one seed,
+    `out/seed_<s>/` for several (their checkpoints are stacked in `out/checkpoints`)."""
+    if cfg.seeds == 1:
+        return [out]
+    return [out / f"seed_{cfg.seed + i}" for i in range(cfg.seeds)]
+
+
+def _select(tree, i: int):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+@contextlib.contextmanager
+def _phase(on: bool, what: str):
+    """Say on stderr that `what` runs, and after how many seconds it is done."""
+    if not on:
+        yield
+        return
+    print(f"{what} ...", end="", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    yield
+    print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
+def _say(on: bool, text: str) -> None:
+    if on:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _pretrain_phase(cfg: TrainConfig) -> str:
+    if cfg.pretrain != "none":
+        b = cfg.bctd
+        kind = cfg.pretrain.upper()
+        return (f"pretraining: {kind}, {b.sweeps} sweeps over {b.num_envs} x {b.rollout_steps} expert steps "
+                "(compiled first)")
+    return "initialising the networks"
+
+
+def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> dict:
+    """Train `cfg.seeds` seeds together, evaluate and write everything listed in the
+    module docstring. Returns the summary dict (with per-seed summaries for K > 1).
+
+    Everything that can be checked is checked before anything is written: the devices,
+    the output directory (for --resume: the run's task version, config and scene), the
+    scene. A resume whose newest checkpoint does not restore is refused and changes
+    nothing. With `progress`, each phase is a line on stderr and the epochs a bar."""
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    check_devices(cfg)
+    scene = check_out_dir(cfg, out, resume)
+    per_epoch = cfg.algo.env_steps_per_update * cfg.algo.updates_per_epoch
+    seeds = f"seed{'s' if cfg.seeds > 1 else ''} {', '.join(str(cfg.seed + i) for i in range(cfg.seeds))}"
+    _say(progress, f"train: {cfg.method}, {seeds}, {cfg.epochs} epochs of {per_epoch:,} env steps, "
+                   f"{'resuming the run in' if resume else 'writing to'} {out}")
+    t_start = time.perf_counter()
+    with _phase(progress, "building the env"):
+        tr = get_trainer(cfg)
+    if not resume:
+        start_out_dir(cfg, out, scene)
+    compile_start = tr.compile_s  # a cached trainer may have compiled for an earlier run
+    dirs = seed_dirs(cfg, out)
+    for i, d in enumerate(dirs):
+        if d != out and not (d / "member.json").exists():
+            d.mkdir(exist_ok=True)
+            (d / "member.json").write_text(to_json({"group": "..", "index": i, "seed": cfg.seed + i}))
+    ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
+    metrics_paths = [d / "metrics.jsonl" for d in dirs]
+    pre_paths = [d / "pretrain.jsonl" for d in dirs]
+
+    restored = None
+    if resume:
+        with _phase(progress, "restoring the newest checkpoint"):
+            restored = ckpt.restore_latest(tr.template)  # refuses a newest step that does not restore
+    if restored is not None:
+        ts, meta = restored
+        ts = tr.place(ts)
+        epoch0, wall0, compile0 = meta["epoch"], meta["wall_s"], meta.get("compile_s", 0.0)
+        _say(progress, f"resumed at epoch {epoch0} of {cfg.epochs}")
+        rows = []
+        for path in metrics_paths:
+            rows.append([r for r in read_jsonl(path) if r["epoch"] <= epoch0])
+            write_jsonl(path, rows[-1])  # drop lines written after the last complete checkpoint
+    else:
+        # A fresh run, or a resume of a run killed before its first checkpoint was complete
+        # (its checkpoint directory holds no step, only orbax's temporary directories).
+        for stale in metrics_paths + pre_paths:
+            stale.unlink(missing_ok=True)
+        if ckpt.directory.exists():
+            shutil.rmtree(ckpt.directory)
+        ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
+        with _phase(progress, _pretrain_phase(cfg)):
+            ts, pre_rows = tr.pretrain()
+            jax.block_until_ready(ts)
+        ts = tr.place(ts)
+        epoch0, wall0, compile0 = 0, 0.0, 0.0
+        with _phase(progress, f"first evaluation: {cfg.eval_episodes} episodes (compiled first)"):
+            first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
+        wall, comp = time.perf_counter() - t_start, tr.compile_s - compile_start
+        rows = []
+        for i in range(cfg.seeds):
+            write_jsonl(pre_paths[i], pre_rows[i])
+            rows.append([records.metrics_row(0, _select(ts, i), first[i], {}, wall, comp, pre_rows[i])])
+            write_jsonl(metrics_paths[i], rows[i])
+        ckpt.save(0, ts, {"epoch": 0, "wall_s": wall, "compile_s": comp})
+    if epoch0 < cfg.epochs:
+        _say(progress, "training (the first epoch compiles the epoch program)")
+
+    bar = tqdm(total=cfg.epochs, initial=epoch0, unit="epoch", disable=not progress,
+               desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
+    for epoch in range(epoch0 + 1, cfg.epochs + 1):
+        ts, m = tr.epoch_fn(ts)
+        res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
+        m = jax.device_get(m)
+        wall = wall0 + time.perf_counter() - t_start
+        comp = compile0 + tr.compile_s - compile_start
+        for i in range(cfg.seeds):
+            row = records.metrics_row(epoch, _select(ts, i), res[i], _select(m, i), wall, comp, None)
+            rows[i].append(row)
+            with metrics_paths[i].open("a") as f:
+                f.write(to_json(row) + "\n")
+        ckpt.save(epoch, ts, {"epoch": epoch, "wall_s": wall, "compile_s": comp})
+        success = [r[-1]["success_rate"] for r in rows]
+        bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
+                        steps=f"{rows[0][-1]['env_steps']:.2e}")
+        bar.update(1)
+    bar.close()
+    ckpt.wait()
+
+    with _phase(progress, f"final evaluation: {cfg.final_eval_episodes} episodes"):
+        finals = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=FINAL_EVAL_OFFSET)
+    wall = wall0 + time.perf_counter() - t_start
+    comp = compile0 + tr.compile_s - compile_start
+    summaries = [records.summary(cfg, cfg.seed + i, rows[i], finals[i], wall, comp) for i in range(cfg.seeds)]
+    for d, summ in zip(dirs, summaries, strict=True):
+        (d / "summary.json").write_text(to_json(summ, indent=2))
+        plot_curves(d)
+    _say(progress, f"outputs in {out}: config.json, scene.xml, metrics.jsonl, pretrain.jsonl, summary.json, "
+                   f"curves.png, checkpoints/{' (per seed in seed_<s>/)' if cfg.seeds > 1 else ''}")
+    if cfg.seeds == 1:
+        return summaries[0]
+    group = {"method": cfg.method, "seeds": tr.seeds, "per_seed": summaries, "wall_s": wall,
+             **{f"{name}_mean_std": records.mean_std([s["final_eval"][name]["mean"] for s in summaries])
+                for name in ("success_rate", "episode_length", "reward", "collisions_per_episode")},
+             "episodes_to_converge_mean_std": records.mean_std([s["episodes_to_converge"] for s in summaries])}
+    (out / "summary.json").write_text(to_json(group, indent=2))
+    return group
