@@ -124,3 +124,21 @@ def test_code_does_not_narrate_development():
     files += [p for p in sorted((ROOT / "scripts").iterdir()) if p.is_file()]
     hits = _hits(p for p in files if p.resolve() != Path(__file__).resolve())
     assert not hits, "the code narrates development:\n" + "\n".join(hits)
+
+
+def test_readme_commands_parse():
+    """Every `mjx-pursuit` line of the README's bash blocks is a command the CLI accepts."""
+    import shlex
+
+    from mjx_pursuit.cli import build_parser
+
+    blocks = re.findall(r"^```bash\n(.*?)^```", (ROOT / "README.md").read_text(), re.S | re.M)
+    lines = [ln for b in blocks for ln in b.splitlines() if ln.startswith("mjx-pursuit ")]
+    assert len(lines) >= 8, lines
+    parser = build_parser()
+    for line in lines:
+        argv = shlex.split(line, comments=True)[1:]
+        try:
+            parser.parse_args(argv)
+        except SystemExit as e:
+            raise AssertionError(f"the README's `{line}` does not parse") from e
