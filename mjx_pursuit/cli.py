@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=_count, default=1000, help="evaluation episodes")
     e.add_argument("--seed", type=_seed, default=0, help="seed of the evaluation episodes")
     e.add_argument("--scene", metavar="PATH",
-                   help="MJCF scene (default: the run's own copy for --checkpoint, else models/pursuit.xml)")
+                   help="MJCF scene (default: the run's own copy for --checkpoint, else the packaged default scene)")
     _cache_flags(e)
 
     t = command("train", f"train a method ({methods}) into a run directory")
@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pretrain", choices=PRETRAINING,
                    help="override the method's pretraining (default: the method's own)")
     t.add_argument("--preset", choices=list(PRESETS), default="default",
-                   help="smoke: seconds on a CPU; default: the README's CPU run; paper: one GPU")
+                   help="smoke: seconds on a CPU; default: CPU runs of hours; paper: one GPU")
     t.add_argument("--out", required=True, metavar="DIR",
                    help="the run directory: new or empty, or a run to continue with --resume")
     t.add_argument("--seed", type=_seed, default=0, help="the first seed")
@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--distributed", action="store_true",
                    help="call jax.distributed.initialize() first, for a run spanning several hosts")
     t.add_argument("--scene", metavar="PATH",
-                   help="MJCF scene (default: models/pursuit.xml); the run keeps a copy as DIR/scene.xml")
+                   help="MJCF scene (default: the packaged default scene); the run keeps a copy as DIR/scene.xml")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint (same config and scene)")
     t.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tb = command("table2", "train and evaluate every method of the paper's Table 2")
     tb.add_argument("--preset", choices=list(PRESETS), default="default",
-                    help="smoke: seconds on a CPU; default: the README's CPU run; paper: one GPU")
+                    help="smoke: seconds on a CPU; default: CPU runs of hours; paper: one GPU")
     tb.add_argument("--seeds", type=_count, default=3, help="seeds per method")
     tb.add_argument("--seed", type=_seed, default=0, help="the first seed")
     tb.add_argument("--out", required=True, metavar="DIR", help="a new or empty directory")
@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--episodes", type=_count, default=1, help="episodes to render, each its own files")
     r.add_argument("--seed", type=_seed, default=0, help="seed of the evaluation episodes rendered")
     r.add_argument("--scene", metavar="PATH",
-                   help="MJCF scene (default: the run's own copy for --checkpoint, else models/pursuit.xml)")
+                   help="MJCF scene (default: the run's own copy for --checkpoint, else the packaged default scene)")
     r.add_argument("--out", required=True, metavar="DIR", help="where the videos, figures and render.json go")
     _cache_flags(r)
     return p

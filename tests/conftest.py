@@ -19,7 +19,7 @@ def smoke_config():
 
 @pytest.fixture(scope="session", autouse=True)
 def _compile_cache_in_tmp(tmp_path_factory):
-    # The CLI keeps JAX's compilation cache; in tests it lives in this session's tmp dir.
+    # The CLI keeps JAX's compilation cache; in tests it lives in this test run's tmp dir.
     os.environ["MJX_PURSUIT_COMPILE_CACHE"] = str(tmp_path_factory.mktemp("xla_cache"))
 
 

@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import bench_train  # noqa: E402
 import benchlib as bench  # noqa: E402

@@ -2,8 +2,8 @@
 
 import pytest
 
-from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
 from mjx_pursuit.runs.config import PRESETS
+from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
 
 
 def test_overrides_replace_nested_fields_and_keep_the_rest():

@@ -35,17 +35,16 @@ class BCTDConfig(checks.Config):
     """Each sweep recomputes the TD targets, then takes `minibatches` gradient steps."""
     minibatches: int = 100
     lr: float = 6e-3
-    """Adam's initial learning rate, decayed to 0 over the run by a cosine (measured: the
-    decay is worth several points of held-out accuracy over a constant rate)."""
+    """Adam's initial learning rate, decayed to 0 over the run by a cosine (the decay
+    gives a better held-out accuracy than a constant rate)."""
     gamma: float = 0.95
     gae_lambda: float = 0.9
     max_grad_norm: float = 1.0
     label_smoothing: float = 0.3
     """Share of the BC target spread evenly over all actions. Without it the clone is
-    nearly deterministic (entropy 0.2 nats at 0.92 accuracy) and MAPPO, starting from the
-    expert's local minima, barely explores: measured on the CPU default preset, 0.68
-    success after 2.3M env steps. With 0.3 the greedy action is still the expert's and the
-    policy keeps about 1.1 nats of entropy to explore with."""
+    nearly deterministic, and MAPPO, starting from the expert's local minima, barely
+    explores; with it the greedy action is still the expert's and the policy keeps entropy
+    to explore with (docs/performance.md)."""
 
     def __post_init__(self):
         checks.require_int(self, ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"])

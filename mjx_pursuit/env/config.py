@@ -24,7 +24,7 @@ version trained on another task and is refused."""
 class EnvConfig(checks.Config):
     # --- scene ---
     scene: str | None = None
-    """MJCF path; None is the default scene `models/pursuit.xml`."""
+    """MJCF path; None is the packaged default scene (`models/pursuit.xml` in a checkout)."""
     max_steps: int = 50
     """Episode limit T_max in control steps."""
     control_dt: float = 0.1
@@ -87,7 +87,7 @@ class EnvConfig(checks.Config):
     past the collision distance 2 d_s; at 0.25 they could not all close in)."""
     apf_walls: bool = True
     """The walls repel the expert like obstacles (range d0); without it pursuers pinned
-    between an obstacle and a wall stay there (measured: most collisions were walls)."""
+    between an obstacle and a wall stay there."""
     apf_static_force: float = 1e-3
     """Below this |F| the expert chooses the static action."""
 

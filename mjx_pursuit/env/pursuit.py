@@ -113,20 +113,42 @@ def _sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class ObsLayout:
-    """Where each entity sits in a pursuer's observation (`PursuitEnv.observe`), for the
-    inverse-distance features of the per-agent networks (learning/features.py)."""
+    """The layout of a pursuer's observation (`PursuitEnv.observe`), in this order: own
+    pos, vel, radius, max speed (OWN); per other pursuer, in index order, rel. pos, rel.
+    vel, radius (OTHER each); per observed obstacle, nearest first, rel. pos and radius
+    (OBSTACLE each, zeros when unseen); the evader's rel. pos, rel. vel, radius (EVADER).
+    `join` builds an observation from its parts and `split` takes one apart: the env and
+    the networks' features (learning/features.py) both go through them."""
 
     n_agents: int
     k_obstacles: int
     arena_half: float
 
+    OWN, OTHER, OBSTACLE, EVADER = 6, 5, 3, 5
+
     @property
     def obs_size(self) -> int:
-        return 6 + 5 * (self.n_agents - 1) + 3 * self.k_obstacles + 5
+        return self.OWN + self.OTHER * (self.n_agents - 1) + self.OBSTACLE * self.k_obstacles + self.EVADER
 
     @property
     def n_entities(self) -> int:
+        """Entities an observation tells of: the other pursuers, the obstacle slots, the
+        evader and the four walls."""
         return (self.n_agents - 1) + self.k_obstacles + 1 + 4
+
+    def join(self, own: jax.Array, others: jax.Array, obstacles: jax.Array, evader: jax.Array) -> jax.Array:
+        """[..., OWN], [..., N - 1, OTHER], [..., K, OBSTACLE], [..., EVADER] -> [..., obs_size]."""
+        lead = own.shape[:-1]
+        return jnp.concatenate([own, others.reshape(lead + (-1,)), obstacles.reshape(lead + (-1,)), evader], -1)
+
+    def split(self, obs: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """The inverse of `join`: obs [..., obs_size] -> (own, others, obstacles, evader)."""
+        if obs.shape[-1] != self.obs_size:
+            raise ValueError(f"observation has {obs.shape[-1]} features, the layout expects {self.obs_size}")
+        lead, n, k = obs.shape[:-1], self.n_agents - 1, self.k_obstacles
+        ends = np.cumsum([self.OWN, self.OTHER * n, self.OBSTACLE * k])
+        return (obs[..., :ends[0]], obs[..., ends[0]:ends[1]].reshape(lead + (n, self.OTHER)),
+                obs[..., ends[1]:ends[2]].reshape(lead + (k, self.OBSTACLE)), obs[..., ends[2]:])
 
 
 def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
@@ -362,11 +384,8 @@ class PursuitEnv:
 
     # ------------------------------------------------------------------ observation
     def observe(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> jax.Array:
-        """Each pursuer's observation (paper §3.2 (2)). Returns [N, obs_size]:
-        own pos, vel, radius, max speed (6); per other pursuer rel. pos, rel. vel,
-        radius (5 each, in index order); the K nearest obstacles within sensing range,
-        rel. pos and radius (3 each, nearest first, zero-padded); the evader's rel. pos,
-        rel. vel and radius (5)."""
+        """Each pursuer's observation (paper §3.2 (2)), [N, obs_size] as `ObsLayout` lays
+        it out; the K nearest obstacles within sensing range are seen."""
         n = self.n_agents
         p, v = pos[:n], vel[:n]
         own = jnp.concatenate(
@@ -374,10 +393,10 @@ class PursuitEnv:
         others_idx = jnp.array([[j for j in range(n) if j != i] for i in range(n)], jnp.int32).reshape(n, n - 1)
         rel_p = p[others_idx] - p[:, None]  # [N, N-1, 2]
         rel_v = v[others_idx] - v[:, None]
-        others = jnp.concatenate([rel_p, rel_v, self.radius[others_idx][..., None]], axis=-1).reshape(n, -1)
+        others = jnp.concatenate([rel_p, rel_v, self.radius[others_idx][..., None]], axis=-1)  # [N, N-1, 5]
         evader = jnp.concatenate(
             [pos[n] - p, vel[n] - v, jnp.broadcast_to(self.radius[n], (n, 1))], axis=1)
-        parts = [own, others]
+        seen = jnp.zeros((n, 0, ObsLayout.OBSTACLE), jnp.float32)
         if self.k_obs:
             rel_o = obstacles[None, :, :2] - p[:, None]  # [N, M, 2]
             surface = jnp.linalg.norm(rel_o, axis=-1) - obstacles[None, :, 2]  # [N, M]
@@ -385,10 +404,8 @@ class PursuitEnv:
                 [rel_o, jnp.broadcast_to(obstacles[None, :, 2:], (n, self.n_obstacles, 1)),
                  surface[..., None]], axis=-1)  # [N, M, 4]
             feat = _sort_rows(surface, feat)[:, :self.k_obs]  # nearest first, [N, K, 4]
-            seen = feat[..., 3:] <= self.config.sensing_range
-            parts.append((feat[..., :3] * seen).reshape(n, -1))
-        parts.append(evader)
-        return jnp.concatenate(parts, axis=1).astype(jnp.float32)
+            seen = feat[..., :3] * (feat[..., 3:] <= self.config.sensing_range)
+        return self.obs_layout.join(own, others, seen, evader).astype(jnp.float32)
 
     def global_state(self, pos, vel, obstacles, t) -> jax.Array:
         """The centralised critic's input [state_size]: all positions, velocities and

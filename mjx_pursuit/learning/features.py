@@ -1,20 +1,14 @@
 """Inverse-distance features of a pursuer's observation, for the per-agent networks.
 
 The APF expert's action is the direction of a sum of terms that grow like 1/d^3 near an
-obstacle, a wall or another pursuer. From raw relative positions a tanh MLP of the
-paper's size learns it slowly and plateaus near 80 % accuracy (README, "Behaviour
-cloning"). These features restate what the observation already holds in the form such
-terms are sums of: for every observed entity (the other pursuers, the obstacles, the
-evader and the four walls, whose offsets follow from the pursuer's own position) the unit
-vector to it times the inverse first, second and third powers of its surface distance,
-each compressed by sign(x) log(1 + |x|). No gain, range or cut-off of the expert is in
-them; the network still has to learn how the terms combine and when each matters.
-
-`ObsLayout` (env/pursuit.py, `PursuitEnv.obs_layout`) says where each entity sits in the
-observation (`PursuitEnv.observe`):
-own pos, vel, radius, max speed (6); per other pursuer rel. pos, rel. vel, radius (5);
-per observed obstacle rel. pos, radius (3, zero-padded when unseen); the evader's rel.
-pos, rel. vel, radius (5).
+obstacle, a wall or another pursuer, which a tanh MLP learns slowly from raw relative
+positions (docs/performance.md). These features restate what the observation already
+holds in the form such terms are sums of: for every observed entity (the other pursuers,
+the obstacles, the evader and the four walls, whose offsets follow from the pursuer's own
+position) the unit vector to it times the inverse first, second and third powers of its
+surface distance, each compressed by sign(x) log(1 + |x|). No gain, range or cut-off of
+the expert is in them; the network still has to learn how the terms combine and when
+each matters. `ObsLayout.split` (env/pursuit.py) takes the observation apart.
 """
 
 from __future__ import annotations
@@ -36,13 +30,8 @@ def feature_size(layout: ObsLayout) -> int:
 def entity_offsets(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Offsets from the pursuer to every entity [..., E, 2], their radii [..., E] (0 for
     walls) and whether each is present [..., E] (unseen obstacles are zero-padded)."""
-    if obs.shape[-1] != layout.obs_size:
-        raise ValueError(f"observation has {obs.shape[-1]} features, the layout expects {layout.obs_size}")
-    n, k = layout.n_agents, layout.k_obstacles
-    others = obs[..., 6:6 + 5 * (n - 1)].reshape(obs.shape[:-1] + (n - 1, 5))
-    obst = obs[..., 6 + 5 * (n - 1):6 + 5 * (n - 1) + 3 * k].reshape(obs.shape[:-1] + (k, 3))
-    evader = obs[..., -5:]
-    own = obs[..., 0:2]
+    own, others, obst, evader = layout.split(obs)
+    own = own[..., :2]
     zero = jnp.zeros_like(own[..., 0])
     # Walls at x = -h, x = +h, y = -h, y = +h: offsets along their normals.
     walls = jnp.stack([

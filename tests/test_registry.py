@@ -1,0 +1,95 @@
+"""The shape every algorithm shares: each registered learner trains through the same loop
+and loads back through the same path, and one unroll steps the env for training,
+evaluation and rendering alike."""
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_pursuit.algorithms import maddpg, mappo, qmix
+from mjx_pursuit.algorithms.registry import ALGORITHMS, METHODS
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
+from mjx_pursuit.learning.rollout import policy_act, rollout, unroll
+from mjx_pursuit.runs.config import TrainConfig
+from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, chase_policy, episode_stats, evaluate, evaluation_keys
+
+OFF = dict(num_envs=8, rollout_steps=4, buffer_capacity=256, batch_size=16, updates_per_rollout=1,
+           learning_starts=16, hidden=(16,), updates_per_epoch=1)
+# The pass-through physics compiles in a fraction of MJX's time; the loop is the same.
+TINY = TrainConfig(
+    pretrain="none", total_env_steps=32, eval_episodes=16, final_eval_episodes=16,
+    env=EnvConfig(physics="pass_through", max_steps=20),
+    ppo=mappo.PPOConfig(num_envs=8, rollout_steps=4, epochs=1, minibatches=1, updates_per_epoch=1, hidden=(16,)),
+    qmix=qmix.QMIXConfig(**OFF, mixer_embed=4), maddpg=maddpg.MADDPGConfig(**OFF))
+
+
+@pytest.mark.parametrize("name", list(ALGORITHMS))
+def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tmp_path):
+    """Train, checkpoint, load and evaluate through the one code path: the loaded greedy
+    policy replays the run's own final evaluation exactly."""
+    from mjx_pursuit.runs.loop import train
+    from mjx_pursuit.runs.policies import load_policy
+
+    cfg = TINY.replace(algorithm=name)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert summary["method"] == name and summary["env_steps"] == 32
+    got = load_policy(tmp_path / "run")
+    assert got.method == name and got.step == 1
+    again = evaluate(got.env, got.policy, episodes=16, seed=FINAL_EVAL_OFFSET)
+    for metric in ("success_rate", "episode_length", "reward", "collisions_per_episode"):
+        assert again[metric]["mean"] == pytest.approx(summary["final_eval"][metric]["mean"], abs=1e-5), metric
+
+
+def test_method_names_are_an_algorithm_and_its_pretraining():
+    for name, (algorithm, pretrain) in METHODS.items():
+        cfg = TINY.with_method(name)
+        assert (cfg.algorithm, cfg.pretrain, cfg.method) == (algorithm, pretrain, name)
+        assert cfg.algo is getattr(cfg, ALGORITHMS[algorithm].config_field)
+    assert TINY.replace(algorithm="mappo", pretrain="bc").method == "apf_mappo"
+    with pytest.raises(ValueError, match="cannot start from a pretrained"):
+        TINY.replace(algorithm="qmix", pretrain="bctd")
+    with pytest.raises(ValueError, match="pretrain"):
+        TINY.replace(pretrain="dagger")
+    # A run's config.json written with a method name reads as its pair.
+    d = TINY.to_dict()
+    del d["algorithm"], d["pretrain"]
+    assert TrainConfig.from_dict(d | {"method": "bctd_mappo"}).method == "bctd_mappo"
+    assert TrainConfig.from_dict(TINY.to_dict()) == TINY
+
+
+def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():
+    """Training's auto-resetting rollout, evaluation and the recorder step the same states
+    from the same starts: equal until each env's first done."""
+    from mjx_pursuit.render.record import rollout_states
+
+    env = PursuitEnv(EnvConfig(physics="pass_through"))
+    policy, episodes = chase_policy(env), 8  # chase ignores its key
+    keys = evaluation_keys(0, episodes)
+    starts = jax.vmap(env.reset)(keys)
+    frames = lambda before, a, after: (after.pos, after.obs, after.done)
+    k_roll = jax.random.PRNGKey(5)
+
+    def both(starts):
+        _, tr = rollout(env, policy_act(policy), starts, k_roll, env.config.max_steps)
+        step_keys = jax.random.split(jax.random.split(k_roll)[1], env.config.max_steps)
+        _, plain = unroll(jax.vmap(env.step), policy_act(policy), starts, step_keys, frames)
+        _, reset = unroll(jax.vmap(autoreset(env)), policy_act(policy), starts, step_keys, frames)
+        return tr, plain, reset
+
+    tr, (pos, obs, done), (_, obs_reset, done_reset) = jax.device_get(jax.jit(both)(starts))
+    first = done.argmax(axis=0)  # [B]
+    assert done.any(axis=0).all() and (first < env.config.max_steps - 1).any()  # some episodes end early
+    recorded = rollout_states(env, policy, seed=0, episodes=episodes)
+    stats = jax.device_get(jax.jit(lambda k: episode_stats(env, policy, k))(keys))
+    for b, ep in enumerate(recorded):
+        t = first[b]
+        # Training sees the observation each step started from: the reset's, then the plain unroll's.
+        np.testing.assert_array_equal(tr.obs[1:t + 1, b], obs[:t, b])
+        np.testing.assert_array_equal(tr.done[:t + 1, b], done[:t + 1, b])
+        np.testing.assert_array_equal(obs_reset[:t, b], obs[:t, b])
+        assert done_reset[t, b]
+        # Rendering records the plain unroll's states up to the first done; evaluation reads its outcome there.
+        assert ep.length == t + 1 == int(stats["length"][b])
+        np.testing.assert_array_equal(ep.pos[1:], pos[:t + 1, b])
+        assert ep.success == bool(stats["success"][b])
