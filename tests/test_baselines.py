@@ -1,5 +1,5 @@
-"""The off-policy baselines: the replay buffer, QMIX's mixer and TD target, MADDPG's
-Gumbel-softmax gradient, and a compiled smoke run of each."""
+"""The off-policy baselines' pieces: the replay buffer, QMIX's mixer and TD target, and
+MADDPG's Gumbel-softmax gradient (their training epochs run in test_registry.py)."""
 
 import functools
 
@@ -100,49 +100,9 @@ def test_from_rollout_next_observation(pass_env):
     np.testing.assert_array_equal(out.next_global_state[b:], last.global_state)
 
 
-@pytest.fixture(scope="module")
-def smoke(pass_env):
-    """Two compiled epochs of a tiny config of each baseline:
-    {name: (module, config, actor params before, state after, metrics of epoch 1, of epoch 2)}."""
-    algos = {"qmix": (qmix, qmix.QMIXConfig(**TINY, mixer_embed=8, target_update_period=2, eps_decay_steps=100)),
-             "maddpg": (maddpg, maddpg.MADDPGConfig(**TINY, logit_reg=0.0))}
-    # One compiled init for both (2x faster than eager, and the env resets are shared).
-    init = jax.jit(lambda k: {name: a.init_train_state(pass_env, c, k) for name, (a, c) in algos.items()})
-    out = {}
-    for name, ts in init(jax.random.PRNGKey(0)).items():
-        algo, cfg = algos[name]
-        before = jax.device_get(ts.actor_params)
-        epoch = algo.make_train_epoch(pass_env, cfg)
-        ts, m1 = epoch(ts)
-        ts, m2 = epoch(ts)
-        out[name] = (algo, cfg, before, jax.device_get(ts), jax.device_get(m1), jax.device_get(m2))
-    return out
-
-
-@pytest.mark.parametrize("name", ["qmix", "maddpg"])
-def test_smoke_run_is_finite_and_learns_something(smoke, name, pass_env):
-    algo, cfg, before, ts, m1, m2 = smoke[name]
-    for m in (m1, m2):
-        assert all(np.isfinite(v) for v in m.values()), m
-        assert {"train_success_rate", "train_episode_return", "train_episode_length", "episodes"} <= set(m)
-    assert float(m2["learning"]) == 1.0  # past learning_starts: gradient steps were taken
-    assert float(ts.env_steps) == 2 * cfg.updates_per_epoch * cfg.env_steps_per_update
-    assert int(ts.buffer.count) == min(cfg.buffer_capacity, int(ts.env_steps))
-    changed = jax.tree.map(lambda a, b: float(np.abs(a - b).max()), before, ts.actor_params)
-    assert max(jax.tree.leaves(changed)) > 0.0
-    assert all(np.isfinite(x).all() for x in jax.tree.leaves(ts.actor_params))
-    nets = algo.make_networks(pass_env, cfg)
-    states = jax.tree.map(lambda x: x[:2], ts.env_states)
-    a = algo.greedy_policy(nets, ts.actor_params)(states, jax.random.PRNGKey(0))
-    assert a.shape == (2, pass_env.n_agents) and a.dtype == jnp.int32
-
-
-def test_maddpg_actor_gradient_flows_through_gumbel_softmax(smoke):
-    # The smoke config has logit_reg 0, so the actor's whole gradient comes through the
-    # critic and the relaxed actions: its norm, averaged over the epoch's steps, is > 0.
-    _, cfg, _, _, _, m = smoke["maddpg"]
-    assert cfg.logit_reg == 0.0 and float(m["actor_grad_norm"]) > 0.0
-    # The relaxation itself: straight-through is one-hot forward, and both variants pass a gradient.
+def test_maddpg_gumbel_softmax_passes_a_gradient():
+    # Straight-through is one-hot forward, and both variants pass a gradient (the training
+    # epoch's own actor gradient is checked in test_registry.py).
     logits, w = jnp.array([[0.5, -1.0, 2.0]]), jnp.array([1.0, 2.0, 3.0])
     relax = lambda z, st: maddpg.gumbel_softmax(jax.random.PRNGKey(3), z, 0.5, st)
     for straight_through in (True, False):

@@ -22,7 +22,14 @@ MAX_PENETRATION_CONVEX = 0.025
 FAR = [[0.8, 0.8, 0.1], [0.8, -0.8, 0.1], [-0.8, -0.8, 0.1]]  # the default scene's 3 obstacles, out of the way
 
 
-_RESETS = {}
+_RESETS, _STEPS = {}, {}
+
+
+def _step(env):
+    """One compiled `env.step` per env, shared by the tests of single hand-built states."""
+    if id(env) not in _STEPS:
+        _STEPS[id(env)] = (env, jax.jit(env.step))
+    return _STEPS[id(env)][1]
 
 
 def _state(env, pos, vel=None, obstacles=None, t=0):
@@ -156,20 +163,17 @@ def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
 
 
 def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
-    """64 envs, 100 steps of random actions (two episodes each): after every step no
-    body is deeper than the bound inside an obstacle, a wall or another body."""
+    """64 envs, 100 steps of random actions (past the episode's end: `step` never resets):
+    after every step no body is deeper than the bound inside an obstacle, a wall or
+    another body."""
+    from mjx_pursuit.learning.rollout import policy_act, unroll
+
     batch, steps = 64, 100
     keys = jax.random.split(jax.random.PRNGKey(7), batch)
-    pool = env.sample_starts(jax.random.PRNGKey(8), 64)
-
-    def body(states, k):
-        actions = jax.random.randint(k, (batch, env.n_agents), 0, env.n_actions)
-        nxt = jax.vmap(autoreset(env, pool))(states, actions)
-        stepped = jax.vmap(env.step)(states, actions)
-        return nxt, (stepped.pos, states.obstacles)
-
-    _, (pos, obst) = jax.jit(lambda s, ks: jax.lax.scan(body, s, ks))(
-        jax.vmap(env.reset)(keys), jax.random.split(jax.random.PRNGKey(9), steps))
+    act = policy_act(lambda s, k: jax.random.randint(k, (batch, env.n_agents), 0, env.n_actions))
+    record = lambda before, a, after: (after.pos, before.obstacles)
+    _, (pos, obst) = jax.jit(lambda k0, ks: unroll(jax.vmap(env.step), act, jax.vmap(env.reset)(k0), ks, record))(
+        keys, jax.random.split(jax.random.PRNGKey(9), steps))
     pos, obst, r = np.asarray(pos), np.asarray(obst), np.asarray(env.radius)
     to_obst = np.linalg.norm(pos[:, :, :, None] - obst[:, :, None, :, :2], axis=-1) - obst[:, :, None, :, 2]
     assert (to_obst - r[:, None]).min() > -MAX_PENETRATION
@@ -314,7 +318,7 @@ def test_collision_count_and_penalty_on_hand_built_contact_states(env):
     np.testing.assert_array_equal(np.asarray(collisions(touching, obst)), [True, True, False])
     # The penalty: pursuers 0 and 1 pushed into each other, pursuer 2 into the obstacle.
     s = _state(env, pos, obstacles=obst, t=3)
-    nxt = jax.jit(env.step)(s, jnp.array([4, 3, 1], jnp.int32))
+    nxt = _step(env)(s, jnp.array([4, 3, 1], jnp.int32))
     assert int(nxt.info.collisions) == 3 and float(nxt.info.reward_collide) == -3 * cfg.w_collide
     assert int(nxt.info.episode_collisions) == 3
 
@@ -322,24 +326,25 @@ def test_collision_count_and_penalty_on_hand_built_contact_states(env):
 def test_capture_by_surround_ends_the_episode_with_its_reward(env):
     cfg = env.config
     pos = [[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17], [0.0, 0.0]]  # surrounded within d_c
-    nxt = jax.jit(env.step)(_state(env, pos, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
+    nxt = _step(env)(_state(env, pos, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
     i = nxt.info
     assert bool(i.captured) and bool(i.near) and bool(nxt.done) and int(nxt.t) == 10  # step never resets
     assert float(i.reward_success) == cfg.r_success
     assert float(i.reward_step) == pytest.approx(-cfg.w_step * 3 * 10 / cfg.max_steps)
     one_side = [[0.2, 0.05], [0.2, -0.05], [0.15, 0.12], [0.0, 0.0]]  # near, not surrounding
-    nxt = jax.jit(env.step)(_state(env, one_side, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
+    nxt = _step(env)(_state(env, one_side, obstacles=FAR, t=9), jnp.zeros(3, jnp.int32))
     assert not bool(nxt.info.captured) and not bool(nxt.done) and bool(nxt.info.episode_near)
 
 
 def test_track_reward_hand_worked(env):
     """With the evader's wandering off and nothing near it, the track term is w_track times
-    the pursuers' summed decrease in distance to the evader."""
-    cfg = env.config.replace(wander_accel=0.0, wander_turn=0.0)
+    the pursuers' summed decrease in distance to the evader (the reward does not depend on
+    the physics, so the pass-through reference steps it)."""
+    cfg = env.config.replace(wander_accel=0.0, wander_turn=0.0, physics="pass_through")
     env0 = PursuitEnv(cfg, check_placement=False)
     pos = [[-0.6, 0.0], [-0.6, 0.7], [-0.6, -0.7], [0.2, 0.0]]
     s = _state(env0, pos, obstacles=FAR, t=0)
-    nxt = jax.jit(env0.step)(s, jnp.array([4, 0, 0], jnp.int32))
+    nxt = _step(env0)(s, jnp.array([4, 0, 0], jnp.int32))
     p = np.asarray(nxt.pos)
     np.testing.assert_allclose(p[3], [0.2, 0.0], atol=1e-6)  # the evader stayed
     moved = p[0, 0] + 0.6  # pursuer 0 moved right; 1 and 2 stayed
@@ -360,7 +365,7 @@ def test_pass_through_reference_is_the_closed_form_kinematics():
 
 
 def test_obstacles_resampled_without_overlap(env):
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(5), 64))
+    states = env.batch_reset(jax.random.split(jax.random.PRNGKey(5), 64))
     o, p = np.asarray(states.obstacles), np.asarray(states.pos)
     assert np.asarray(states.placement_ok).all()
     assert np.unique(o[:, 0, 0]).size == 64  # resampled per episode
@@ -482,15 +487,17 @@ def test_builder_command_line_makes_the_scene_asked_for(tmp_path, capsys):
     assert e.value.code == 0 and not (tmp_path / "--help").exists()
 
 
-def test_pooled_auto_reset_takes_a_pool_member(env):
+def test_pooled_auto_reset_takes_a_pool_member(pass_env):
     """With a pool of starts, a finished episode restarts from one of them (a fresh key,
-    this step's reward and totals carried); an unfinished one is stepped as without it."""
-    env = env
+    this step's reward and totals carried); an unfinished one is stepped as without it.
+    (Reset does not depend on the physics: the pass-through reference steps it.)"""
+    env = pass_env
     far = FAR
     s = _state(env, [[0.2, 0.0], [-0.1, 0.17], [-0.1, -0.17], [0.0, 0.0]], obstacles=far, t=9)  # surrounded
-    pool = env.sample_starts(jax.random.PRNGKey(3), 5)
+    pool = jax.jit(env.sample_starts, static_argnums=1)(jax.random.PRNGKey(3), 5)
     a = jnp.zeros(3, jnp.int32)
-    nxt = jax.jit(lambda s, a, p: autoreset(env, p)(s, a))(s, a, pool)
+    pooled = jax.jit(lambda s, a, p: autoreset(env, p)(s, a))
+    nxt = pooled(s, a, pool)
     ref = jax.jit(autoreset(env))(s, a)  # the same step, fresh start built inside
     assert bool(nxt.done) and int(nxt.t) == 0 and int(ref.t) == 0
     member = [k for k in range(5) if np.allclose(np.asarray(pool.pos[k]), np.asarray(nxt.pos))]
@@ -502,14 +509,14 @@ def test_pooled_auto_reset_takes_a_pool_member(env):
     assert float(nxt.info.episode_return) == pytest.approx(float(ref.info.episode_return))
     # Far from capture: identical to the step without a pool.
     s2 = _state(env, [[0.9, 0.9], [-0.9, 0.9], [0.9, -0.9], [0.0, 0.0]], obstacles=far, t=3)
-    with_pool = jax.jit(lambda s, a, p: autoreset(env, p)(s, a))(s2, a, pool)
-    without = jax.jit(env.step)(s2, a)
+    with_pool = pooled(s2, a, pool)
+    without = _step(env)(s2, a)
     assert not bool(with_pool.done)
     np.testing.assert_allclose(np.asarray(with_pool.pos), np.asarray(without.pos), atol=1e-6)
 
 
-def test_same_seed_same_rollout(env):
-    env = env
+def test_same_seed_same_rollout(pass_env):
+    env = pass_env
     from mjx_pursuit.runs.evaluate import apf_policy, episode_stats
 
     run = jax.jit(lambda k: episode_stats(env, apf_policy(env), k))
@@ -528,7 +535,7 @@ def test_reset_and_step_have_identical_types(env):
     shapes1 = jax.eval_shape(env.step, shapes0, actions)
     sig = lambda s: jax.tree.map(lambda a: (a.shape, a.dtype, a.weak_type), s)
     assert sig(shapes0) == sig(shapes1)
-    step = jax.jit(env.step)
+    step = _step(env)
     s = step(jax.jit(env.reset)(jax.random.PRNGKey(0)), actions)
     s = step(s, actions)
     assert step._cache_size() == 1

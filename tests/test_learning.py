@@ -118,7 +118,7 @@ def test_bfloat16_networks_keep_float32_parameters_and_outputs(pass_env):
 
     f32 = make_actor_critic(pass_env, (32, 32))
     bf16 = make_actor_critic(pass_env, (32, 32), compute_dtype="bfloat16")
-    s = pass_env.reset(jax.random.PRNGKey(0))
+    s = jax.tree.map(lambda x: x[0], pass_env.batch_reset(jax.random.split(jax.random.PRNGKey(0), 8)))
     a, c = mappo.init_params(pass_env, f32, jax.random.PRNGKey(1))
     assert all(x.dtype == jnp.float32 for x in jax.tree.leaves((a, c)))
     for net, params, x in ((f32.actor, a, s.obs), (f32.critic, c, s.global_state)):
@@ -140,7 +140,7 @@ def test_actor_on_its_prebuilt_input_is_the_actor(pass_env):
     from mjx_pursuit.algorithms import mappo
     from mjx_pursuit.learning.networks import MLP, agent_input
 
-    obs = jax.vmap(pass_env.reset)(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
+    obs = pass_env.batch_reset(jax.random.split(jax.random.PRNGKey(0), 8)).obs  # [8, N, O]
     n, o = obs.shape[-2:]
     for dtype in ("float32", "bfloat16"):
         actor = make_actor_critic(pass_env, (16, 16), compute_dtype=dtype).actor

@@ -9,7 +9,7 @@ from mjx_pursuit.runs.overrides import apply_overrides, parse_variant
 def test_overrides_replace_nested_fields_and_keep_the_rest():
     base = PRESETS["paper"]
     cfg = apply_overrides(base, ["bctd.label_smoothing=0.5", "ppo.num_envs=512", "total_env_steps=3e6",
-                                 "ppo.hidden=64/64", "method=mappo", "ppo.value_clip=none", "ppo.value_norm=false"])
+                                 "ppo.hidden=64/64", "pretrain=none", "ppo.value_clip=none", "ppo.value_norm=false"])
     assert cfg.bctd.label_smoothing == 0.5 and cfg.ppo.num_envs == 512 and cfg.total_env_steps == 3_000_000
     assert cfg.ppo.hidden == (64, 64) and cfg.method == "mappo"
     assert cfg.ppo.value_clip is None and cfg.ppo.value_norm is False

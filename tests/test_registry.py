@@ -9,31 +9,55 @@ import pytest
 from mjx_pursuit.algorithms import maddpg, mappo, qmix
 from mjx_pursuit.algorithms.registry import ALGORITHMS, METHODS
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
+from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.rollout import policy_act, rollout, unroll
 from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, chase_policy, episode_stats, evaluate, evaluation_keys
 
 OFF = dict(num_envs=8, rollout_steps=4, buffer_capacity=256, batch_size=16, updates_per_rollout=1,
            learning_starts=16, hidden=(16,), updates_per_epoch=1)
-# The pass-through physics compiles in a fraction of MJX's time; the loop is the same.
+# The pass-through physics on a scene of two pursuers and no obstacles traces and compiles
+# in a fraction of the default env's time; the loop is the same.
 TINY = TrainConfig(
     pretrain="none", total_env_steps=32, eval_episodes=16, final_eval_episodes=16,
     env=EnvConfig(physics="pass_through", max_steps=20),
     ppo=mappo.PPOConfig(num_envs=8, rollout_steps=4, epochs=1, minibatches=1, updates_per_epoch=1, hidden=(16,)),
-    qmix=qmix.QMIXConfig(**OFF, mixer_embed=4), maddpg=maddpg.MADDPGConfig(**OFF))
+    qmix=qmix.QMIXConfig(**OFF, mixer_embed=4), maddpg=maddpg.MADDPGConfig(**OFF, logit_reg=0.0))
+
+
+@pytest.fixture(scope="module")
+def tiny_scene(tmp_path_factory):
+    from mjx_pursuit.scene.builder import write_scene
+
+    return str(write_scene(tmp_path_factory.mktemp("scene") / "tiny.xml", 2, 0))
 
 
 @pytest.mark.parametrize("name", list(ALGORITHMS))
-def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tmp_path):
-    """Train, checkpoint, load and evaluate through the one code path: the loaded greedy
+def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tiny_scene, tmp_path):
+    """Train, checkpoint, load and evaluate through the one code path: the epoch learned
+    (finite metrics, gradient steps taken, the actor changed), and the loaded greedy
     policy replays the run's own final evaluation exactly."""
+    from mjx_pursuit.runs.checkpoint import Checkpointer
     from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.policies import load_policy
+    from mjx_pursuit.runs.records import read_jsonl
+    from mjx_pursuit.runs.trainer import get_trainer
 
-    cfg = TINY.replace(algorithm=name)
+    cfg = TINY.replace(algorithm=name, env=TINY.env.replace(scene=tiny_scene))
     summary = train(cfg, tmp_path / "run", progress=False)
     assert summary["method"] == name and summary["env_steps"] == 32
+    row = read_jsonl(tmp_path / "run" / "metrics.jsonl")[-1]
+    assert {"train_success_rate", "train_episode_return", "epoch_episodes", "success_rate"} <= set(row)
+    assert all(np.isfinite(v) for v in row.values() if isinstance(v, float)), row
+    assert row.get("learning", 1.0) == 1.0  # off-policy: past learning_starts, gradient steps were taken
+    for grad in ("grad_norm", "actor_grad_norm", "critic_grad_norm"):  # MADDPG's actor gradient comes
+        assert row.get(grad, 1.0) > 0.0, grad                       # through Gumbel-softmax relaxations
+    tr = get_trainer(cfg)  # the run's own compiled pieces, cached
+    keys = jax.random.split(jax.random.PRNGKey(0), 1)
+    template = jax.vmap(lambda k: tr.algorithm.init_actor(tr.env, tr.nets, k))(keys)
+    ckpt = Checkpointer(tmp_path / "run" / "checkpoints")
+    first, last = (jax.tree.leaves(ckpt.restore_actor(template, step).params) for step in (0, 1))
+    assert max(float(np.abs(a - b).max()) for a, b in zip(first, last, strict=True)) > 0
     got = load_policy(tmp_path / "run")
     assert got.method == name and got.step == 1
     again = evaluate(got.env, got.policy, episodes=16, seed=FINAL_EVAL_OFFSET)
@@ -74,10 +98,9 @@ def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():
         _, tr = rollout(env, policy_act(policy), starts, k_roll, env.config.max_steps)
         step_keys = jax.random.split(jax.random.split(k_roll)[1], env.config.max_steps)
         _, plain = unroll(jax.vmap(env.step), policy_act(policy), starts, step_keys, frames)
-        _, reset = unroll(jax.vmap(autoreset(env)), policy_act(policy), starts, step_keys, frames)
-        return tr, plain, reset
+        return tr, plain
 
-    tr, (pos, obs, done), (_, obs_reset, done_reset) = jax.device_get(jax.jit(both)(starts))
+    tr, (pos, obs, done) = jax.device_get(jax.jit(both)(starts))
     first = done.argmax(axis=0)  # [B]
     assert done.any(axis=0).all() and (first < env.config.max_steps - 1).any()  # some episodes end early
     recorded = rollout_states(env, policy, seed=0, episodes=episodes)
@@ -87,8 +110,6 @@ def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():
         # Training sees the observation each step started from: the reset's, then the plain unroll's.
         np.testing.assert_array_equal(tr.obs[1:t + 1, b], obs[:t, b])
         np.testing.assert_array_equal(tr.done[:t + 1, b], done[:t + 1, b])
-        np.testing.assert_array_equal(obs_reset[:t, b], obs[:t, b])
-        assert done_reset[t, b]
         # Rendering records the plain unroll's states up to the first done; evaluation reads its outcome there.
         assert ep.length == t + 1 == int(stats["length"][b])
         np.testing.assert_array_equal(ep.pos[1:], pos[:t + 1, b])

@@ -26,10 +26,14 @@ from mjx_pursuit.env.config import TASK_VERSION
 from mjx_pursuit.runs import loop as train_mod
 from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
 from mjx_pursuit.runs.policies import load_policy
-from mjx_pursuit.runs.rundir import TASKS, RunError, read_jsonl, to_json, write_jsonl
+from mjx_pursuit.runs.records import read_jsonl, to_json, write_jsonl
+from mjx_pursuit.runs.rundir import TASKS, RunError
 from mjx_pursuit.scene.layout import DEFAULT_SCENE
 
 SMOKE = smoke_config()
+
+# One worker runs every test of the shared smoke run (pytest -n 2 --dist loadgroup).
+pytestmark = pytest.mark.xdist_group("smoke_run")
 
 
 def _files(d: Path) -> dict[str, bytes]:
@@ -257,12 +261,12 @@ def test_every_option_has_help_and_its_default_shown():
     commands = build_parser()._subparsers._group_actions[0].choices
     assert set(commands) == {"eval", "train", "table2", "render"}
     for name, sub in commands.items():
-        text = " ".join(sub.format_help().split())
+        text = "".join(sub.format_help().split())  # wrapping may break a long default anywhere
         for action in sub._actions:
             assert action.help, (name, action.option_strings)
             if not (action.default is None or action.default is False or action.default == []
                     or action.default == argparse.SUPPRESS):
-                assert f"(default: {action.default})" in text, (name, action.dest)
+                assert f"(default:{action.default})".replace(" ", "") in text, (name, action.dest)
 
 
 def test_contradictory_or_misdirected_arguments_are_refused(tmp_path, capsys):

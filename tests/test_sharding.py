@@ -15,7 +15,13 @@ def test_two_devices_match_one():
         from mjx_pursuit.runs.config import PRESETS
         from mjx_pursuit.runs.trainer import Trainer
         assert len(jax.devices()) == 2, jax.devices()
-        base = dataclasses.replace(PRESETS["smoke"].with_method("mappo"), env=EnvConfig(physics="pass_through"))
+        from mjx_pursuit.algorithms.mappo import PPOConfig
+        ppo = PPOConfig(num_envs=16, rollout_steps=8, epochs=1, minibatches=2, updates_per_epoch=1, hidden=(32,))
+        import tempfile
+        from mjx_pursuit.scene.builder import write_scene
+        scene = str(write_scene(tempfile.mkdtemp() + "/tiny.xml", 2, 0))  # cheap to trace and compile
+        env = EnvConfig(scene=scene, physics="pass_through", max_steps=20)
+        base = PRESETS["smoke"].with_method("mappo").replace(env=env, ppo=ppo)
         out = {}
         for n in (1, 2):
             tr = Trainer(dataclasses.replace(base, devices=n))

@@ -17,6 +17,9 @@ from mjx_pursuit.runs.rundir import RunError
 
 SMOKE = smoke_config()
 
+# One worker runs every test of the shared smoke run (pytest -n 2 --dist loadgroup).
+pytestmark = pytest.mark.xdist_group("smoke_run")
+
 
 def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
     from mjx_pursuit.runs.evaluate import evaluate, random_policy
@@ -39,7 +42,8 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
     # On the task itself random pursuers almost never surround the evader; the smoke
     # budget (BC from APF, then 10k env steps of MAPPO) learns a clear fraction of it.
     assert final["success_rate"]["mean"] > random["success_rate"]["mean"] + 0.05
-    assert json.loads((out / "config.json").read_text())["method"] == "bctd_mappo"
+    saved = json.loads((out / "config.json").read_text())
+    assert (saved["algorithm"], saved["pretrain"]) == ("mappo", "bctd")
     # BCTD pretraining learned: the clone agrees with the expert more, the critic fits better.
     pre = [json.loads(x) for x in (out / "pretrain.jsonl").read_text().splitlines()]
     assert pre[-1]["heldout_accuracy"] > pre[0]["heldout_accuracy"] + 0.05 and pre[-1]["heldout_accuracy"] > 0.4
@@ -59,7 +63,7 @@ def test_checkpoint_round_trip_gives_identical_actions(smoke_run, pass_env):
     env, policy, *_ = load_policy(out)
     tr = train_mod.get_trainer(SMOKE)
     ts, _ = Checkpointer(out / "checkpoints").restore_latest(tr.template)
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(9), 64))
+    states = env.batch_reset(jax.random.split(jax.random.PRNGKey(9), 64))
     restored = policy(states, None)
     actor_params = jax.tree.map(lambda x: x[0], ts.actor_params)  # seed axis [K = 1]
     direct = mappo.greedy_policy(tr.nets, actor_params)(states, None)
@@ -171,7 +175,7 @@ def test_several_seeds_train_together(tmp_path):
     r3, r4 = ([json.loads(x) for x in (out / f"seed_{s}" / "metrics.jsonl").read_text().splitlines()] for s in (3, 4))
     assert r3[-1]["reward"] != r4[-1]["reward"]  # different seeds, different runs
     env, policy, *_ = load_policy(out / "seed_4")
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 8))
+    states = env.batch_reset(jax.random.split(jax.random.PRNGKey(0), 8))
     assert policy(states, None).shape == (8, env.n_agents)
     with pytest.raises(CheckpointError, match="seed_<s>"):
         load_policy(out)

@@ -111,6 +111,10 @@ def _sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
     return (onehot[..., None] * values[:, :, None, :]).sum(axis=1)
 
 
+_PLACEMENT_FAILURE: dict[tuple, float] = {}
+"""`PursuitEnv.check_placement`'s verdicts in this process, by geometry and config."""
+
+
 @dataclasses.dataclass(frozen=True)
 class ObsLayout:
     """The layout of a pursuer's observation (`PursuitEnv.observe`), in this order: own
@@ -301,10 +305,17 @@ class PursuitEnv:
                 "a smaller clearance or a larger arena")
 
     def check_placement(self, episodes: int = 256, max_fail: float = 0.01):
-        """Sample episode starts and raise if too many could not place every item."""
-        keys = jax.random.split(jax.random.PRNGKey(12345), episodes)
-        ok = jax.jit(jax.vmap(lambda k: self.reset(k).placement_ok))(keys)
-        fail = 1.0 - float(ok.mean())
+        """Sample episode starts and raise if too many could not place every item. The
+        verdict depends on the geometry and the config alone, so an env built again for
+        the same ones (a trainer, then evaluation) reuses it instead of compiling again."""
+        lay = self.layout
+        key = (self.config.replace(scene=None), float(self.half), tuple(np.asarray(lay.body_radius).tolist()),
+               tuple(np.asarray(lay.obstacle_radius).tolist()), episodes)
+        if key not in _PLACEMENT_FAILURE:
+            keys = jax.random.split(jax.random.PRNGKey(12345), episodes)
+            ok = jax.jit(jax.vmap(lambda k: self.reset(k).placement_ok))(keys)
+            _PLACEMENT_FAILURE[key] = 1.0 - float(ok.mean())
+        fail = _PLACEMENT_FAILURE[key]
         if fail > max_fail:
             raise ValueError(
                 f"{self.layout.path}: in {fail:.0%} of {episodes} sampled episode starts the "

@@ -14,11 +14,27 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 
 class CheckpointError(RuntimeError):
     """No usable checkpoint; the message names the directory and what to do."""
+
+
+def _without_empty(tree):
+    """`tree` with its zero-size arrays as None: orbax cannot write an array of zero size,
+    and a scene without obstacles gives the env state some."""
+    return jax.tree.map(lambda x: None if np.prod(np.shape(x)) == 0 else x, tree)
+
+
+def _with_empty(restored, abstract):
+    """Put back the zero-size arrays of `abstract` that `_without_empty` left out."""
+    leaves, treedef = jax.tree.flatten(abstract)
+    kept = iter(jax.tree.leaves(restored))
+    return treedef.unflatten([jnp.zeros(x.shape, x.dtype) if np.prod(x.shape) == 0 else next(kept)
+                              for x in leaves])
 
 
 class Checkpointer:
@@ -39,8 +55,8 @@ class Checkpointer:
         """Save `train_state` (its actor also on its own) and `meta` as step `step`. The
         architecture needs no saving: it is in config.json beside the checkpoints."""
         self.manager.save(step, args=ocp.args.Composite(
-            state=ocp.args.StandardSave(train_state),
-            actor=ocp.args.StandardSave(train_state.actor_params),
+            state=ocp.args.StandardSave(_without_empty(train_state)),
+            actor=ocp.args.StandardSave(_without_empty(train_state.actor_params)),
             meta=ocp.args.JsonSave(meta)))
 
     def wait(self):
@@ -63,13 +79,13 @@ class Checkpointer:
         abstract = jax.eval_shape(template)
         try:
             got = self.manager.restore(steps[-1], args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
+                state=ocp.args.StandardRestore(_without_empty(abstract)), meta=ocp.args.JsonRestore()))
         except Exception as e:
             older = (f"; to resume from step {steps[-2]}, move {self.directory / str(steps[-1])} out of the way"
                      if len(steps) > 1 else "")
             raise CheckpointError(f"checkpoint step {steps[-1]} in {self.directory} cannot be restored "
                                   f"({short_reason(e)}); nothing was changed{older}") from e
-        return got["state"], dict(got["meta"])
+        return _with_empty(got["state"], abstract), dict(got["meta"])
 
     def restore_actor(self, template_params, step: int | None = None) -> ActorRestore:
         """The actor parameters of `step`, or of the newest step that restores when None
@@ -84,8 +100,9 @@ class Checkpointer:
         skipped = []
         for s in reversed(steps if step is None else [step]):
             try:
-                got = self.manager.restore(s, args=ocp.args.Composite(actor=ocp.args.StandardRestore(abstract)))
-                return ActorRestore(got["actor"], s, skipped)
+                got = self.manager.restore(s, args=ocp.args.Composite(
+                    actor=ocp.args.StandardRestore(_without_empty(abstract))))
+                return ActorRestore(_with_empty(got["actor"], abstract), s, skipped)
             except Exception as e:
                 skipped.append((s, short_reason(e)))
         if step is not None:

@@ -90,7 +90,7 @@ class TrainConfig(checks.Config):
 PRESETS: dict[str, TrainConfig] = {
     # Seconds on a CPU: for tests and for trying the pipeline.
     "smoke": TrainConfig(
-        total_env_steps=64 * 25 * 2 * 3, eval_episodes=100, final_eval_episodes=200,
+        total_env_steps=64 * 25 * 2 * 3, eval_episodes=128, final_eval_episodes=128,  # one evaluation program
         ppo=mappo.PPOConfig(num_envs=64, rollout_steps=25, epochs=2, minibatches=2, updates_per_epoch=2),
         bctd=bctd.BCTDConfig(num_envs=64, rollout_steps=50, heldout_envs=32, sweeps=10, minibatches=4),
         qmix=qmix.QMIXConfig(num_envs=64, rollout_steps=10, updates_per_epoch=5, buffer_capacity=10_000,

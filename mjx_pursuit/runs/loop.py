@@ -109,6 +109,13 @@ def _select(tree, i: int):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+def _counters(ts, i: int) -> tuple[float, float]:
+    """Seed i's env steps and episodes so far (fetched whole: indexing every leaf of the
+    TrainState on the device would compile a gather per leaf shape)."""
+    steps, episodes = jax.device_get((ts.env_steps, ts.episodes))
+    return float(steps[i]), float(episodes[i])
+
+
 @contextlib.contextmanager
 def _phase(on: bool, what: str):
     """Say on stderr that `what` runs, and after how many seconds it is done."""
@@ -199,7 +206,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         rows = []
         for i in range(cfg.seeds):
             write_jsonl(pre_paths[i], pre_rows[i])
-            rows.append([records.metrics_row(0, _select(ts, i), first[i], {}, wall, comp, pre_rows[i])])
+            rows.append([records.metrics_row(0, _counters(ts, i), first[i], {}, wall, comp, pre_rows[i])])
             write_jsonl(metrics_paths[i], rows[i])
         ckpt.save(0, ts, {"epoch": 0, "wall_s": wall, "compile_s": comp})
     if epoch0 < cfg.epochs:
@@ -214,7 +221,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         wall = wall0 + time.perf_counter() - t_start
         comp = compile0 + tr.compile_s - compile_start
         for i in range(cfg.seeds):
-            row = records.metrics_row(epoch, _select(ts, i), res[i], _select(m, i), wall, comp, None)
+            row = records.metrics_row(epoch, _counters(ts, i), res[i], _select(m, i), wall, comp, None)
             rows[i].append(row)
             with metrics_paths[i].open("a") as f:
                 f.write(to_json(row) + "\n")

@@ -120,13 +120,15 @@ def throughput(rows):
     return steps / wall if wall > 0 else None
 
 
-def metrics_row(epoch, ts, res, m, wall, compile_s, pre_rows) -> dict:
-    """One metrics.jsonl line: the TrainState's counters, the evaluation `res`, the epoch's
-    training metrics `m` and, on the first line, the end of pretraining."""
+def metrics_row(epoch, counters, res, m, wall, compile_s, pre_rows) -> dict:
+    """One metrics.jsonl line: the TrainState's counters (env_steps, episodes), the
+    evaluation `res`, the epoch's training metrics `m` and, on the first line, the end of
+    pretraining."""
+    env_steps, episodes = counters
     row = {
         "epoch": epoch,
-        "env_steps": float(ts.env_steps),
-        "episodes": float(ts.episodes),
+        "env_steps": float(env_steps),
+        "episodes": float(episodes),
         "wall_s": wall,
         "compile_s": compile_s,
         "success_rate": res["success_rate"]["mean"],
