@@ -53,3 +53,15 @@ def smoke_run(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("run") / "bctd"
     return out, train(smoke_config(), out, progress=False)
+
+
+# Tests that train or read the smoke run: one worker runs them all (pytest -n 2 --dist
+# loadgroup), so the run and its compiled trainer are made once.
+SMOKE_TRAINER_TESTS = {"test_resume_after_a_kill",
+                       "test_train_says_what_it_does_from_the_start_and_where_its_outputs_are"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if "smoke_run" in getattr(item, "fixturenames", ()) or item.originalname in SMOKE_TRAINER_TESTS:
+            item.add_marker(pytest.mark.xdist_group("smoke_run"))

@@ -91,3 +91,20 @@ def test_pettingzoo_env_passes_the_parallel_api_test_and_renders():
     a = env.possible_agents[0]
     assert ended <= 20 and (term[a] or trunc[a]) and "episode_return" in infos[a]
     assert isinstance(rewards[a], float) and jnp.isfinite(rewards[a])
+
+
+@pytest.mark.slow
+def test_an_ippo_loop_on_the_multiagentenv_api_alone_beats_random():
+    """scripts/ippo_jaxmarl.py trains through JaxMARL's API only, on the default scene (the
+    task itself), with the smoke preset's budget of 9600 env steps (slow: it compiles the
+    MJX env into a program of its own)."""
+    pytest.importorskip("jaxmarl")
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import ippo_jaxmarl
+
+    out = ippo_jaxmarl.main(["--envs", "64", "--steps", "25", "--updates", "6"])
+    assert out["env_steps"] == 9600
+    assert out["ippo_success"] > out["random_success"] + 0.05, out

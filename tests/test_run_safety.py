@@ -32,9 +32,6 @@ from mjx_pursuit.scene.layout import DEFAULT_SCENE
 
 SMOKE = smoke_config()
 
-# One worker runs every test of the shared smoke run (pytest -n 2 --dist loadgroup).
-pytestmark = pytest.mark.xdist_group("smoke_run")
-
 
 def _files(d: Path) -> dict[str, bytes]:
     return {str(f.relative_to(d)): f.read_bytes() for f in sorted(d.rglob("*")) if f.is_file()}

@@ -17,9 +17,6 @@ from mjx_pursuit.runs.rundir import RunError
 
 SMOKE = smoke_config()
 
-# One worker runs every test of the shared smoke run (pytest -n 2 --dist loadgroup).
-pytestmark = pytest.mark.xdist_group("smoke_run")
-
 
 def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
     from mjx_pursuit.runs.evaluate import evaluate, random_policy
