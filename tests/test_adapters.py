@@ -108,3 +108,18 @@ def test_an_ippo_loop_on_the_multiagentenv_api_alone_beats_random():
     out = ippo_jaxmarl.main(["--envs", "64", "--steps", "25", "--updates", "6"])
     assert out["env_steps"] == 9600
     assert out["ippo_success"] > out["random_success"] + 0.05, out
+
+
+@pytest.mark.slow
+def test_the_readme_python_example_runs(capsys):
+    """The first Python block of the README's "Use it from your own code" runs as written
+    (slow: it compiles the default MJX env)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text[text.index("## Use it from your own code"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    exec(compile(code, "README.md", "exec"), {})
+    printed = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "mean" in printed  # the APF success rate it prints
