@@ -15,6 +15,7 @@ import sys
 import types
 from pathlib import Path
 
+from mjx_pursuit.catalog import METHODS, PRESETS, PRETRAINING, RULES
 from mjx_pursuit.checks import SEED_LIMIT
 
 COUNT_LIMIT = 2**31 - 1  # episodes, seeds and devices become int32 array sizes or keys
@@ -97,10 +98,6 @@ def _step(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from mjx_pursuit.algorithms.registry import METHODS, PRETRAINING
-    from mjx_pursuit.runs.config import PRESETS
-    from mjx_pursuit.runs.evaluate import RULES
-
     methods = ", ".join(METHODS)
     p = _Parser(prog="mjx-pursuit", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)

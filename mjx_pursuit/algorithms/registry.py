@@ -3,8 +3,8 @@ and loading a policy use the record and never branch on an algorithm's name.
 
 Pretraining (none, BC or BCTD from the APF expert) is separate from the learner: any
 algorithm whose record has `init_pretrain` can start from the pretrained actor and
-critic. `METHODS` names the combinations the CLI and Table 2 know; `apf_mappo` and
-`bctd_mappo` are the paper's names for MAPPO after BC and after BCTD.
+critic. `METHODS` (mjx_pursuit/catalog.py) names the combinations the CLI and Table 2
+know; `apf_mappo` and `bctd_mappo` are the paper's names for MAPPO after BC and BCTD.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from mjx_pursuit.algorithms import maddpg, mappo, qmix
+from mjx_pursuit.catalog import METHODS, PRETRAINING
 
 
 class Start(NamedTuple):
@@ -67,16 +68,7 @@ ALGORITHMS: dict[str, Algorithm] = {
         make_train_epoch=maddpg.make_train_epoch, greedy_policy=maddpg.greedy_policy),
 }
 
-PRETRAINING = ("none", "bc", "bctd")
-
-# The methods by name: (algorithm, pretraining).
-METHODS: dict[str, tuple[str, str]] = {
-    "mappo": ("mappo", "none"),
-    "apf_mappo": ("mappo", "bc"),
-    "bctd_mappo": ("mappo", "bctd"),
-    "qmix": ("qmix", "none"),
-    "maddpg": ("maddpg", "none"),
-}
+assert {algorithm for algorithm, _ in METHODS.values()} <= set(ALGORITHMS), "every method's learner is registered"
 
 
 def method_name(algorithm: str, pretrain: str) -> str:

@@ -8,7 +8,7 @@ import dataclasses
 import math
 from typing import Literal
 
-from mjx_pursuit import checks
+from mjx_pursuit import catalog, checks
 from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix, registry
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.runs.rundir import RUN_KEYS
@@ -67,10 +67,10 @@ class TrainConfig(checks.Config):
         return max(1, math.ceil(self.total_env_steps / per_epoch))
 
     def with_method(self, name: str) -> TrainConfig:
-        """This config for method `name` (registry.METHODS: an algorithm and its pretraining)."""
-        if name not in registry.METHODS:
-            raise ValueError(f"method must be one of {list(registry.METHODS)}, got {name!r}")
-        algorithm, pretrain = registry.METHODS[name]
+        """This config for method `name` (catalog.METHODS: an algorithm and its pretraining)."""
+        if name not in catalog.METHODS:
+            raise ValueError(f"method must be one of {list(catalog.METHODS)}, got {name!r}")
+        algorithm, pretrain = catalog.METHODS[name]
         return self.replace(algorithm=algorithm, pretrain=pretrain)
 
     @classmethod
@@ -81,9 +81,9 @@ class TrainConfig(checks.Config):
         d = {k: v for k, v in d.items() if k not in RUN_KEYS}
         if "method" in d:
             name = d.pop("method")
-            if name not in registry.METHODS:
+            if name not in catalog.METHODS:
                 raise ValueError(f"unknown method {name!r}")
-            d["algorithm"], d["pretrain"] = registry.METHODS[name]
+            d["algorithm"], d["pretrain"] = catalog.METHODS[name]
         return checks.from_dict(cls, d)
 
 
@@ -118,3 +118,4 @@ PRESETS: dict[str, TrainConfig] = {
         maddpg=maddpg.MADDPGConfig(num_envs=4096, rollout_steps=10, updates_per_epoch=50, updates_per_rollout=32,
                                    batch_size=1024, buffer_capacity=1_000_000)),
 }
+assert tuple(PRESETS) == catalog.PRESETS

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_pursuit import catalog
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning.rollout import policy_act, unroll
@@ -66,6 +67,19 @@ def _outcome(before: EnvState, a, after: EnvState) -> dict[str, jax.Array]:
 
 RULES = {"apf": apf_policy, "random": random_policy, "chase": chase_policy}
 """The scripted policies by name: (env) -> policy."""
+assert tuple(RULES) == catalog.RULES
+
+
+def unroll_episodes(env: PursuitEnv, policy: Policy, keys: jax.Array, record):
+    """One episode per reset key [B]: `unroll` of T_max steps of `env.step` (no reset)
+    from the starts of `keys`, the policy's keys drawn from `keys[0]`. Returns the starts
+    [B] and the stacked records [T_max, B, ...]. Evaluation and rendering both play their
+    episodes through it, so the same keys give them the same episodes."""
+    k_act = jax.random.split(keys[0])[1]
+    start = jax.vmap(env.reset)(keys)
+    _, out = unroll(jax.vmap(env.step), policy_act(policy), start,
+                    jax.random.split(k_act, env.config.max_steps), record)
+    return start, out
 
 
 def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
@@ -73,9 +87,7 @@ def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str,
     evader surrounded), length (int), reward (return), collisions (pursuer-steps in
     collision), near (bool: every pursuer within d_c at some step, the looser rule).
     A reduction over `unroll`: each env's outcome is read at its first done."""
-    k_act = jax.random.split(keys[0])[1]
-    step_keys = jax.random.split(k_act, env.config.max_steps)
-    _, out = unroll(jax.vmap(env.step), policy_act(policy), jax.vmap(env.reset)(keys), step_keys, _outcome)
+    _, out = unroll_episodes(env, policy, keys, _outcome)
     done = out.pop("done")  # [T, B]
     first = jnp.argmax(done, axis=0)  # [B], 0 where never done
     stats = {k: jnp.take_along_axis(v, first[None], axis=0)[0] for k, v in out.items()}

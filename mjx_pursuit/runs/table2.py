@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_pursuit.algorithms.registry import METHODS
+from mjx_pursuit.catalog import METHODS
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.runs.config import PRESETS
 from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, RULES, evaluate
