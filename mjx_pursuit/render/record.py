@@ -6,15 +6,13 @@ per env, one compiled `unroll` of `env.step`) and brings every frame back to the
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import mujoco
 import numpy as np
 
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning.rollout import policy_act, unroll
-from mjx_pursuit.runs.evaluate import Policy, evaluation_keys
+from mjx_pursuit.runs.evaluate import Policy, evaluation_keys, unroll_episodes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,17 +58,6 @@ def _frame(before: EnvState, a, after: EnvState) -> dict[str, jax.Array]:
             "collisions": info.collisions, "episode_collisions": info.episode_collisions, "reward": after.reward}
 
 
-def _rollout_arrays(env: PursuitEnv, policy: Policy, keys: jax.Array):
-    """`unroll` T_max steps of `env.step` (no reset) from B starts (keys [B]). Returns the
-    reset states and per-step arrays [T_max, B, ...]. Keys are drawn as in
-    `evaluate.episode_stats`, so the same keys give the same episodes."""
-    _, k_act = jax.random.split(keys[0])
-    start = jax.vmap(env.reset)(keys)
-    step_keys = jax.random.split(k_act, env.config.max_steps)
-    _, traj = unroll(jax.vmap(env.step), policy_act(policy), start, step_keys, _frame)
-    return start, traj
-
-
 def rollout_states(env: PursuitEnv, policy: Policy, seed: int = 0, episodes: int = 1) -> list[Episode]:
     """Run `episodes` episodes of `policy` (batched, one compiled scan) and record them.
 
@@ -82,7 +69,7 @@ def rollout_states(env: PursuitEnv, policy: Policy, seed: int = 0, episodes: int
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     keys = evaluation_keys(seed, episodes)
-    start, traj = jax.device_get(jax.jit(functools.partial(_rollout_arrays, env, policy))(keys))
+    start, traj = jax.device_get(jax.jit(lambda k: unroll_episodes(env, policy, k, _frame))(keys))
     done = np.asarray(traj["done"])  # [T_max, B]
     colours = body_colours(env)
     out = []
