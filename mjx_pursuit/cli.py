@@ -1,4 +1,4 @@
-"""`mjx-pursuit`: eval, train and render from the command line.
+"""`mjx-pursuit`: eval, train, render and view from the command line.
 
 Only argument parsing lives here; each command calls a function of `mjx_pursuit.runs`.
 Every bad argument or input (a broken scene, a missing or damaged checkpoint, a run of
@@ -84,6 +84,16 @@ def _seed(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if not 0 <= v < SEED_LIMIT:
         raise argparse.ArgumentTypeError(f"seeds lie in [0, {SEED_LIMIT - 1}], got {v}")
+    return v
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
     return v
 
 
@@ -174,6 +184,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MJCF scene (default: the run's own copy for --checkpoint, else the packaged default scene)")
     r.add_argument("--out", required=True, metavar="DIR", help="where the videos, figures and render.json go")
     _cache_flags(r)
+
+    v = command("view", "play a policy live in MuJoCo's interactive viewer (needs a display)")
+    src = v.add_mutually_exclusive_group(required=True)
+    src.add_argument("--method", choices=list(RULES), help="a scripted policy")
+    src.add_argument("--checkpoint", metavar="DIR", help="a `train --out` directory (or one seed_<s>/ of it)")
+    v.add_argument("--step", type=_step, metavar="N",
+                   help="the checkpoint step to play (default: the newest that restores)")
+    v.add_argument("--scene", metavar="PATH",
+                   help="MJCF scene (default: the run's own copy for --checkpoint, else the packaged default scene)")
+    v.add_argument("--seed", type=_seed, default=0,
+                   help="episode k starts where episode k of `eval` and `render` with this seed starts")
+    v.add_argument("--speed", type=_positive, default=1.0, help="playback speed, times real time")
+    v.add_argument("--seconds", type=_positive, metavar="S",
+                   help="close after S seconds (default: when the window is closed)")
+    _cache_flags(v)
     return p
 
 
@@ -311,15 +336,39 @@ def cmd_render(args) -> dict:
     return paths
 
 
+def cmd_view(args) -> dict:
+    from mjx_pursuit.render.viewer import ViewerError, display_problem, view
+    from mjx_pursuit.runs import evaluate as ev
+    from mjx_pursuit.runs.records import to_json
+
+    if problem := display_problem():  # said before anything is loaded or compiled
+        raise ViewerError(problem)
+    if args.step is not None and not args.checkpoint:
+        raise ValueError("--step picks a checkpoint step; it needs --checkpoint")
+    _use_compile_cache(args)
+    if args.checkpoint:
+        got = _load(args, args.checkpoint)
+        env, policy = got.env, got.policy
+    else:
+        env = _env(args.scene)
+        policy = ev.RULES[args.method](env)
+    out = view(env, policy, seed=args.seed, seconds=args.seconds, speed=args.speed,
+               log=lambda line: print(line, file=sys.stderr))
+    print(to_json(out))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     _quiet()
     args = build_parser().parse_args(argv)
+    from mjx_pursuit.render.viewer import ViewerError
     from mjx_pursuit.runs.checkpoint import CheckpointError
     from mjx_pursuit.scene.layout import SceneError
 
+    commands = {"eval": cmd_eval, "train": cmd_train, "table2": cmd_table2, "render": cmd_render, "view": cmd_view}
     try:
-        {"eval": cmd_eval, "train": cmd_train, "table2": cmd_table2, "render": cmd_render}[args.command](args)
-    except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError) as e:
+        commands[args.command](args)
+    except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError, ViewerError) as e:
         print(f"mjx-pursuit {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -256,7 +256,7 @@ def test_train_says_what_it_does_from_the_start_and_where_its_outputs_are(tmp_pa
 
 def test_every_option_has_help_and_its_default_shown():
     commands = build_parser()._subparsers._group_actions[0].choices
-    assert set(commands) == {"eval", "train", "table2", "render"}
+    assert set(commands) == {"eval", "train", "table2", "render", "view"}
     for name, sub in commands.items():
         text = "".join(sub.format_help().split())  # wrapping may break a long default anywhere
         for action in sub._actions:
