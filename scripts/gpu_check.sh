@@ -10,7 +10,9 @@
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), every method plus chase
 #   D  the obstacle-density sweep: MAPPO and BCTD+MAPPO, SEEDS seeds, half/default/double
-# STEPS overrides the training budget of W, 2 and D (env steps per method).
+# STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
+# order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
+# The logs end in OUT/logs.tgz.
 set -u
 out=${1:?output folder}
 parts=${2:-ET}
@@ -35,7 +37,7 @@ if [[ $parts == *W* ]]; then
     > "$out/bench_runs.log" 2>&1; quiet "$out/bench_runs.log" 6; cp /tmp/bench_runs/bench.json "$out/bench_runs.json"
 fi
 if [[ $parts == *2* ]]; then
-  timeout ${TABLE_S:-560} python3 -m mjx_pursuit.cli table2 --preset paper --seeds ${SEEDS:-3} $budget \
+  timeout ${TABLE_S:-560} python3 -m mjx_pursuit.cli table2 --preset paper --seeds ${SEEDS:-3} $budget --methods ${METHODS:-bctd_mappo,mappo,apf_mappo,chase,apf,qmix,maddpg} \
     --out /tmp/table2 > "$out/table2.log" 2>&1; quiet "$out/table2.log" 20
   cp /tmp/table2/table2.json /tmp/table2/table2.md /tmp/table2/curves.png "$out/" 2>/dev/null
   (cd /tmp/table2 && find . -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl | tar czf "$out/table2_runs.tgz" -T -)
@@ -46,4 +48,6 @@ if [[ $parts == *D* ]]; then
   cp /tmp/density/density.json /tmp/density/density.png "$out/" 2>/dev/null
   (cd /tmp/density && find . -name summary.json -o -name metrics.jsonl | tar czf "$out/density_runs.tgz" -T -)
 fi
+# The logs as one archive: fewer files to copy back from a remote GPU machine.
+(cd "$out" && ls *.log >/dev/null 2>&1 && tar czf logs.tgz *.log && rm -f *.log)
 ls "$out"

@@ -1,17 +1,18 @@
 """The paper's Table 2 by one command: every method trained and evaluated here, by the
 same code, on the same env, budget and evaluation.
 
-    mjx-pursuit table2 --preset P --seeds K --out DIR
+    mjx-pursuit table2 --preset P --seeds K --out DIR [--methods bctd_mappo,mappo,...]
 
 writes DIR/<method>/ (each a `train` run directory of K seeds; chase and APF are evaluated only),
 DIR/table2.json, DIR/table2.md (mean ± std over seeds beside the paper's numbers) and
 DIR/curves.png (every method's success and reward against env steps and wall-clock,
 like the paper's Fig. 4). Evaluation uses 1000 episodes from seeds no run trained on.
+Methods run in the order given (default: the table's) and the table is rewritten after
+each, so a run stopped part way keeps the rows it finished.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,9 @@ def _fmt(ms, digits=2):
 
 def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, methods=ROWS,
                total_env_steps: int | None = None, progress: bool = True) -> dict:
+    unknown = [m for m in methods if m not in ROWS]
+    if unknown or not methods:
+        raise ValueError(f"table2 methods must be some of {', '.join(ROWS)}; got {', '.join(unknown) or 'none'}")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} is a file; name a new or empty directory")
@@ -59,7 +63,7 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
     if total_env_steps:
         base = base.replace(total_env_steps=total_env_steps)
     results = {}
-    for method in methods:
+    for method in methods:  # the table is rewritten after each row, so a stopped run keeps its rows
         if method in RULES:  # evaluated only
             env = PursuitEnv(base.env)
             finals = [evaluate(env, RULES[method](env), episodes=base.final_eval_episodes,
@@ -67,15 +71,23 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
             (out / method).mkdir()
             (out / method / "summary.json").write_text(to_json(finals, indent=2))
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
-            continue
-        cfg = base.with_method(method)
-        summary = train(cfg, out / method, progress=progress)
-        per_seed = [summary] if seeds == 1 else summary["per_seed"]
-        results[method] = {"finals": [s["final_eval"] for s in per_seed],
-                           "episodes_to_converge": [s["episodes_to_converge"] for s in per_seed],
-                           "env_steps": per_seed[0]["env_steps"], "wall_s": summary["wall_s"]}
+        else:
+            cfg = base.with_method(method)
+            summary = train(cfg, out / method, progress=progress)
+            per_seed = [summary] if seeds == 1 else summary["per_seed"]
+            results[method] = {"finals": [s["final_eval"] for s in per_seed],
+                               "episodes_to_converge": [s["episodes_to_converge"] for s in per_seed],
+                               "env_steps": per_seed[0]["env_steps"], "wall_s": summary["wall_s"]}
+        doc = _write_table(out, preset, base, seed, seeds, results)
+    plot_all(out, [m for m in methods if m not in RULES], base)
+    return doc
+
+
+def _write_table(out: Path, preset: str, base, seed: int, seeds: int, results: dict) -> dict:
+    """table2.json and table2.md of the rows in `results`, in the table's order."""
     table = {}
-    for method, r in results.items():
+    for method in (m for m in ROWS if m in results):
+        r = results[method]
         row = {name: mean_std([f[name]["mean"] for f in r["finals"]]) for name in METRICS}
         row["episodes_to_converge"] = mean_std(r["episodes_to_converge"])
         row["env_steps"] = r.get("env_steps")
@@ -85,7 +97,6 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
            "rows": table, "paper": {m: PAPER[m] for m in table}}
     (out / "table2.json").write_text(to_json(doc, indent=2))
     (out / "table2.md").write_text(to_markdown(doc) + "\n")
-    plot_all(out, [m for m in methods if m not in RULES], base)
     return doc
 
 
@@ -116,9 +127,8 @@ def plot_all(out: Path, methods: list[str], base) -> Path:
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8))
     for m in methods:
-        cfg = dataclasses.replace(base, method=m)
         curves = []
-        for d in seed_dirs(cfg, out / m):
+        for d in seed_dirs(base, out / m):  # the seeds are the table's, whatever the method
             rows = read_jsonl(d / "metrics.jsonl")
             curves.append(rows)
         n = min(len(c) for c in curves)
