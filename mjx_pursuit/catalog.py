@@ -15,6 +15,10 @@ METHODS: dict[str, tuple[str, str]] = {
 PRETRAINING = ("none", "bc", "bctd")
 """Pretraining from the APF expert before the learner: none, behaviour cloning, BC + TD."""
 
+NETWORKS = ("mlp", "entity")
+"""MAPPO's actor and critic: the paper's MLPs on fixed-size inputs, or entity networks that
+run on any number of pursuers and obstacles (learning/entity.py)."""
+
 RULES = ("apf", "random", "chase")
 """The scripted policies (runs/evaluate.py)."""
 

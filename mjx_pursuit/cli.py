@@ -15,7 +15,7 @@ import sys
 import types
 from pathlib import Path
 
-from mjx_pursuit.catalog import METHODS, PRESETS, PRETRAINING, RULES
+from mjx_pursuit.catalog import METHODS, NETWORKS, PRESETS, PRETRAINING, RULES
 from mjx_pursuit.checks import SEED_LIMIT
 
 COUNT_LIMIT = 2**31 - 1  # episodes, seeds and devices become int32 array sizes or keys
@@ -136,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "and after BCTD from the APF expert")
     t.add_argument("--pretrain", choices=PRETRAINING,
                    help="override the method's pretraining (default: the method's own)")
+    t.add_argument("--network", choices=NETWORKS,
+                   help="MAPPO's actor and critic: mlp (the paper's; the preset's unless set) or entity "
+                        "(one policy for any number of pursuers and obstacles)")
     t.add_argument("--preset", choices=list(PRESETS), default="default",
                    help="smoke: seconds on a CPU; default: CPU runs of hours; paper: one GPU")
     t.add_argument("--out", required=True, metavar="DIR",
@@ -166,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("--out", required=True, metavar="DIR", help="a new or empty directory")
     tb.add_argument("--total-env-steps", type=_steps, metavar="N",
                     help="override the preset's env-step budget per method")
+    tb.add_argument("--methods", metavar="M,M,...",
+                    help="the rows to run, in this order (default: every row: chase, apf and each method)")
     tb.add_argument("--no-progress", action="store_true", help="print no phase lines and no progress bars")
     _cache_flags(tb)
 
@@ -274,6 +279,10 @@ def cmd_train(args) -> dict:
     cfg = PRESETS[args.preset].with_method(args.method)
     if args.pretrain:
         cfg = cfg.replace(pretrain=args.pretrain)
+    if args.network:
+        if cfg.algorithm != "mappo":
+            raise ValueError(f"--network chooses MAPPO's networks; {cfg.algorithm} has its own")
+        cfg = cfg.replace(ppo=cfg.ppo.replace(network=args.network))
     cfg = cfg.replace(seed=args.seed, seeds=args.seeds, devices=args.devices)
     if args.scene:
         cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
@@ -298,8 +307,9 @@ def cmd_table2(args) -> dict:
 
     _check_out(args.out)
     _use_compile_cache(args)
+    kw = {"methods": [m.strip() for m in args.methods.split(",") if m.strip()]} if args.methods else {}
     doc = run_table2(args.preset, args.seeds, args.out, seed=args.seed, total_env_steps=args.total_env_steps,
-                     progress=not args.no_progress)
+                     progress=not args.no_progress, **kw)
     print(to_markdown(doc))
     return doc
 

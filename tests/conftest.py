@@ -10,17 +10,25 @@ logging.getLogger("absl").setLevel(logging.ERROR)
 
 
 def smoke_config():
-    """The smoke preset on the task itself (MJX with contacts): the end-to-end run that
-    must learn, shared by the training and run-machinery tests."""
+    """The smoke preset on the task itself (MJX with contacts), with entity networks: the
+    end-to-end run that must learn (BCTD, then MAPPO), shared by the training and
+    run-machinery tests. The MLP networks train in the registry test."""
     from mjx_pursuit.runs.config import PRESETS
 
-    return PRESETS["smoke"]
+    smoke = PRESETS["smoke"]
+    return smoke.replace(ppo=smoke.ppo.replace(network="entity"))
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _compile_cache_in_tmp(tmp_path_factory):
-    # The CLI keeps JAX's compilation cache; in tests it lives in this test run's tmp dir.
-    os.environ["MJX_PURSUIT_COMPILE_CACHE"] = str(tmp_path_factory.mktemp("xla_cache"))
+    """One JAX compilation cache for the whole test run, in its tmp dir: both xdist workers,
+    the tests in process and the CLI's subprocesses load a program that another compiled."""
+    from mjx_pursuit.runs.compile_cache import enable_compile_cache
+
+    root = tmp_path_factory.getbasetemp()
+    path = (root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root) / "xla_cache"
+    os.environ["MJX_PURSUIT_COMPILE_CACHE"] = str(path)
+    enable_compile_cache(path)
 
 
 @pytest.fixture(scope="session")

@@ -11,8 +11,11 @@ import pytest
 from mjx_pursuit.cli import main
 
 
-def test_eval_prints_the_json_summary(capsys):
-    assert main(["eval", "--method", "random", "--episodes", "50", "--seed", "1"]) == 0
+def test_eval_prints_the_json_summary(capsys, tmp_path):
+    from mjx_pursuit.scene.builder import write_scene
+
+    scene = write_scene(tmp_path / "two.xml", 2, 1)  # a scene that compiles quicker than the default
+    assert main(["eval", "--method", "random", "--episodes", "50", "--seed", "1", "--scene", str(scene)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ["success_rate", "episode_length", "reward", "collisions_per_episode"]:
         assert set(out[key]) == {"mean", "std"}
@@ -40,11 +43,15 @@ def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, m
     from mjx_pursuit.runs.config import PRESETS
 
     got = {}
-    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: got.setdefault("cfg", cfg) and {})
+    monkeypatch.setattr(train_mod, "train", lambda cfg, out, **kw: got.update(cfg=cfg) or {})
     main(["train", "--preset", "paper", "--out", str(tmp_path / "a"),
           "--set", "ppo.compute_dtype=float32", "--set", "ppo.actor_lr=3e-4"])
     assert got["cfg"].ppo.compute_dtype == "float32" and got["cfg"].ppo.actor_lr == 3e-4
     assert got["cfg"].ppo.num_envs == PRESETS["paper"].ppo.num_envs
+    main(["train", "--network", "entity", "--out", str(tmp_path / "e")])
+    assert got["cfg"].ppo.network == "entity"
+    assert main(["train", "--method", "qmix", "--network", "entity", "--out", str(tmp_path / "q")]) == 2
+    assert "MAPPO's networks" in capsys.readouterr().err
     for item, message in [("env.capture_radius=0.3", "frozen"), ("ppo.compute_dtype=float16", "compute_dtype")]:
         assert main(["train", "--out", str(tmp_path / "b"), "--set", item]) == 2
         err = capsys.readouterr().err
@@ -80,7 +87,7 @@ def test_batched_mjx_rollout_does_not_deadlock():
         a = run(states)
         b = run(a)  # dispatched before a is waited on
         jax.block_until_ready(b)
-        text = run.lower(states).compile().as_text().lower()
+        text = run.lower(states).as_text().lower()  # the lowered program names its LAPACK calls
         assert "potrf" in text or "cholesky" in text, "the env no longer factors a matrix per step"
         print("ok", jax.__version__)
     """)

@@ -37,11 +37,12 @@ def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tin
     """Train, checkpoint, load and evaluate through the one code path: the epoch learned
     (finite metrics, gradient steps taken, the actor changed), and the loaded greedy
     policy replays the run's own final evaluation exactly."""
-    from mjx_pursuit.runs.checkpoint import Checkpointer
+    from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
     from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.policies import load_policy
     from mjx_pursuit.runs.records import read_jsonl
     from mjx_pursuit.runs.trainer import get_trainer
+    from mjx_pursuit.scene.builder import write_scene
 
     cfg = TINY.replace(algorithm=name, env=TINY.env.replace(scene=tiny_scene))
     summary = train(cfg, tmp_path / "run", progress=False)
@@ -54,12 +55,15 @@ def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tin
         assert row.get(grad, 1.0) > 0.0, grad                       # through Gumbel-softmax relaxations
     tr = get_trainer(cfg)  # the run's own compiled pieces, cached
     keys = jax.random.split(jax.random.PRNGKey(0), 1)
-    template = jax.vmap(lambda k: tr.algorithm.init_actor(tr.env, tr.nets, k))(keys)
+    template = jax.eval_shape(jax.vmap(lambda k: tr.algorithm.init_actor(tr.env, tr.nets, k)), keys)
     ckpt = Checkpointer(tmp_path / "run" / "checkpoints")
     first, last = (jax.tree.leaves(ckpt.restore_actor(template, step).params) for step in (0, 1))
     assert max(float(np.abs(a - b).max()) for a, b in zip(first, last, strict=True)) > 0
     got = load_policy(tmp_path / "run")
     assert got.method == name and got.step == 1
+    other = write_scene(tmp_path / "three.xml", 3, 2)  # fixed-size networks read only their own counts
+    with pytest.raises(CheckpointError, match="fixed-size networks for 2 pursuers .* train with --network entity"):
+        load_policy(tmp_path / "run", scene=str(other))
     again = evaluate(got.env, got.policy, episodes=16, seed=FINAL_EVAL_OFFSET)
     for metric in ("success_rate", "episode_length", "reward", "collisions_per_episode"):
         assert again[metric]["mean"] == pytest.approx(summary["final_eval"][metric]["mean"], abs=1e-5), metric
@@ -114,3 +118,4 @@ def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():
         assert ep.length == t + 1 == int(stats["length"][b])
         np.testing.assert_array_equal(ep.pos[1:], pos[:t + 1, b])
         assert ep.success == bool(stats["success"][b])
+

@@ -40,7 +40,7 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
     # budget (BC from APF, then 10k env steps of MAPPO) learns a clear fraction of it.
     assert final["success_rate"]["mean"] > random["success_rate"]["mean"] + 0.05
     saved = json.loads((out / "config.json").read_text())
-    assert (saved["algorithm"], saved["pretrain"]) == ("mappo", "bctd")
+    assert (saved["algorithm"], saved["pretrain"], saved["ppo"]["network"]) == ("mappo", "bctd", "entity")
     # BCTD pretraining learned: the clone agrees with the expert more, the critic fits better.
     pre = [json.loads(x) for x in (out / "pretrain.jsonl").read_text().splitlines()]
     assert pre[-1]["heldout_accuracy"] > pre[0]["heldout_accuracy"] + 0.05 and pre[-1]["heldout_accuracy"] > 0.4
@@ -121,13 +121,19 @@ def test_resume_reads_a_config_from_before_newer_fields(tmp_path):
         train_mod.prepare_out_dir(SMOKE, out, resume=True)
 
 
-def test_incompatible_scene_and_missing_checkpoint_are_refused(smoke_run, tmp_path):
+def test_an_entity_policy_plays_scenes_of_other_counts_and_missing_checkpoints_are_refused(smoke_run, tmp_path,
+                                                                                           capsys):
+    """The smoke run's entity networks, trained on 3 pursuers and 4 obstacles, play a scene
+    of 5 pursuers and 8 obstacles through `eval --checkpoint --scene`, unchanged."""
+    from mjx_pursuit.cli import main
     from mjx_pursuit.scene.builder import write_scene
 
     out, _ = smoke_run
-    scene = write_scene(tmp_path / "five.xml", 5, 4)
-    with pytest.raises(CheckpointError, match="trained on 3 pursuers"):
-        load_policy(out, scene=str(scene))
+    scene = write_scene(tmp_path / "five.xml", 5, 8)
+    assert main(["eval", "--checkpoint", str(out), "--scene", str(scene), "--episodes", "16"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["scene"] == str(scene.resolve()) and got["episodes"] == 16
+    assert 0.0 <= got["success_rate"]["mean"] <= 1.0 and np.isfinite(got["reward"]["mean"])
     with pytest.raises(RunError, match="no config.json"):
         load_policy(tmp_path)
     empty = tmp_path / "run"

@@ -51,10 +51,15 @@ def test_viewer_opens_plays_and_closes_under_xvfb(tmp_path):
         display = os.read(r, 16).decode().strip()
         assert display, "Xvfb gave no display number"
         env = os.environ | {"DISPLAY": f":{display}"}
-        proc = _cli("--method", "apf", "--seconds", "4", "--no-compile-cache", env=env)
+        from mjx_pursuit.scene.builder import write_scene
+
+        scene = write_scene(tmp_path / "two.xml", 2, 1)  # compiles quicker than the default scene
+        proc = _cli("--method", "apf", "--scene", str(scene), "--seconds", "4", env=env)
         deadline = time.monotonic() + 240
-        line = proc.stderr.readline()  # said once everything is compiled and the window is open
-        assert line.startswith("viewer:"), line + proc.stderr.read()
+        said = []  # "viewer: ..." is said once everything is compiled and the window is open
+        while not (said and said[-1].startswith("viewer:")) and (line := proc.stderr.readline()):
+            said.append(line)  # (JAX may warn first, e.g. on loading from its compilation cache)
+        assert said and said[-1].startswith("viewer:"), "".join(said) + proc.stderr.read()
         first = _screen(tmp_path)
         while _coloured(first).sum() < 200 and proc.poll() is None:  # the first frames take a moment
             time.sleep(0.2)

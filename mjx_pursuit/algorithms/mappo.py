@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from mjx_pursuit import checks
+from mjx_pursuit import catalog, checks
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import COMPUTE_DTYPES, ActorCritic, greedy, make_actor_critic
@@ -40,6 +40,8 @@ class PPOConfig(checks.Config):
     hidden: Sequence[int] = (100, 100, 100)
     obs_features: bool = True
     """The actor also sees the observation's inverse-distance features (learning/features)."""
+    network: str = "mlp"
+    """'mlp' (the paper's) or 'entity' (any number of pursuers and obstacles; learning/entity.py)."""
     compute_dtype: str = "float32"
     """What the networks compute in ('float32' or 'bfloat16'; parameters, losses and
     optimiser stay float32), in BC / BCTD pretraining, the rollout and the update alike."""
@@ -56,6 +58,7 @@ class PPOConfig(checks.Config):
             checks.require_positive(self, ["value_clip"])
         checks.require_widths(self, "hidden")
         checks.require_one_of(self, "compute_dtype", COMPUTE_DTYPES)
+        checks.require_one_of(self, "network", catalog.NETWORKS)
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
                 f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "
@@ -84,7 +87,7 @@ class TrainState:
 
 
 def make_networks(env: PursuitEnv, cfg: PPOConfig) -> Networks:
-    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype)
+    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype, cfg.network)
 
 
 def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:

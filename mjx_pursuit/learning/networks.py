@@ -13,6 +13,7 @@ that bounds a PPO update on a GPU.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -21,8 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.tree_util import Partial
 
+from mjx_pursuit import catalog
 from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
+from mjx_pursuit.learning.entity import EntityActor, EntityCritic
 from mjx_pursuit.learning.features import inverse_distance_features
 
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
@@ -110,20 +114,43 @@ class ActorCritic:
     """The shared actor and a centralised critic (MAPPO's; MADDPG's critic reads the
     global state with the actions appended)."""
 
-    actor: Actor = struct.field(pytree_node=False)
-    critic: Critic = struct.field(pytree_node=False)
+    actor: nn.Module = struct.field(pytree_node=False)  # Actor or EntityActor
+    critic: nn.Module = struct.field(pytree_node=False)  # Critic or EntityCritic
+
+    @property
+    def any_counts(self) -> bool:
+        """Whether the parameters run on scenes with other numbers of pursuers and obstacles."""
+        return isinstance(self.actor, EntityActor)
+
+
+NETWORKS = catalog.NETWORKS
 
 
 def make_actor_critic(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True,
-                      compute_dtype: str = "float32") -> ActorCritic:
-    """The pair for `env`'s agents; `obs_features` adds the inverse-distance features to
-    the actor's input, `compute_dtype` ('float32' or 'bfloat16') is what the hidden layers
-    compute in."""
-    layout, dtype = (env.obs_layout if obs_features else None), COMPUTE_DTYPES[compute_dtype]
+                      compute_dtype: str = "float32", network: str = "mlp") -> ActorCritic:
+    """The pair for `env`'s agents. network 'mlp': the paper's MLPs, the actor's input with
+    the inverse-distance features when `obs_features`; 'entity': the entity networks
+    (learning/entity.py, which always read the features). `compute_dtype` ('float32' or
+    'bfloat16') is what the hidden layers compute in."""
+    dtype = COMPUTE_DTYPES[compute_dtype]
+    if network == "entity":
+        return ActorCritic(EntityActor(env.n_actions, env.obs_layout, tuple(hidden), dtype=dtype),
+                           EntityCritic(env.n_agents, env.n_obstacles, tuple(hidden), dtype=dtype))
+    if network != "mlp":
+        raise ValueError(f"network must be one of {NETWORKS}, got {network!r}")
+    layout = env.obs_layout if obs_features else None
     return ActorCritic(Actor(env.n_actions, tuple(hidden), layout, dtype), Critic(tuple(hidden), dtype))
 
 
-def greedy(net: nn.Module, params):
+def _argmax_actions(net: nn.Module, params, states, key) -> jax.Array:
+    return jnp.argmax(net.apply(params, states.obs), -1).astype(jnp.int32)
+
+
+def greedy(net: nn.Module, params) -> Partial:
     """The deterministic evaluation policy of a per-agent network (an actor's logits or
-    a Q-network's values): each agent's argmax. (states, key) -> actions [B, N] int32."""
-    return lambda states, key: jnp.argmax(net.apply(params, states.obs), -1).astype(jnp.int32)
+    a Q-network's values): each agent's argmax. (states, key) -> actions [B, N] int32.
+
+    A `jax.tree_util.Partial` whose leaves are the parameters: passed to a compiled
+    function as an argument (`runs.evaluate.compile_with_policy`), one program serves every
+    checkpoint of the same network and scene."""
+    return Partial(functools.partial(_argmax_actions, net), params)

@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.runs.evaluate import Policy, evaluation_keys, unroll_episodes
+from mjx_pursuit.runs.evaluate import Policy, compile_with_policy, evaluation_keys, unroll_episodes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +69,7 @@ def rollout_states(env: PursuitEnv, policy: Policy, seed: int = 0, episodes: int
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     keys = evaluation_keys(seed, episodes)
-    start, traj = jax.device_get(jax.jit(lambda k: unroll_episodes(env, policy, k, _frame))(keys))
+    start, traj = jax.device_get(compile_with_policy(lambda p, k: unroll_episodes(env, p, k, _frame), policy)(keys))
     done = np.asarray(traj["done"])  # [T_max, B]
     colours = body_colours(env)
     out = []

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.tree_util import Partial
 
 from mjx_pursuit import catalog
 from mjx_pursuit.env import apf
@@ -82,6 +83,18 @@ def unroll_episodes(env: PursuitEnv, policy: Policy, keys: jax.Array, record):
     return start, out
 
 
+def compile_with_policy(fn, policy: Policy):
+    """jit of keys -> fn(policy, keys). A policy that is a pytree (a trained network's
+    greedy policy, a `jax.tree_util.Partial` over its parameters) goes in as an argument,
+    so its parameters are not constants of the program: every checkpoint of a network and
+    scene runs the same program, which the persistent compilation cache then holds once.
+    Any other policy (the rules, a plain function) is closed over."""
+    if isinstance(policy, Partial):
+        run = jax.jit(fn)
+        return lambda keys: run(policy, keys)
+    return jax.jit(lambda keys: fn(policy, keys))
+
+
 def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
     """Run one episode per key [B]; returns per-episode arrays [B]: success (bool, the
     evader surrounded), length (int), reward (return), collisions (pursuer-steps in
@@ -112,7 +125,7 @@ def evaluate(env: PursuitEnv, policy: Policy, episodes: int = 1000, seed: int = 
     `seed`. Returns the summary dict with `wall_s` (compile included)."""
     t0 = time.perf_counter()
     keys = evaluation_keys(seed, episodes)
-    run = jax.jit(lambda k: episode_stats(env, policy, k))
+    run = compile_with_policy(lambda p, k: episode_stats(env, p, k), policy)
     parts = [jax.device_get(run(keys[i:i + batch])) for i in range(0, episodes, batch)]
     stats = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     if not stats["finished"].all():  # cannot happen: every episode ends by T_max

@@ -34,8 +34,8 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     run.
 
     The env is the run's own config on the run's own copy of its scene, or on `scene` when
-    given. A scene whose observation or agent count differs from what the actor was
-    trained on is refused by name."""
+    given. On a scene with other numbers of pursuers or observed obstacles, an entity
+    network's policy runs unchanged and a fixed-size (MLP) one is refused by name."""
     run_dir = Path(run_dir)
     index = 0
     member = run_dir / "member.json"
@@ -50,20 +50,24 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     trained_cfg = cfg.env.replace(scene=str(run_scene(run_dir, raw)))
     env = PursuitEnv(trained_cfg.replace(scene=scene) if scene else trained_cfg)
     trained_env = env if not scene else PursuitEnv(trained_cfg, check_placement=False)
-    if (env.n_agents, env.obs_size) != (trained_env.n_agents, trained_env.obs_size):
-        raise CheckpointError(
-            f"the policy in {run_dir} was trained on {trained_env.n_agents} pursuers with observations of "
-            f"size {trained_env.obs_size} ({trained_env.layout.path}); scene {env.layout.path} gives "
-            f"{env.n_agents} pursuers and size {env.obs_size}. Evaluate it on a scene with the same "
-            "number of pursuers and observed obstacles (EnvConfig.observed_obstacles), or retrain")
     algo = cfg.learner
     nets = algo.make_networks(trained_env, cfg.algo)
+    same = (env.n_agents, env.obs_size) == (trained_env.n_agents, trained_env.obs_size)
+    if not same and not getattr(nets, "any_counts", False):
+        raise CheckpointError(
+            f"the policy in {run_dir} has fixed-size networks for {trained_env.n_agents} pursuers and "
+            f"{trained_env.obs_layout.k_obstacles} observed obstacle slots ({trained_env.layout.path}); scene "
+            f"{env.layout.path} has {env.n_agents} pursuers and {env.obs_layout.k_obstacles} slots. Evaluate it on "
+            "a scene with the same counts, or train with --network entity for a policy that runs on any")
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
-    template = jax.vmap(lambda k: algo.init_actor(trained_env, nets, k))(keys)  # [K, ...]
+    # Shapes only (nothing initialised or compiled): the checkpoint's structure [K, ...].
+    template = jax.eval_shape(jax.vmap(lambda k: algo.init_actor(trained_env, nets, k)), keys)
     got = Checkpointer(run_dir / "checkpoints").restore_actor(template, step)
     params = jax.tree.map(lambda x: x[index], got.params)
     note = None
     if got.skipped:
         why = "; ".join(f"step {s} cannot be restored ({r})" for s, r in got.skipped)
         note = f"using checkpoint step {got.step} of {run_dir}, not the newest: {why}"
+    if not same:  # entity networks: the same parameters, taking the other scene's inputs apart
+        nets = algo.make_networks(env, cfg.algo)
     return LoadedPolicy(env, algo.greedy_policy(nets, params), raw, cfg.method, got.step, note)

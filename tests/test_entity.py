@@ -1,0 +1,91 @@
+"""Entity networks: the actor is invariant to the order of the entities within a kind,
+an absent entity changes nothing whatever its padded values hold, and the parameters do
+not depend on the scene's counts."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
+from mjx_pursuit.learning.entity import EntityActor, EntityCritic, masked_pool
+from mjx_pursuit.learning.networks import make_actor_critic
+
+LAYOUT = ObsLayout(n_agents=4, k_obstacles=5, arena_half=1.0)
+
+
+@pytest.fixture(scope="module")
+def actor():
+    net = EntityActor(9, LAYOUT, hidden=(32,), embed=16)
+    obs = jnp.zeros((LAYOUT.n_agents, LAYOUT.obs_size))
+    return jax.jit(net.apply), net.init(jax.random.PRNGKey(0), obs)
+
+
+def _obs(seed: int, absent: int = 0) -> np.ndarray:
+    """A random observation [obs_size] in the layout's parts; the last `absent` obstacle
+    slots unseen (radius 0)."""
+    rng = np.random.default_rng(seed)
+    n, k = LAYOUT.n_agents - 1, LAYOUT.k_obstacles
+    own = np.concatenate([rng.uniform(-0.8, 0.8, 2), rng.normal(0, 0.3, 2), [0.06, 1.0]])
+    others = np.concatenate([rng.uniform(-1, 1, (n, 2)), rng.normal(0, 0.3, (n, 2)), np.full((n, 1), 0.06)], -1)
+    obst = np.concatenate([rng.uniform(-1, 1, (k, 2)), rng.uniform(0.05, 0.1, (k, 1))], -1)
+    obst[k - absent:] = 0.0
+    evader = np.concatenate([rng.uniform(-1, 1, 2), rng.normal(0, 0.3, 2), [0.05]])
+    return np.asarray(LAYOUT.join(*(jnp.asarray(x, jnp.float32) for x in (own, others, obst, evader))))
+
+
+def test_actor_output_ignores_the_order_of_other_pursuers_and_of_obstacles(actor):
+    apply, params = actor
+    rng = np.random.default_rng(1)
+    for seed in range(4):
+        obs = _obs(seed)
+        own, others, obst, evader = LAYOUT.split(jnp.asarray(obs))
+        shuffled = LAYOUT.join(own, others[rng.permutation(len(others))], obst[rng.permutation(len(obst))], evader)
+        assert not np.allclose(shuffled, obs)
+        np.testing.assert_allclose(apply(params, shuffled), apply(params, jnp.asarray(obs)), atol=1e-5)
+    # Not a network that ignores the entities: moving one changes the logits.
+    own, others, obst, evader = LAYOUT.split(jnp.asarray(_obs(0)))
+    moved = LAYOUT.join(own, others.at[0, :2].add(0.3), obst, evader)
+    assert np.abs(apply(params, moved) - apply(params, jnp.asarray(_obs(0)))).max() > 1e-4
+
+
+def test_an_absent_obstacle_changes_nothing_whatever_its_slot_holds(actor):
+    apply, params = actor
+    obs = jnp.asarray(_obs(3, absent=2))
+    own, others, obst, evader = LAYOUT.split(obs)
+    base = apply(params, obs)
+    for junk in (1e3, -7.0, 0.5):  # garbage offsets in the unseen slots (radius 0 marks them absent)
+        garbage = obst.at[-2:, :2].set(junk)
+        np.testing.assert_allclose(apply(params, LAYOUT.join(own, others, garbage, evader)), base, atol=1e-6)
+    # And a present obstacle where the slot was empty does change the output.
+    filled = obst.at[-1].set(jnp.array([0.1, 0.1, 0.08]))
+    assert np.abs(apply(params, LAYOUT.join(own, others, filled, evader)) - base).max() > 1e-4
+
+
+def test_masked_pool_reads_only_masked_rows():
+    h = jnp.array([[1.0, 2.0], [3.0, -4.0], [jnp.nan, jnp.inf]])
+    got = masked_pool(h, jnp.array([True, True, False]))
+    np.testing.assert_allclose(got, [2.0, -1.0, 3.0, 2.0])
+    np.testing.assert_array_equal(masked_pool(h, jnp.zeros(3, bool)), np.zeros(4))
+
+
+def test_entity_parameters_fit_scenes_of_any_counts(tmp_path):
+    """The same parameters apply to envs of other pursuer and obstacle counts, actor and
+    critic alike; an MLP's do not."""
+    from mjx_pursuit.scene.builder import write_scene
+
+    envs = [PursuitEnv(EnvConfig(scene=str(write_scene(tmp_path / f"s{n}_{m}.xml", n, m)), physics="pass_through"),
+                       check_placement=False) for n, m in ((3, 2), (5, 8))]
+    shapes = []
+    for network in ("entity", "mlp"):
+        params = []
+        for env in envs:
+            nets = make_actor_critic(env, (16,), network=network)
+            obs, state = jnp.zeros((env.n_agents, env.obs_size)), jnp.zeros(env.state_size)
+            params.append((nets.actor.init(jax.random.PRNGKey(0), obs), nets.critic.init(jax.random.PRNGKey(1), state)))
+        shapes.append([jax.tree.map(jnp.shape, p) for p in params])
+    assert shapes[0][0] == shapes[0][1]  # entity
+    assert shapes[1][0] != shapes[1][1]  # mlp
+    nets = make_actor_critic(envs[1], (16,), network="entity")
+    assert isinstance(nets.critic, EntityCritic) and nets.any_counts
