@@ -8,6 +8,11 @@ import pytest
 
 logging.getLogger("absl").setLevel(logging.ERROR)
 
+# Compiling dominates the suite and XLA's CPU backend at optimisation level 0 compiles
+# about a third faster; the programs are the same, only their machine code is less tuned.
+# Read when JAX starts its backend, here and in every subprocess a test starts.
+os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS"), "--xla_backend_optimization_level=0"]))
+
 
 def smoke_config():
     """The smoke preset on the task itself (MJX with contacts), with entity networks: the
@@ -56,20 +61,24 @@ def batch_step(env):
 
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory):
-    """(run directory, summary) of a finished smoke run (`smoke_config()`, seed 0)."""
+    """(run directory, summary) of a finished smoke run (`smoke_config()`, seed 0). What it
+    said on stderr, phases and progress bar, is kept beside it in `stderr.txt`."""
+    import contextlib
+    import io
+
     from mjx_pursuit.runs.loop import train
 
     out = tmp_path_factory.mktemp("run") / "bctd"
-    return out, train(smoke_config(), out, progress=False)
+    said = io.StringIO()
+    with contextlib.redirect_stderr(said):
+        summary = train(smoke_config(), out, progress=True)
+    (out.parent / "stderr.txt").write_text(said.getvalue())
+    return out, summary
 
 
-# Tests that train or read the smoke run: one worker runs them all (pytest -n 2 --dist
-# loadgroup), so the run and its compiled trainer are made once.
-SMOKE_TRAINER_TESTS = {"test_resume_after_a_kill",
-                       "test_train_says_what_it_does_from_the_start_and_where_its_outputs_are"}
-
-
+# Tests that read the smoke run: one worker runs them all (pytest -n 2 --dist loadgroup),
+# so the run is made once.
 def pytest_collection_modifyitems(items):
     for item in items:
-        if "smoke_run" in getattr(item, "fixturenames", ()) or item.originalname in SMOKE_TRAINER_TESTS:
+        if "smoke_run" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("smoke_run"))

@@ -2,6 +2,7 @@
 the jaxlib CPU deadlock in batched mjx.step."""
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -92,7 +93,9 @@ def test_batched_mjx_rollout_does_not_deadlock():
         print("ok", jax.__version__)
     """)
     try:
-        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False)
+        env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # as users run it (conftest lowers -O)
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=False,
+                              env=env)
     except subprocess.TimeoutExpired:
         pytest.fail("a batched mjx rollout did not finish in 300 s: the jaxlib CPU deadlock (see README)")
     assert proc.returncode == 0, proc.stderr[-2000:]

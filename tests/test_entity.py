@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
+from mjx_pursuit.env.pursuit import ObsLayout
 from mjx_pursuit.learning.entity import EntityActor, EntityCritic, masked_pool
 from mjx_pursuit.learning.networks import make_actor_critic
 
@@ -19,7 +18,7 @@ LAYOUT = ObsLayout(n_agents=4, k_obstacles=5, arena_half=1.0)
 def actor():
     net = EntityActor(9, LAYOUT, hidden=(32,), embed=16)
     obs = jnp.zeros((LAYOUT.n_agents, LAYOUT.obs_size))
-    return jax.jit(net.apply), net.init(jax.random.PRNGKey(0), obs)
+    return jax.jit(net.apply), jax.jit(net.init)(jax.random.PRNGKey(0), obs)  # jitted: one compile each
 
 
 def _obs(seed: int, absent: int = 0) -> np.ndarray:
@@ -70,22 +69,28 @@ def test_masked_pool_reads_only_masked_rows():
     np.testing.assert_array_equal(masked_pool(h, jnp.zeros(3, bool)), np.zeros(4))
 
 
-def test_entity_parameters_fit_scenes_of_any_counts(tmp_path):
+def test_entity_parameters_fit_scenes_of_any_counts():
     """The same parameters apply to envs of other pursuer and obstacle counts, actor and
     critic alike; an MLP's do not."""
-    from mjx_pursuit.scene.builder import write_scene
+    from types import SimpleNamespace
 
-    envs = [PursuitEnv(EnvConfig(scene=str(write_scene(tmp_path / f"s{n}_{m}.xml", n, m)), physics="pass_through"),
-                       check_placement=False) for n, m in ((3, 2), (5, 8))]
-    shapes = []
-    for network in ("entity", "mlp"):
-        params = []
-        for env in envs:
-            nets = make_actor_critic(env, (16,), network=network)
-            obs, state = jnp.zeros((env.n_agents, env.obs_size)), jnp.zeros(env.state_size)
-            params.append((nets.actor.init(jax.random.PRNGKey(0), obs), nets.critic.init(jax.random.PRNGKey(1), state)))
-        shapes.append([jax.tree.map(jnp.shape, p) for p in params])
-    assert shapes[0][0] == shapes[0][1]  # entity
-    assert shapes[1][0] != shapes[1][1]  # mlp
-    nets = make_actor_critic(envs[1], (16,), network="entity")
+    def env(n, m):  # what the networks read of an env
+        layout = ObsLayout(n_agents=n, k_obstacles=min(m, 3), arena_half=1.0)
+        return SimpleNamespace(n_actions=9, obs_layout=layout, obs_size=layout.obs_size, n_agents=n,
+                               n_obstacles=m, state_size=5 * (n + 1) + 3 * m + 1)
+
+    def shapes(network, e):
+        nets = make_actor_critic(e, (16,), network=network)
+        obs, state = jnp.zeros((e.n_agents, e.obs_size)), jnp.zeros(e.state_size)
+        key = jax.random.PRNGKey(0)
+        return jax.eval_shape(lambda: (nets.actor.init(key, obs), nets.critic.init(key, state)))
+
+    small, large = env(3, 2), env(5, 8)
+    assert shapes("entity", small) == shapes("entity", large)
+    assert shapes("mlp", small) != shapes("mlp", large)
+    nets = make_actor_critic(large, (16,), network="entity")
     assert isinstance(nets.critic, EntityCritic) and nets.any_counts
+    params = jax.jit(nets.critic.init)(jax.random.PRNGKey(0), jnp.zeros(large.state_size))
+    # The small scene's state through the large scene's parameters: the critic runs on it.
+    small_critic = make_actor_critic(small, (16,), network="entity").critic
+    assert np.isfinite(jax.jit(small_critic.apply)(params, jnp.ones(small.state_size)))

@@ -103,8 +103,8 @@ def test_raw_observation_actor_still_builds(pass_env):
     raw = make_actor_critic(pass_env, (8,), obs_features=False)
     feat = make_actor_critic(pass_env, (8,))
     obs = jnp.zeros((pass_env.n_agents, pass_env.obs_size))
-    p_raw = raw.actor.init(jax.random.PRNGKey(0), obs)
-    p_feat = feat.actor.init(jax.random.PRNGKey(0), obs)
+    p_raw = jax.eval_shape(raw.actor.init, jax.random.PRNGKey(0), obs)  # shapes are what is checked
+    p_feat = jax.eval_shape(feat.actor.init, jax.random.PRNGKey(0), obs)
     k_raw = p_raw["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
     k_feat = p_feat["params"]["MLP_0"]["Dense_0"]["kernel"].shape[0]
     assert k_raw == pass_env.obs_size + pass_env.n_agents
@@ -119,11 +119,11 @@ def test_bfloat16_networks_keep_float32_parameters_and_outputs(pass_env):
     f32 = make_actor_critic(pass_env, (32, 32))
     bf16 = make_actor_critic(pass_env, (32, 32), compute_dtype="bfloat16")
     s = jax.tree.map(lambda x: x[0], pass_env.batch_reset(jax.random.split(jax.random.PRNGKey(0), 8)))
-    a, c = mappo.init_params(pass_env, f32, jax.random.PRNGKey(1))
+    a, c = jax.jit(lambda k: mappo.init_params(pass_env, f32, k))(jax.random.PRNGKey(1))
     assert all(x.dtype == jnp.float32 for x in jax.tree.leaves((a, c)))
     for net, params, x in ((f32.actor, a, s.obs), (f32.critic, c, s.global_state)):
         other = bf16.actor if net is f32.actor else bf16.critic
-        hi, lo = net.apply(params, x), other.apply(params, x)
+        hi, lo = jax.jit(net.apply)(params, x), jax.jit(other.apply)(params, x)
         assert lo.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(lo), np.asarray(hi), atol=0.05 * float(jnp.abs(hi).max()) + 1e-3)
         assert not np.array_equal(np.asarray(lo), np.asarray(hi))  # it did compute in bfloat16

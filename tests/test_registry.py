@@ -112,10 +112,12 @@ def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():
     for b, ep in enumerate(recorded):
         t = first[b]
         # Training sees the observation each step started from: the reset's, then the plain unroll's.
-        np.testing.assert_array_equal(tr.obs[1:t + 1, b], obs[:t, b])
+        # Equal to float rounding: separately compiled programs may round differently (the
+        # suite compiles at XLA's -O0, where they do), and the outcomes below are exact.
+        np.testing.assert_allclose(tr.obs[1:t + 1, b], obs[:t, b], rtol=0, atol=5e-3)
         np.testing.assert_array_equal(tr.done[:t + 1, b], done[:t + 1, b])
         # Rendering records the plain unroll's states up to the first done; evaluation reads its outcome there.
         assert ep.length == t + 1 == int(stats["length"][b])
-        np.testing.assert_array_equal(ep.pos[1:], pos[:t + 1, b])
+        np.testing.assert_allclose(ep.pos[1:], pos[:t + 1, b], rtol=0, atol=5e-3)
         assert ep.success == bool(stats["success"][b])
 

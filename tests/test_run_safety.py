@@ -244,10 +244,9 @@ def test_ctrl_c_during_train_is_one_line_saying_it_can_resume(tmp_path, capsys, 
 
 
 # ---------------------------------------------------------------------- feedback and help
-def test_train_says_what_it_does_from_the_start_and_where_its_outputs_are(tmp_path, capsys):
-    out = tmp_path / "run"
-    train_mod.train(SMOKE, out, progress=True)
-    err = capsys.readouterr().err
+def test_train_says_what_it_does_from_the_start_and_where_its_outputs_are(smoke_run):
+    out, _ = smoke_run  # trained with progress on
+    err = (out.parent / "stderr.txt").read_text()
     for phase in ("writing to", "building the env", "pretraining: BCTD", "first evaluation", "final evaluation"):
         assert phase in err, (phase, err)
     assert err.index("pretraining") < err.index("first evaluation") < err.index("final evaluation")

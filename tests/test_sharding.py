@@ -9,7 +9,7 @@ import textwrap
 def test_two_devices_match_one():
     code = textwrap.dedent("""
         import os
-        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
         import dataclasses, jax, numpy as np
         from mjx_pursuit.env.config import EnvConfig
         from mjx_pursuit.runs.config import PRESETS

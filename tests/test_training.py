@@ -70,8 +70,18 @@ def test_checkpoint_round_trip_gives_identical_actions(smoke_run, pass_env):
 
 
 def test_resume_after_a_kill(tmp_path, monkeypatch):
+    """Killed in its second epoch, a run resumes from its last checkpoint to the end. (A
+    small run on the pass-through physics: the machinery is the same and compiles quicker.)"""
+    from mjx_pursuit.env.config import EnvConfig
+    from mjx_pursuit.scene.builder import write_scene
+
+    scene = write_scene(tmp_path / "two.xml", 2, 1)
+    cfg = SMOKE.replace(pretrain="none", total_env_steps=3 * 8 * 4, eval_episodes=16, final_eval_episodes=16,
+                        env=EnvConfig(scene=str(scene), physics="pass_through", max_steps=20),
+                        ppo=SMOKE.ppo.replace(num_envs=8, rollout_steps=4, minibatches=1, updates_per_epoch=1,
+                                              hidden=(16,)))
     out = tmp_path / "killed"
-    tr = train_mod.get_trainer(SMOKE)
+    tr = train_mod.get_trainer(cfg)
     real_epoch = tr.epoch_fn
     calls = {"n": 0}
 
@@ -83,16 +93,16 @@ def test_resume_after_a_kill(tmp_path, monkeypatch):
 
     monkeypatch.setattr(tr, "epoch_fn", dies_on_second_epoch)
     with pytest.raises(KeyboardInterrupt):
-        train_mod.train(SMOKE, out, progress=False)
+        train_mod.train(cfg, out, progress=False)
     monkeypatch.setattr(tr, "epoch_fn", real_epoch)
     assert Checkpointer(out / "checkpoints").steps() == [0, 1]
     # A half-written step (orbax's temporary directory) must not be taken for the latest.
     (out / "checkpoints" / "2.orbax-checkpoint-tmp-123").mkdir()
-    summary = train_mod.train(SMOKE, out, resume=True, progress=False)
+    summary = train_mod.train(cfg, out, resume=True, progress=False)
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == list(range(SMOKE.epochs + 1))
-    assert rows[-1]["env_steps"] == SMOKE.epochs * SMOKE.ppo.env_steps_per_update * SMOKE.ppo.updates_per_epoch
-    assert summary["final_eval"]["episodes"] == SMOKE.final_eval_episodes
+    assert [r["epoch"] for r in rows] == list(range(cfg.epochs + 1))
+    assert rows[-1]["env_steps"] == cfg.epochs * cfg.ppo.env_steps_per_update * cfg.ppo.updates_per_epoch
+    assert summary["final_eval"]["episodes"] == cfg.final_eval_episodes
 
 
 def test_resume_needs_the_same_config(smoke_run):

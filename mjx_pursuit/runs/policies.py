@@ -48,12 +48,14 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
         raise CheckpointError(f"{run_dir} trained {cfg.seeds} seeds together; pass one of its seed_<s>/ "
                               "directories to choose a policy")
     trained_cfg = cfg.env.replace(scene=str(run_scene(run_dir, raw)))
-    env = PursuitEnv(trained_cfg.replace(scene=scene) if scene else trained_cfg)
+    env = PursuitEnv(trained_cfg.replace(scene=scene) if scene else trained_cfg, check_placement=False)
     trained_env = env if not scene else PursuitEnv(trained_cfg, check_placement=False)
     algo = cfg.learner
     nets = algo.make_networks(trained_env, cfg.algo)
     same = (env.n_agents, env.obs_size) == (trained_env.n_agents, trained_env.obs_size)
-    if not same and not getattr(nets, "any_counts", False):
+    if same or getattr(nets, "any_counts", False):
+        env.check_placement()  # a scene that cannot be played is refused after one that cannot be read
+    else:
         raise CheckpointError(
             f"the policy in {run_dir} has fixed-size networks for {trained_env.n_agents} pursuers and "
             f"{trained_env.obs_layout.k_obstacles} observed obstacle slots ({trained_env.layout.path}); scene "
