@@ -93,11 +93,9 @@ def test_pettingzoo_env_passes_the_parallel_api_test_and_renders():
     assert isinstance(rewards[a], float) and jnp.isfinite(rewards[a])
 
 
-@pytest.mark.slow
 def test_an_ippo_loop_on_the_multiagentenv_api_alone_beats_random():
     """scripts/ippo_jaxmarl.py trains through JaxMARL's API only, on the default scene (the
-    task itself), with the smoke preset's budget of 9600 env steps (slow: it compiles the
-    MJX env into a program of its own)."""
+    task itself), with the smoke preset's budget of 9600 env steps."""
     pytest.importorskip("jaxmarl")
     import sys
     from pathlib import Path
@@ -110,10 +108,8 @@ def test_an_ippo_loop_on_the_multiagentenv_api_alone_beats_random():
     assert out["ippo_success"] > out["random_success"] + 0.05, out
 
 
-@pytest.mark.slow
 def test_the_readme_python_example_runs(capsys):
-    """The first Python block of the README's "Use it from your own code" runs as written
-    (slow: it compiles the default MJX env)."""
+    """The first Python block of the README's "Use it from your own code" runs as written."""
     import re
     from pathlib import Path
 
