@@ -34,16 +34,28 @@ def _episode_model(env: PursuitEnv, episode: Episode) -> mujoco.MjModel:
     return model
 
 
+def top_height(env: PursuitEnv) -> float:
+    """The height of the scene's `top` camera, or the builder's (2.9 arena half-sides) where
+    an edited XML lacks it."""
+    lay = env.layout
+    return float(env.mj_model.cam_pos[lay.camera, 2]) if lay.camera >= 0 else 2.9 * lay.arena_half
+
+
+def look_down(cam: mujoco.MjvCamera, distance: float) -> mujoco.MjvCamera:
+    """Make `cam` a free camera looking straight down at the arena's centre from `distance`,
+    image up = +y, as the `top` camera sees it."""
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = 0.0
+    cam.elevation, cam.azimuth = -90.0, 90.0
+    cam.distance = distance
+    return cam
+
+
 def _top_camera(env: PursuitEnv) -> int | mujoco.MjvCamera:
     """The scene's `top` camera, or an equivalent free camera if an edited XML lacks it."""
     if env.layout.camera >= 0:
         return env.layout.camera
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    cam.lookat[:] = 0.0
-    cam.elevation, cam.azimuth = -90.0, 90.0
-    cam.distance = 2.9 * env.layout.arena_half
-    return cam
+    return look_down(mujoco.MjvCamera(), top_height(env))
 
 
 def _add_geom(scene: mujoco.MjvScene) -> mujoco.MjvGeom:
@@ -137,7 +149,7 @@ def render_episode(env: PursuitEnv, episode: Episode, width: int = 480, height: 
     model = _episode_model(env, episode)
     data = mujoco.MjData(model)
     camera = _top_camera(env)
-    cam_z = float(model.cam_pos[lay.camera, 2]) if lay.camera >= 0 else 2.9 * lay.arena_half
+    cam_z = top_height(env)
     fovy = float(model.cam_fovy[lay.camera]) if lay.camera >= 0 else 45.0
     pixel = 2 * cam_z * np.tan(np.radians(fovy) / 2) / height  # world size of a pixel on the floor
     trail_width = max(0.25 * float(lay.body_radius.min()), 1.0 * pixel)

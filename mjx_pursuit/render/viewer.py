@@ -61,15 +61,6 @@ def show_state(env: PursuitEnv, model: mujoco.MjModel, data: mujoco.MjData, stat
     mujoco.mj_forward(model, data)
 
 
-def _top_view(handle, env: PursuitEnv) -> None:
-    import mujoco
-
-    handle.cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-    handle.cam.lookat[:] = 0.0
-    handle.cam.elevation, handle.cam.azimuth = -90.0, 90.0
-    handle.cam.distance = 3.2 * env.layout.arena_half
-
-
 def _status(k: int, state: EnvState, max_steps: int) -> str:
     t, captured = int(state.t[0]), bool(state.info.captured[0])
     outcome = "captured" if captured else ("not captured" if bool(state.done[0]) else "pursuing")
@@ -89,6 +80,7 @@ def view(env: PursuitEnv, policy: Policy, seed: int = 0, seconds: float | None =
     import mujoco
     import mujoco.viewer
 
+    from mjx_pursuit.render.video import look_down, top_height
     from mjx_pursuit.runs.evaluate import evaluation_keys
 
     reset, step = episode_program(env, policy)
@@ -108,7 +100,7 @@ def view(env: PursuitEnv, policy: Policy, seed: int = 0, seconds: float | None =
     start = time.perf_counter()
     tick = start
     try:
-        _top_view(handle, env)
+        look_down(handle.cam, 1.1 * top_height(env))  # the top camera's view, a margin round the walls
         while handle.is_running() and (seconds is None or time.perf_counter() - start < seconds):
             with handle.lock():
                 show_state(env, model, data, state)
