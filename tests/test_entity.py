@@ -70,14 +70,14 @@ def test_masked_pool_reads_only_masked_rows():
 
 
 def test_entity_parameters_fit_scenes_of_any_counts():
-    """The same parameters apply to envs of other pursuer and obstacle counts, actor and
-    critic alike; an MLP's do not."""
+    """The same parameters apply to envs of other pursuer, obstacle and evader counts,
+    actor and critic alike; an MLP's do not."""
     from types import SimpleNamespace
 
-    def env(n, m):  # what the networks read of an env
-        layout = ObsLayout(n_agents=n, k_obstacles=min(m, 3), arena_half=1.0)
+    def env(n, m, k=1):  # what the networks read of an env
+        layout = ObsLayout(n_agents=n, k_obstacles=min(m, 3), arena_half=1.0, n_evaders=k)
         return SimpleNamespace(n_actions=9, obs_layout=layout, obs_size=layout.obs_size, n_agents=n,
-                               n_obstacles=m, state_size=5 * (n + 1) + 3 * m + 1)
+                               n_obstacles=m, n_evaders=k, state_size=5 * (n + k) + 3 * m + 1)
 
     def shapes(network, e):
         nets = make_actor_critic(e, (16,), network=network)
@@ -86,7 +86,7 @@ def test_entity_parameters_fit_scenes_of_any_counts():
         return jax.eval_shape(lambda: (nets.actor.init(key, obs), nets.critic.init(key, state)))
 
     small, large = env(3, 2), env(5, 8)
-    assert shapes("entity", small) == shapes("entity", large)
+    assert shapes("entity", small) == shapes("entity", large) == shapes("entity", env(4, 6, k=3))
     assert shapes("mlp", small) != shapes("mlp", large)
     nets = make_actor_critic(large, (16,), network="entity")
     assert isinstance(nets.critic, EntityCritic) and nets.any_counts

@@ -41,8 +41,8 @@ def _state(env, pos, vel=None, obstacles=None, t=0):
     vel = jnp.zeros_like(pos) if vel is None else jnp.asarray(vel, jnp.float32)
     obstacles = s.obstacles if obstacles is None else jnp.asarray(obstacles, jnp.float32)
     t = jnp.asarray(t, jnp.int32)
-    return s.replace(pos=pos, vel=vel, obstacles=obstacles, t=t, obs=env.observe(pos, vel, obstacles),
-                     global_state=env.global_state(pos, vel, obstacles, t))
+    return s.replace(pos=pos, vel=vel, obstacles=obstacles, t=t, obs=env.observe(pos, vel, obstacles, s.captured),
+                     global_state=env.global_state(pos, vel, obstacles, t, s.captured))
 
 
 def _box_scene(tmp_path):
@@ -272,7 +272,7 @@ def test_apf_expert_matches_numpy_reference(pass_env):
 def test_evader_flees_pursuers(env):
     env = env
     s = _state(env, [[-0.2, 0.0], [-0.2, 0.1], [-0.2, -0.1], [0.0, 0.0]], obstacles=[[0.5, 0.6, 0.05]] * 3)
-    a = env.evader_accel(s, jnp.zeros(()))
+    a = env.evader_accel(s, jnp.zeros(1))[0]
     assert a[0] > 0.5 * env.config.evader_max_accel  # pushed away from the pursuers at -x
     assert np.linalg.norm(a) <= env.config.evader_max_accel + 1e-5
 
@@ -420,7 +420,8 @@ def test_broken_xml_gives_named_error(tmp_path, remove, message):
     ('<body name="obstacle2"', '<body name="obstacle_2"', "'obstacle_2' does not fit"),
     ('<body name="obstacle2"', '<body name="obstacle7"', "'obstacle2' is missing"),
     ('<body name="pursuer1"', '<body name="pursuer5"', "'pursuer1' is missing"),
-    ('<body name="evader"', '<body name="evader1"', "'evader1' does not fit"),
+    ('<body name="evader"', '<body name="evader1"', "'evader0' is missing"),
+    ('<body name="evader"', '<body name="evader_1"', "'evader_1' does not fit"),
     ('<body name="obstacle1" pos="0 -0.25 0.1" mocap="true"', '<body name="obstacle1" pos="0 -0.25 0.1"',
      "must be a mocap body"),
     ('<geom name="wall_north_visual" size="1.04 0.02 0.08" pos="0 1.02 0.08" type="box" contype="0"',

@@ -158,9 +158,9 @@ def test_actor_on_its_prebuilt_input_is_the_actor(pass_env):
 def test_inverse_distance_features_hand_worked():
     """One pursuer alone (N = 1, no obstacles) at (0.5, 0) in a half-side-1 arena: the
     east wall is 0.5 away (unit +x), the west wall 1.5 (unit -x); the evader at offset
-    (0, 2) with radius 0 sits 2 away (unit +y)."""
+    (0, 2.04) with radius 0.04 has its surface 2 away (unit +y). With radius 0 it is absent."""
     layout = ObsLayout(n_agents=1, k_obstacles=0, arena_half=1.0)
-    obs = jnp.array([0.5, 0.0, 0.0, 0.0, 0.06, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    obs = jnp.array([0.5, 0.0, 0.0, 0.0, 0.06, 1.0, 0.0, 2.04, 0.0, 0.0, 0.04])
     f = np.asarray(inverse_distance_features(obs, layout)).reshape(layout.n_entities, 3, 2)
     c = lambda x: np.sign(x) * np.log1p(np.abs(x))  # noqa: E731
     evader, west, east = f[0], f[1], f[2]
@@ -168,6 +168,9 @@ def test_inverse_distance_features_hand_worked():
     np.testing.assert_allclose(evader[:, 0], 0.0, atol=1e-7)
     np.testing.assert_allclose(east[:, 0], c(np.array([0.5, 0.25, 0.125]) ** -1), rtol=1e-5)
     np.testing.assert_allclose(west[:, 0], -c(np.array([1.5, 1.5**2, 1.5**3]) ** -1), rtol=1e-5)
+    gone = np.asarray(inverse_distance_features(obs.at[-1].set(0.0), layout)).reshape(layout.n_entities, 3, 2)
+    np.testing.assert_array_equal(gone[0], 0.0)
+    np.testing.assert_array_equal(gone[1:], f[1:])
 
 
 def test_fresh_train_state_can_be_donated(pass_env):

@@ -69,7 +69,7 @@ def wall_repulsion(pos: jax.Array, half: float, gain: float, d0: float) -> jax.A
 def expert_force(
     pursuer_pos: jax.Array,
     pursuer_vel: jax.Array,
-    evader_pos: jax.Array,
+    target: jax.Array,
     obstacles: jax.Array,
     *,
     k_att: float,
@@ -83,10 +83,10 @@ def expert_force(
 
     Sources of repulsion: obstacles (surface distance, range d0), the other pursuers
     (centre distance, range agent_range) and, when `half` is given, the walls at +-half
-    (range d0). pursuer_pos, pursuer_vel: [N, 2]; evader_pos: [2]; obstacles: [M, 3].
-    Returns [N, 2].
+    (range d0). pursuer_pos, pursuer_vel: [N, 2]; target: the evader [2], or each
+    pursuer's own [N, 2]; obstacles: [M, 3]. Returns [N, 2].
     """
-    f = k_att * (evader_pos[None] - pursuer_pos)
+    f = k_att * (target - pursuer_pos)
     f += obstacle_repulsion(pursuer_pos, obstacles, k_rep, d0)
     if half is not None:
         f += wall_repulsion(pursuer_pos, half, k_rep, d0)

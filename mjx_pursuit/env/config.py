@@ -55,6 +55,9 @@ class EnvConfig(checks.Config):
     # --- task ---
     capture_radius: float = 0.3
     """d_c, centre to centre: every pursuer within it, and the evader surrounded. Calibrated."""
+    capture_pursuers: int | None = None
+    """How many pursuers within d_c must surround an evader to capture it; None is
+    ceil(N / K): all N with one evader."""
     safety_radius: float = 0.06
     """d_s: pursuers collide closer than 2 d_s (centre to centre); a pursuer collides with
     an obstacle or a wall when its centre is closer than d_s to the surface, or when they
@@ -64,7 +67,10 @@ class EnvConfig(checks.Config):
     sensing_range: float = 1.0
     """Obstacles whose surface is farther than this from a pursuer are zero-padded."""
     observed_obstacles: int | None = None
-    """K, how many nearest obstacles a pursuer observes; None means all M."""
+    """How many nearest obstacles a pursuer observes; None means all M."""
+    observed_pursuers: int | None = None
+    """How many nearest other pursuers a pursuer observes; None means all N - 1. For
+    swarms: the observation grows with this, not with N."""
 
     # --- episode starts ---
     spawn_margin: float = 0.1
@@ -122,5 +128,8 @@ class EnvConfig(checks.Config):
         checks.require_in(self, "wander_accel", 0.0, 1.0)
         checks.require_one_of(self, "mjx_substep", ("auto", "step"))
         checks.require_one_of(self, "physics", ("mjx", "pass_through"))
-        if self.observed_obstacles is not None:
-            checks.require_int(self, ["observed_obstacles"], low=0)
+        for name in ("observed_obstacles", "observed_pursuers"):
+            if getattr(self, name) is not None:
+                checks.require_int(self, [name], low=0)
+        if self.capture_pursuers is not None:
+            checks.require_int(self, ["capture_pursuers"], low=1)

@@ -1,8 +1,10 @@
 """The batched pursuit env: reset, step, observation, reward, capture and collisions.
 
 One env's functions are pure JAX on `EnvState`; `jax.vmap` batches them and `jax.jit`
-compiles them. Axis order: bodies are `[N + 1, ...]` (pursuers in order, then the evader),
-agents (pursuers) `[N, ...]`; a batch adds a leading `[B, ...]`.
+compiles them. Axis order: bodies are `[N + K, ...]` (pursuers in order, then the K
+evaders), agents (pursuers) `[N, ...]`, evaders `[K, ...]`; a batch adds a leading `[B, ...]`.
+With several evaders each flees by its own rule, is captured on its own (`captures`) and
+then stops; the episode succeeds when every evader is captured (docs/task.md).
 
 Physics: MJX steps the scene with MuJoCo's contacts and constraint solver on, so no body
 passes through an obstacle, a wall or another body; it stops at the surface and slides
@@ -55,8 +57,9 @@ class StepInfo:
     reward_collide: jax.Array  # float32
     reward_step: jax.Array  # float32
     reward_success: jax.Array  # float32
-    captured: jax.Array  # bool, the evader is surrounded (success)
-    near: jax.Array  # bool, every pursuer within d_c of the evader (the looser rule)
+    captured: jax.Array  # bool, every evader is captured (success)
+    near: jax.Array  # bool, enough pursuers within d_c of every uncaptured evader (the looser rule)
+    evaders_captured: jax.Array  # int32, evaders captured by the end of this step
     collisions: jax.Array  # int32, pursuers in collision this step
     episode_return: jax.Array  # float32
     episode_length: jax.Array  # int32
@@ -66,10 +69,11 @@ class StepInfo:
 
 @struct.dataclass
 class EnvState:
-    pos: jax.Array  # [N + 1, 2] float32
-    vel: jax.Array  # [N + 1, 2] float32
+    pos: jax.Array  # [N + K, 2] float32
+    vel: jax.Array  # [N + K, 2] float32
     obstacles: jax.Array  # [M, 3] float32: x, y, radius
-    heading: jax.Array  # [] float32, the evader's wandering direction (rad)
+    heading: jax.Array  # [K] float32, each evader's wandering direction (rad)
+    captured: jax.Array  # [K] bool, evaders captured so far this episode (they stand still)
     t: jax.Array  # [] int32, steps taken in this episode
     key: jax.Array  # PRNG key
     episode_return: jax.Array  # [] float32, running
@@ -118,41 +122,54 @@ _PLACEMENT_FAILURE: dict[tuple, float] = {}
 @dataclasses.dataclass(frozen=True)
 class ObsLayout:
     """The layout of a pursuer's observation (`PursuitEnv.observe`), in this order: own
-    pos, vel, radius, max speed (OWN); per other pursuer, in index order, rel. pos, rel.
-    vel, radius (OTHER each); per observed obstacle, nearest first, rel. pos and radius
-    (OBSTACLE each, zeros when unseen); the evader's rel. pos, rel. vel, radius (EVADER).
-    `join` builds an observation from its parts and `split` takes one apart: the env and
-    the networks' features (learning/features.py) both go through them."""
+    pos, vel, radius, max speed (OWN); per other-pursuer slot, rel. pos, rel. vel, radius
+    (OTHER each: every other pursuer in index order, or the `k_others` nearest, nearest
+    first); per observed obstacle, nearest first, rel. pos and radius (OBSTACLE each, zeros
+    when unseen); per evader, in index order, rel. pos, rel. vel, radius (EVADER each,
+    zeros once captured). A row of zeros (radius 0) is an absent entity. `join` builds an
+    observation from its parts and `split` takes one apart: the env and the networks'
+    features (learning/features.py) both go through them."""
 
     n_agents: int
     k_obstacles: int
     arena_half: float
+    n_evaders: int = 1
+    k_others: int | None = None
+    """Other-pursuer slots; None: every other pursuer (N - 1)."""
 
     OWN, OTHER, OBSTACLE, EVADER = 6, 5, 3, 5
 
     @property
+    def n_others(self) -> int:
+        return self.n_agents - 1 if self.k_others is None else self.k_others
+
+    @property
     def obs_size(self) -> int:
-        return self.OWN + self.OTHER * (self.n_agents - 1) + self.OBSTACLE * self.k_obstacles + self.EVADER
+        return (self.OWN + self.OTHER * self.n_others + self.OBSTACLE * self.k_obstacles
+                + self.EVADER * self.n_evaders)
 
     @property
     def n_entities(self) -> int:
-        """Entities an observation tells of: the other pursuers, the obstacle slots, the
-        evader and the four walls."""
-        return (self.n_agents - 1) + self.k_obstacles + 1 + 4
+        """Entities an observation tells of: the other-pursuer slots, the obstacle slots,
+        the evaders and the four walls."""
+        return self.n_others + self.k_obstacles + self.n_evaders + 4
 
-    def join(self, own: jax.Array, others: jax.Array, obstacles: jax.Array, evader: jax.Array) -> jax.Array:
-        """[..., OWN], [..., N - 1, OTHER], [..., K, OBSTACLE], [..., EVADER] -> [..., obs_size]."""
+    def join(self, own: jax.Array, others: jax.Array, obstacles: jax.Array, evaders: jax.Array) -> jax.Array:
+        """[..., OWN], [..., n_others, OTHER], [..., k_obstacles, OBSTACLE], [..., K, EVADER]
+        -> [..., obs_size]."""
         lead = own.shape[:-1]
-        return jnp.concatenate([own, others.reshape(lead + (-1,)), obstacles.reshape(lead + (-1,)), evader], -1)
+        return jnp.concatenate([own, others.reshape(lead + (-1,)), obstacles.reshape(lead + (-1,)),
+                                evaders.reshape(lead + (-1,))], -1)
 
     def split(self, obs: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
-        """The inverse of `join`: obs [..., obs_size] -> (own, others, obstacles, evader)."""
+        """The inverse of `join`: obs [..., obs_size] -> (own, others, obstacles, evaders)."""
         if obs.shape[-1] != self.obs_size:
             raise ValueError(f"observation has {obs.shape[-1]} features, the layout expects {self.obs_size}")
-        lead, n, k = obs.shape[:-1], self.n_agents - 1, self.k_obstacles
+        lead, n, k = obs.shape[:-1], self.n_others, self.k_obstacles
         ends = np.cumsum([self.OWN, self.OTHER * n, self.OBSTACLE * k])
         return (obs[..., :ends[0]], obs[..., ends[0]:ends[1]].reshape(lead + (n, self.OTHER)),
-                obs[..., ends[1]:ends[2]].reshape(lead + (k, self.OBSTACLE)), obs[..., ends[2]:])
+                obs[..., ends[1]:ends[2]].reshape(lead + (k, self.OBSTACLE)),
+                obs[..., ends[2]:].reshape(lead + (self.n_evaders, self.EVADER)))
 
 
 def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
@@ -181,11 +198,12 @@ def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
 
 
 def surrounded(evader: jax.Array, pursuers: jax.Array, obstacles: jax.Array, half: float,
-               radius: float) -> jax.Array:
-    """Whether the pursuers surround the evader within `radius` (docs/task.md): all of them
-    within it, and no open side, i.e. the largest angular gap between the directions from
-    the evader to the pursuers is below 180 degrees, where an obstacle or a wall within
-    `radius` of the evader closes the directions in which it lies within that radius.
+               radius: float, need: int | None = None) -> jax.Array:
+    """Whether the pursuers surround the evader within `radius` (docs/task.md): at least
+    `need` of them (None: all) within it, and no open side, i.e. the largest angular gap
+    between the directions from the evader to the pursuers within it is below 180 degrees,
+    where an obstacle or a wall within `radius` of the evader closes the directions in
+    which it lies within that radius.
 
     evader [2]; pursuers [N, 2]; obstacles [M, 3] (x, y, footprint radius). -> [] bool.
     Covered directions are intervals [start, start + width] (a pursuer's has width 0). The
@@ -193,7 +211,8 @@ def surrounded(evader: jax.Array, pursuers: jax.Array, obstacles: jax.Array, hal
     interval meets the open half-circle (e, e + 180 degrees)."""
     two_pi = 2 * jnp.pi
     rel = pursuers - evader
-    near = jnp.all(jnp.linalg.norm(rel, axis=-1) < radius)
+    within = jnp.linalg.norm(rel, axis=-1) < radius
+    near = within.sum() >= (pursuers.shape[0] if need is None else need)
     ang_p = jnp.arctan2(rel[:, 1], rel[:, 0])
     # Obstacles: the directions in which the disc lies within `radius` of the evader.
     off = obstacles[:, :2] - evader
@@ -211,7 +230,7 @@ def surrounded(evader: jax.Array, pursuers: jax.Array, obstacles: jax.Array, hal
     wall_on = gaps < radius
     start = jnp.concatenate([ang_p, centre_obst - half_obst, centre_wall - half_wall])
     width = jnp.concatenate([jnp.zeros_like(ang_p), 2 * half_obst, 2 * half_wall])
-    on = jnp.concatenate([jnp.ones_like(ang_p, bool), obst_on, wall_on])
+    on = jnp.concatenate([within, obst_on, wall_on])
     end = start + width
     # ds[j, k]: where interval k starts, measured from interval j's end, in [0, 2 pi).
     ds = jnp.mod(start[None, :] - end[:, None], two_pi)
@@ -223,7 +242,7 @@ def surrounded(evader: jax.Array, pursuers: jax.Array, obstacles: jax.Array, hal
 
 
 class PursuitEnv:
-    """N pursuers, one evader, M obstacles that block; see the module docstring."""
+    """N pursuers, K evaders (one by default), M obstacles that block; see the module docstring."""
 
     def __init__(self, config: EnvConfig = EnvConfig(), *, check_placement: bool = True):
         self.config = config
@@ -233,20 +252,29 @@ class PursuitEnv:
         self.physics_model = physics_model(self.mj_model, lay)
         """The model MJX steps (cylinder obstacles collide as capsules); `mj_model` is drawn."""
         self.n_agents = lay.n_pursuers
+        self.n_evaders = lay.n_evaders
         self.n_obstacles = lay.n_obstacles
         self.n_actions = apf.N_ACTIONS
         self.k_obs = lay.n_obstacles if config.observed_obstacles is None else min(
             config.observed_obstacles, lay.n_obstacles)
+        self.k_others = None if config.observed_pursuers is None or config.observed_pursuers >= lay.n_pursuers - 1 \
+            else config.observed_pursuers
+        """Other-pursuer slots when fewer than N - 1 (the nearest are seen), else None: all."""
+        self.capture_need = config.capture_pursuers or -(-lay.n_pursuers // lay.n_evaders)
+        """Pursuers that must surround an evader to capture it: ceil(N / K) unless set."""
+        if self.capture_need > lay.n_pursuers:
+            raise ValueError(f"EnvConfig.capture_pursuers = {config.capture_pursuers} is more than the scene's "
+                             f"{lay.n_pursuers} pursuers ({path}); lower it or add pursuers")
         self.dt = config.control_dt
         self.n_substeps = _substeps(config.control_dt, lay.physics_dt, path)
         self.half = lay.arena_half
-        n = self.n_agents
-        self.radius = jnp.asarray(lay.body_radius)  # [N + 1]
+        n, k = self.n_agents, self.n_evaders
+        self.radius = jnp.asarray(lay.body_radius)  # [N + K]
         self.obstacle_radius = jnp.asarray(lay.obstacle_radius)  # [M]
-        self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed], jnp.float32)
-        self.obs_layout = ObsLayout(n, self.k_obs, float(self.half))
+        self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed] * k, jnp.float32)
+        self.obs_layout = ObsLayout(n, self.k_obs, float(self.half), k, self.k_others)
         self.obs_size = self.obs_layout.obs_size
-        self.state_size = 5 * (n + 1) + 3 * self.n_obstacles + 1
+        self.state_size = 5 * (n + k) + 3 * self.n_obstacles + 1
         self._check_geometry()
         if self.physics_model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT
                                                   | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
@@ -296,11 +324,11 @@ class PursuitEnv:
                 f"with spawn_margin {cfg.spawn_margin}; enlarge geom 'arena' or lower the margin")
         # A disc-packing bound: beyond ~55% cover, random placement almost never succeeds.
         cover = sum(3.14159 * (r + cfg.obstacle_clearance / 2) ** 2 for r in lay.obstacle_radius)
-        cover += (lay.n_pursuers + 1) * 3.14159 * (cfg.spawn_separation / 2) ** 2
+        cover += (lay.n_pursuers + lay.n_evaders) * 3.14159 * (cfg.spawn_separation / 2) ** 2
         if cover > 0.55 * (2 * self.half) ** 2:
             raise ValueError(
                 f"{lay.path}: {lay.n_obstacles} obstacles of radius up to {lay.obstacle_radius.max():.2f} "
-                f"with clearance {cfg.obstacle_clearance} and {lay.n_pursuers + 1} spawn points cannot fit "
+                f"with clearance {cfg.obstacle_clearance} and {lay.n_pursuers + lay.n_evaders} spawn points cannot fit "
                 f"in a {2 * self.half:g} x {2 * self.half:g} arena; use fewer or smaller obstacles, "
                 "a smaller clearance or a larger arena")
 
@@ -319,16 +347,16 @@ class PursuitEnv:
         if fail > max_fail:
             raise ValueError(
                 f"{self.layout.path}: in {fail:.0%} of {episodes} sampled episode starts the "
-                f"{self.n_obstacles} obstacles and {self.n_agents + 1} spawn points could not be "
+                f"{self.n_obstacles} obstacles and {self.n_agents + self.n_evaders} spawn points could not be "
                 "placed without overlap; use fewer or smaller obstacles or smaller "
                 "obstacle_clearance / spawn_separation")
 
     # ------------------------------------------------------------------ reset
     def _place(self, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Spawn points [N + 1, 2] and obstacles [M, 3] (x, y, footprint radius), placed one
+        """Spawn points [N + K, 2] and obstacles [M, 3] (x, y, footprint radius), placed one
         after another at the first of `placement_tries` uniform candidates that keeps every gap."""
         cfg, lay = self.config, self.layout
-        nb, m = lay.n_pursuers + 1, lay.n_obstacles
+        nb, m = lay.n_pursuers + lay.n_evaders, lay.n_obstacles
         total = nb + m
         k_pos = key
         obst_r = self.obstacle_radius
@@ -370,20 +398,23 @@ class PursuitEnv:
         t = jnp.zeros((), jnp.int32)
         zero_f, zero_i = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
         no = jnp.zeros((), bool)
-        info = StepInfo(zero_f, zero_f, zero_f, zero_f, no, no, zero_i, zero_f, zero_i, zero_i, no)
+        captured = jnp.zeros(self.n_evaders, bool)
+        info = StepInfo(zero_f, zero_f, zero_f, zero_f, no, no, zero_i, zero_i, zero_f, zero_i, zero_i, no)
+        heading = jax.random.uniform(k_head, (self.n_evaders,), minval=-jnp.pi, maxval=jnp.pi)
         return EnvState(
             pos=pos.astype(jnp.float32),
             vel=vel.astype(jnp.float32),
             obstacles=obstacles.astype(jnp.float32),
-            heading=jax.random.uniform(k_head, (), minval=-jnp.pi, maxval=jnp.pi),
+            heading=heading,
+            captured=captured,
             t=t,
             key=key,
             episode_return=zero_f,
             episode_collisions=zero_i,
             episode_near=jnp.zeros((), bool),
             placement_ok=ok,
-            obs=self.observe(pos, vel, obstacles),
-            global_state=self.global_state(pos, vel, obstacles, t),
+            obs=self.observe(pos, vel, obstacles, captured),
+            global_state=self.global_state(pos, vel, obstacles, t, captured),
             reward=zero_f,
             done=jnp.zeros((), bool),
             info=info,
@@ -394,19 +425,27 @@ class PursuitEnv:
         return jax.vmap(self.reset)(jax.random.split(key, count))
 
     # ------------------------------------------------------------------ observation
-    def observe(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> jax.Array:
+    def observe(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array, captured: jax.Array) -> jax.Array:
         """Each pursuer's observation (paper §3.2 (2)), [N, obs_size] as `ObsLayout` lays
-        it out; the K nearest obstacles within sensing range are seen."""
+        it out: the other pursuers (or the nearest `observed_pursuers`), the nearest
+        `observed_obstacles` obstacles within sensing range and the evaders not yet
+        captured (captured [K] bool)."""
         n = self.n_agents
         p, v = pos[:n], vel[:n]
         own = jnp.concatenate(
             [p, v, jnp.broadcast_to(self.radius[:n, None], (n, 1)), self.max_speed[:n, None]], axis=1)
         others_idx = jnp.array([[j for j in range(n) if j != i] for i in range(n)], jnp.int32).reshape(n, n - 1)
-        rel_p = p[others_idx] - p[:, None]  # [N, N-1, 2]
+        if self.k_others is not None:  # the nearest, nearest first
+            gap = jnp.linalg.norm(p[others_idx] - p[:, None], axis=-1)  # [N, N-1]
+            others_idx = jnp.take_along_axis(others_idx, jax.lax.top_k(-gap, self.k_others)[1], axis=1)
+        rel_p = p[others_idx] - p[:, None]  # [N, n_others, 2]
         rel_v = v[others_idx] - v[:, None]
-        others = jnp.concatenate([rel_p, rel_v, self.radius[others_idx][..., None]], axis=-1)  # [N, N-1, 5]
-        evader = jnp.concatenate(
-            [pos[n] - p, vel[n] - v, jnp.broadcast_to(self.radius[n], (n, 1))], axis=1)
+        others = jnp.concatenate([rel_p, rel_v, self.radius[others_idx][..., None]], axis=-1)  # [N, n_others, 5]
+        e = slice(n, None)
+        evaders = jnp.concatenate(
+            [pos[None, e] - p[:, None], vel[None, e] - v[:, None],
+             jnp.broadcast_to(self.radius[None, e, None], (n, self.n_evaders, 1))], axis=-1)  # [N, K, 5]
+        evaders = jnp.where(captured[None, :, None], 0.0, evaders)
         seen = jnp.zeros((n, 0, ObsLayout.OBSTACLE), jnp.float32)
         if self.k_obs:
             rel_o = obstacles[None, :, :2] - p[:, None]  # [N, M, 2]
@@ -416,19 +455,21 @@ class PursuitEnv:
                  surface[..., None]], axis=-1)  # [N, M, 4]
             feat = _sort_rows(surface, feat)[:, :self.k_obs]  # nearest first, [N, K, 4]
             seen = feat[..., :3] * (feat[..., 3:] <= self.config.sensing_range)
-        return self.obs_layout.join(own, others, seen, evader).astype(jnp.float32)
+        return self.obs_layout.join(own, others, seen, evaders).astype(jnp.float32)
 
-    def global_state(self, pos, vel, obstacles, t) -> jax.Array:
+    def global_state(self, pos, vel, obstacles, t, captured) -> jax.Array:
         """The centralised critic's input [state_size]: all positions, velocities and
-        radii (bodies in order), obstacles (x, y, r), and the episode's time fraction."""
+        radii (bodies in order; a captured evader's radius reads 0), obstacles (x, y, r),
+        and the episode's time fraction."""
+        radius = self.radius.at[self.n_agents:].multiply(~captured)
         return jnp.concatenate([
-            pos.ravel(), vel.ravel(), self.radius, obstacles.ravel(),
+            pos.ravel(), vel.ravel(), radius, obstacles.ravel(),
             (t / self.config.max_steps)[None],
         ]).astype(jnp.float32)
 
     # ------------------------------------------------------------------ dynamics
     def _data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
-        """MJX data holding bodies at pos, vel [N + 1, 2] and obstacles [M, 3]."""
+        """MJX data holding bodies at pos, vel [N + K, 2] and obstacles [M, 3]."""
         lay, d = self.layout, self._mjx_data
         return d.replace(
             qpos=d.qpos.at[lay.qpos_adr].set(pos),
@@ -436,29 +477,31 @@ class PursuitEnv:
             mocap_pos=d.mocap_pos.at[lay.obstacle_mocap, :2].set(obstacles[:, :2]),
         )
 
-    def move(self, pos, vel, accel, obstacles):
-        """One control step of the bodies under commanded accelerations, all [N + 1, 2],
+    def move(self, pos, vel, accel, obstacles, max_speed=None):
+        """One control step of the bodies under commanded accelerations, all [N + K, 2],
         among obstacles [M, 3]: `n_substeps` MJX steps with contacts, the speed capped in
-        each. -> (pos, vel)."""
+        each at max_speed [N + K] (default: each body's own; 0 holds a body still).
+        -> (pos, vel)."""
         lay = self.layout
+        cap = self.max_speed if max_speed is None else max_speed
         if self.config.physics == "pass_through":
-            return self._pass_through(pos, vel, accel)
+            return self._pass_through(pos, vel, accel, cap)
         h = lay.physics_dt
         per_accel = jnp.asarray(lay.ctrl_per_accel)
 
         def substep(d, _):
             v = d.qvel[lay.qvel_adr]
-            a = (_cap_norm(v + accel * h, self.max_speed) - v) / h
+            a = (_cap_norm(v + accel * h, cap) - v) / h
             d = d.replace(ctrl=d.ctrl.at[lay.ctrl_adr].set(a * per_accel))
             return self._substep(d), None
 
         d, _ = jax.lax.scan(substep, self._data(pos, vel, obstacles), None, length=self.n_substeps)
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
 
-    def _pass_through(self, pos, vel, accel):
+    def _pass_through(self, pos, vel, accel, cap):
         """The reference without contacts: closed-form point-mass kinematics over the
         control period, speed capped, walls clamping; bodies pass through obstacles."""
-        accel = (_cap_norm(vel + accel * self.dt, self.max_speed) - vel) / self.dt
+        accel = (_cap_norm(vel + accel * self.dt, cap) - vel) / self.dt
         pos, vel = pos + vel * self.dt + 0.5 * accel * self.dt**2, vel + accel * self.dt
         lim = self.half - self.radius[:, None]
         hit_low, hit_high = pos <= -lim, pos >= lim
@@ -467,7 +510,7 @@ class PursuitEnv:
         return pos, vel
 
     def contacts(self, pos: jax.Array, obstacles: jax.Array):
-        """MuJoCo's contact candidates for bodies at pos [N + 1, 2] among obstacles [M, 3]:
+        """MuJoCo's contact candidates for bodies at pos [N + K, 2] among obstacles [M, 3]:
         (geom [C, 2] int, dist [C] surface to surface, includemargin [C]), one per candidate
         pair, in the order MJX's collision driver makes them."""
         d = self._data(pos, jnp.zeros_like(pos), obstacles)
@@ -476,23 +519,42 @@ class PursuitEnv:
         return c.geom, c.dist, c.includemargin
 
     # ------------------------------------------------------------------ rules
+    def targets(self, pos: jax.Array, captured: jax.Array) -> jax.Array:
+        """Each pursuer's target [N, 2]: the nearest evader not yet captured (any evader
+        once all are)."""
+        n = self.n_agents
+        gap = jnp.linalg.norm(pos[:n, None] - pos[None, n:], axis=-1)  # [N, K]
+        gap = jnp.where(captured[None] & ~jnp.all(captured), jnp.inf, gap)
+        return pos[n:][jnp.argmin(gap, axis=1)]
+
     def expert_action(self, state: EnvState) -> jax.Array:
-        """The APF expert's action for each pursuer. -> [N] int32."""
+        """The APF expert's action for each pursuer: attraction to its target (`targets`).
+        -> [N] int32."""
         cfg, n = self.config, self.n_agents
         force = apf.expert_force(
-            state.pos[:n], state.vel[:n], state.pos[n], state.obstacles,
+            state.pos[:n], state.vel[:n], self.targets(state.pos, state.captured), state.obstacles,
             k_att=cfg.k_att, k_rep=cfg.k_rep, d0=cfg.d0, k_damp=cfg.k_damp,
             agent_range=cfg.agent_repulsion_range, half=self.half if cfg.apf_walls else None)
         return apf.force_to_action(force, cfg.apf_static_force)
 
     def evader_accel(self, state: EnvState, heading: jax.Array) -> jax.Array:
-        """The evader's acceleration [2]: flee force plus wandering, capped."""
+        """Each evader's acceleration [K, 2] for its wandering heading [K]: its own flee
+        force plus wandering, capped."""
         cfg, n = self.config, self.n_agents
-        force = apf.evader_force(
-            state.pos[n], state.pos[:n], state.obstacles, half=self.half,
-            flee_gain=cfg.flee_gain, flee_range=cfg.flee_range, k_rep=cfg.k_rep, d0=cfg.d0)
-        wander = cfg.wander_accel * cfg.evader_max_accel * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        return _cap_norm(force + wander, jnp.asarray(cfg.evader_max_accel))
+        force = jax.vmap(lambda e: apf.evader_force(
+            e, state.pos[:n], state.obstacles, half=self.half,
+            flee_gain=cfg.flee_gain, flee_range=cfg.flee_range, k_rep=cfg.k_rep, d0=cfg.d0))(state.pos[n:])
+        wander = cfg.wander_accel * cfg.evader_max_accel * jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
+        return _cap_norm(force + wander, jnp.full(heading.shape, cfg.evader_max_accel))
+
+    def captures(self, pos: jax.Array, obstacles: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Per evader [K] bool: (surrounded by at least `capture_need` pursuers within
+        d_c, that many within d_c at all)."""
+        cfg, n = self.config, self.n_agents
+        near = jnp.sum(jnp.linalg.norm(pos[None, :n] - pos[n:, None], axis=-1) < cfg.capture_radius, 1)
+        caught = jax.vmap(lambda e: surrounded(e, pos[:n], obstacles, self.half, cfg.capture_radius,
+                                               self.capture_need))(pos[n:])
+        return caught, near >= self.capture_need
 
     def collisions(self, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
         """Which pursuers collide [N] bool: touching an obstacle, a wall or another pursuer
@@ -526,24 +588,33 @@ class PursuitEnv:
         it for training."""
         cfg, n = self.config, self.n_agents
         key, k_turn, _ = jax.random.split(state.key, 3)  # the third: `autoreset`'s
-        heading = state.heading + cfg.wander_turn * jax.random.normal(k_turn, ())
+        heading = state.heading + cfg.wander_turn * jax.random.normal(k_turn, state.heading.shape)
         a_p = apf.ACTION_DIRECTIONS[actions] * cfg.pursuer_max_accel  # [N, 2]
-        accel = jnp.concatenate([a_p, self.evader_accel(state, heading)[None]], axis=0)
-        pos, vel = self.move(state.pos, state.vel, accel, state.obstacles)
+        accel = jnp.concatenate([a_p, self.evader_accel(state, heading)], axis=0)
+        free = ~state.captured  # [K]: the evaders still fleeing; a captured one is held still
+        cap = self.max_speed.at[n:].multiply(free)
+        still = state.vel.at[n:].multiply(free[:, None])
+        pos, vel = self.move(state.pos, still, accel, state.obstacles, cap)
         t = state.t + 1
 
-        d_prev = jnp.linalg.norm(state.pos[:n] - state.pos[n], axis=-1)
-        d_new = jnp.linalg.norm(pos[:n] - pos[n], axis=-1)
-        near = jnp.all(d_new < cfg.capture_radius)
-        captured = surrounded(pos[n], pos[:n], state.obstacles, self.half, cfg.capture_radius)
+        # Tracking: each pursuer's distance to its nearest free evader, before and after.
+        def nearest(p):
+            gap = jnp.linalg.norm(p[:n, None] - p[None, n:], axis=-1)  # [N, K]
+            return jnp.min(jnp.where(free[None], gap, jnp.inf), axis=1)
+
+        caught, near_each = self.captures(pos, state.obstacles)
+        newly = free & caught
+        captured = state.captured | newly
+        success = jnp.all(captured)
+        near = jnp.all(near_each | state.captured)
         colliding = self.collisions(pos, state.obstacles)
         n_coll = colliding.sum().astype(jnp.int32)
-        r_track = cfg.w_track * jnp.sum(d_prev - d_new)
+        r_track = cfg.w_track * jnp.sum(nearest(state.pos) - nearest(pos))
         r_collide = -cfg.w_collide * n_coll.astype(jnp.float32)
         r_step = -cfg.w_step * n * t.astype(jnp.float32) / cfg.max_steps
-        r_success = jnp.where(captured, cfg.r_success, 0.0)
+        r_success = cfg.r_success * newly.sum().astype(jnp.float32)
         reward = (r_track + r_collide + r_step + r_success).astype(jnp.float32)
-        done = captured | (t >= cfg.max_steps)
+        done = success | (t >= cfg.max_steps)
         if cfg.collision_terminal:
             done = done | (n_coll > 0)
         info = StepInfo(
@@ -551,8 +622,9 @@ class PursuitEnv:
             reward_collide=r_collide,
             reward_step=r_step.astype(jnp.float32),
             reward_success=r_success.astype(jnp.float32),
-            captured=captured,
+            captured=success,
             near=near,
+            evaders_captured=captured.sum().astype(jnp.int32),
             collisions=n_coll,
             episode_return=state.episode_return + reward,
             episode_length=t,
@@ -560,11 +632,11 @@ class PursuitEnv:
             episode_near=state.episode_near | near,
         )
         return EnvState(
-            pos=pos, vel=vel, obstacles=state.obstacles, heading=heading, t=t, key=key,
+            pos=pos, vel=vel, obstacles=state.obstacles, heading=heading, captured=captured, t=t, key=key,
             episode_return=info.episode_return, episode_collisions=info.episode_collisions,
             episode_near=info.episode_near, placement_ok=state.placement_ok,
-            obs=self.observe(pos, vel, state.obstacles),
-            global_state=self.global_state(pos, vel, state.obstacles, t),
+            obs=self.observe(pos, vel, state.obstacles, captured),
+            global_state=self.global_state(pos, vel, state.obstacles, t, captured),
             reward=reward, done=done, info=info)
 
     # ------------------------------------------------------------------ batched

@@ -2,18 +2,19 @@
 set of parameters runs on scenes with any number of pursuers and obstacles.
 
 The actor sees each entity of a pursuer's observation (the other pursuers, the observed
-obstacles, the evader, the four walls) as one row: its offset, relative velocity, radius
+obstacles, the evaders, the four walls) as one row: its offset, relative velocity, radius
 and inverse-distance features (learning/features.py). A small network per kind embeds each
 row; a masked mean and max over each kind's rows pool them, so the order within a kind does
-not matter and an absent entity (an unseen obstacle slot, radius 0) changes nothing. The
+not matter and an absent entity (an unseen obstacle slot, a captured evader: radius 0)
+changes nothing. The
 pursuer's own state and the pooled kinds go through an MLP to the logits. No one-hot agent
 id: the policy is the same function for every pursuer, whatever their number.
 
 The critic reads the global state the same way: each pursuer and obstacle as a row (its
-position, and offset from the evader), pooled per kind, with the evader's own row and the
-episode's time fraction.
+position, and offset from the nearest uncaptured evader), pooled per kind, with the
+evaders' rows (and the episode's time fraction) averaged over those not yet captured.
 
-Neither network's parameter shapes depend on the counts; the env's layout only tells them
+Neither network's parameter shapes depend on the counts (pursuers, obstacles, evaders); the env's layout only tells them
 how to take an input apart.
 """
 
@@ -31,16 +32,17 @@ from mjx_pursuit.env.pursuit import ObsLayout
 from mjx_pursuit.learning.features import POWERS, entity_offsets, inverse_distance_features
 
 KINDS = ("pursuers", "obstacles", "evader", "walls")
+"""The row kinds, in `ObsLayout.n_entities` order (the evader kind holds all K evaders)."""
 ROW = 5 + 2 * len(POWERS)  # offset (2), relative velocity (2), radius, inverse-distance features
 
 
 def entity_rows(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Array, jax.Array]:
     """obs [..., O] -> (own [..., OWN], rows [..., E, ROW], present [..., E]): one row per
     entity in `ObsLayout.n_entities` order (other pursuers, obstacle slots, evader, walls)."""
-    own, others, obst, evader = layout.split(obs)
+    own, others, obst, evaders = layout.split(obs)
     offsets, radii, present = entity_offsets(obs, layout)
     lead = obs.shape[:-1]
-    vel = jnp.concatenate([others[..., 2:4], jnp.zeros(lead + (layout.k_obstacles, 2)), evader[..., None, 2:4],
+    vel = jnp.concatenate([others[..., 2:4], jnp.zeros(lead + (layout.k_obstacles, 2)), evaders[..., 2:4],
                            jnp.zeros(lead + (4, 2))], -2)
     inv = inverse_distance_features(obs, layout).reshape(lead + (layout.n_entities, 2 * len(POWERS)))
     rows = jnp.concatenate([offsets, vel, radii[..., None], inv], -1)
@@ -49,19 +51,24 @@ def entity_rows(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Array
 
 def kind_slices(layout: ObsLayout) -> dict[str, slice]:
     """Where each kind's rows lie among `entity_rows`' E rows."""
-    ends = np.cumsum([layout.n_agents - 1, layout.k_obstacles, 1, 4])
+    ends = np.cumsum([layout.n_others, layout.k_obstacles, layout.n_evaders, 4])
     starts = np.concatenate([[0], ends[:-1]])
     return {k: slice(int(a), int(b)) for k, a, b in zip(KINDS, starts, ends, strict=True)}
+
+
+def masked_mean(h: jax.Array, mask: jax.Array) -> jax.Array:
+    """The mean over the rows axis (-2) of h [..., R, D] where mask [..., R] holds:
+    [..., D]; zeros where no row does."""
+    m = mask[..., None]
+    return jnp.where(m, h, 0).sum(-2) / jnp.maximum(m.sum(-2), 1)
 
 
 def masked_pool(h: jax.Array, mask: jax.Array) -> jax.Array:
     """Mean and max over the rows axis (-2) of h [..., R, D] where mask [..., R] holds:
     [..., 2 D]; zeros where no row does. Rows outside the mask never reach the output."""
     m = mask[..., None]
-    count = m.sum(-2)
-    mean = jnp.where(m, h, 0).sum(-2) / jnp.maximum(count, 1)
     big = jnp.where(m, h, -jnp.inf).max(-2, initial=-jnp.inf)
-    return jnp.concatenate([mean, jnp.where(count > 0, big, 0)], -1)
+    return jnp.concatenate([masked_mean(h, mask), jnp.where(m.sum(-2) > 0, big, 0)], -1)
 
 
 class _Embed(nn.Module):
@@ -115,29 +122,37 @@ class EntityActor(nn.Module):
 class EntityCritic(nn.Module):
     """Centralised value over the global state's entities: [..., S] -> [...]. The state is
     `PursuitEnv.global_state`: positions, velocities and radii of the N pursuers and the
-    evader, the M obstacles (x, y, r), the time fraction."""
+    K evaders (radius 0 once captured), the M obstacles (x, y, r), the time fraction."""
 
     n_agents: int
     n_obstacles: int
+    n_evaders: int = 1
     hidden: Sequence[int] = (100, 100)
     embed: int = 64
     dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
-        n, m = self.n_agents, self.n_obstacles
+        n, m, k = self.n_agents, self.n_obstacles, self.n_evaders
         lead = state.shape[:-1]
-        b = n + 1
+        b = n + k
         pos = state[..., :2 * b].reshape(lead + (b, 2))
         vel = state[..., 2 * b:4 * b].reshape(lead + (b, 2))
         radius = state[..., 4 * b:5 * b]
         obst = state[..., 5 * b:5 * b + 3 * m].reshape(lead + (m, 3))
         t = state[..., -1:]
-        evader = pos[..., n:, :]
-        bodies = jnp.concatenate([pos, pos - evader, vel, radius[..., None]], -1)  # [..., N + 1, 7]
-        obstacles = jnp.concatenate([obst[..., :2], obst[..., :2] - evader, obst[..., 2:]], -1)  # [..., M, 5]
+        free = radius[..., n:] > 0  # [..., K] the evaders not yet captured
+
+        def from_nearest_free(xy):  # [..., R, 2] -> offsets from each row's nearest free evader
+            gap = jnp.linalg.norm(xy[..., :, None, :] - pos[..., None, n:, :], axis=-1)  # [..., R, K]
+            pick = jnp.argmin(jnp.where(free[..., None, :], gap, jnp.inf), axis=-1)
+            return xy - jnp.take_along_axis(pos[..., n:, :], pick[..., None], axis=-2)
+
+        bodies = jnp.concatenate([pos, from_nearest_free(pos), vel, radius[..., None]], -1)  # [..., N + K, 7]
+        obstacles = jnp.concatenate([obst[..., :2], from_nearest_free(obst[..., :2]), obst[..., 2:]], -1)
         pursuers = _Embed(self.embed, self.dtype, name="pursuers")(bodies[..., :n, :])
-        parts = [_Embed(self.embed, self.dtype, name="evader")(jnp.concatenate([bodies[..., n, :], t], -1)),
+        evaders = jnp.concatenate([bodies[..., n:, :], jnp.broadcast_to(t[..., None, :], lead + (k, 1))], -1)
+        parts = [masked_mean(_Embed(self.embed, self.dtype, name="evader")(evaders), free),
                  masked_pool(pursuers, jnp.ones(lead + (n,), bool)),
                  masked_pool(_Embed(self.embed, self.dtype, name="obstacles")(obstacles), obst[..., 2] > 0)]
         return _head(jnp.concatenate(parts, -1), self.hidden, 1, 1.0, self.dtype)[..., 0]

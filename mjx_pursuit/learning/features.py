@@ -29,8 +29,9 @@ def feature_size(layout: ObsLayout) -> int:
 
 def entity_offsets(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Offsets from the pursuer to every entity [..., E, 2], their radii [..., E] (0 for
-    walls) and whether each is present [..., E] (unseen obstacles are zero-padded)."""
-    own, others, obst, evader = layout.split(obs)
+    walls) and whether each is present [..., E] (unseen obstacles, empty pursuer slots and
+    captured evaders are zero rows, radius 0)."""
+    own, others, obst, evaders = layout.split(obs)
     own = own[..., :2]
     zero = jnp.zeros_like(own[..., 0])
     # Walls at x = -h, x = +h, y = -h, y = +h: offsets along their normals.
@@ -40,11 +41,9 @@ def entity_offsets(obs: jax.Array, layout: ObsLayout) -> tuple[jax.Array, jax.Ar
         jnp.stack([zero, -layout.arena_half - own[..., 1]], -1),
         jnp.stack([zero, layout.arena_half - own[..., 1]], -1),
     ], -2)
-    offsets = jnp.concatenate([others[..., :2], obst[..., :2], evader[..., None, :2], walls], -2)
-    radii = jnp.concatenate([others[..., 4], obst[..., 2], evader[..., -1:], jnp.zeros(walls.shape[:-1])], -1)
-    present = jnp.concatenate([
-        jnp.ones(others.shape[:-1], bool), obst[..., 2] > 0,
-        jnp.ones(evader.shape[:-1] + (1,), bool), jnp.ones(walls.shape[:-1], bool)], -1)
+    offsets = jnp.concatenate([others[..., :2], obst[..., :2], evaders[..., :2], walls], -2)
+    radii = jnp.concatenate([others[..., 4], obst[..., 2], evaders[..., 4], jnp.zeros(walls.shape[:-1])], -1)
+    present = jnp.concatenate([radii[..., :-4] > 0, jnp.ones(walls.shape[:-1], bool)], -1)
     return offsets, radii, present
 
 

@@ -135,7 +135,7 @@ def make_actor_critic(env: PursuitEnv, hidden: Sequence[int], obs_features: bool
     dtype = COMPUTE_DTYPES[compute_dtype]
     if network == "entity":
         return ActorCritic(EntityActor(env.n_actions, env.obs_layout, tuple(hidden), dtype=dtype),
-                           EntityCritic(env.n_agents, env.n_obstacles, tuple(hidden), dtype=dtype))
+                           EntityCritic(env.n_agents, env.n_obstacles, env.n_evaders, tuple(hidden), dtype=dtype))
     if network != "mlp":
         raise ValueError(f"network must be one of {NETWORKS}, got {network!r}")
     layout = env.obs_layout if obs_features else None

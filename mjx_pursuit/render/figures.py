@@ -33,14 +33,15 @@ def trajectory_figure(episode: Episode, layout: SceneLayout, path: str | Path, *
     for i, name in enumerate(layout.body_names):
         rgba = tuple(episode.colours[i])
         xy = episode.pos[:, i]
-        label = f"pursuer {i}" if name != "evader" else "evader"
+        label = f"pursuer {i}" if name.startswith("pursuer") else name.replace("evader", "evader ").strip()
         (line,) = ax.plot(xy[:, 0], xy[:, 1], color=rgba, lw=2.0, zorder=3, label=label)
         ax.plot(*xy[0], marker="s", ms=9, color=rgba, mec="black", mew=0.8, ls="none", zorder=4)
         ax.add_patch(Circle(xy[-1], float(layout.body_radius[i]), fc=rgba, ec="black", lw=0.8, zorder=5))
         handles.append(line)
     if episode.success:
-        ax.add_patch(Circle(episode.pos[-1, -1], episode.capture_radius, fill=False, ls="--", lw=1.0,
-                            ec=tuple(episode.colours[-1]), zorder=2))
+        for i in range(layout.n_pursuers, len(layout.body_names)):
+            ax.add_patch(Circle(episode.pos[-1, i], episode.capture_radius, fill=False, ls="--", lw=1.0,
+                                ec=tuple(episode.colours[i]), zorder=2))
         handles.append(Line2D([], [], color=tuple(episode.colours[-1]), ls="--", lw=1.0, label="capture radius"))
     handles += [
         Line2D([], [], marker="s", ms=8, color="0.6", mec="black", ls="none", label="start"),

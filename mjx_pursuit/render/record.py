@@ -19,17 +19,17 @@ from mjx_pursuit.runs.evaluate import Policy, compile_with_policy, evaluation_ke
 class Episode:
     """One recorded episode on the host. Frame 0 is the reset, frame t the state after
     step t, the last frame (t = T, the episode length) the state the episode ended in.
-    Bodies are pursuers in order, then the evader."""
+    Bodies are pursuers in order, then the evaders."""
 
     index: int  # k: the k-th episode of the seed's evaluation stream
-    pos: np.ndarray  # [T + 1, N + 1, 2] float32
-    vel: np.ndarray  # [T + 1, N + 1, 2] float32
+    pos: np.ndarray  # [T + 1, N + K, 2] float32
+    vel: np.ndarray  # [T + 1, N + K, 2] float32
     obstacles: np.ndarray  # [M, 3] float32: x, y, radius
-    captured: np.ndarray  # [T + 1] bool: the capture condition holds at frame t
+    captured: np.ndarray  # [T + 1] bool: every evader is captured at frame t
     collisions: np.ndarray  # [T + 1] int32: pursuers in collision at frame t
     episode_collisions: np.ndarray  # [T + 1] int32: running total (pursuer-steps)
     reward: np.ndarray  # [T + 1] float32: team reward of the step into frame t (0 at t = 0)
-    colours: np.ndarray  # [N + 1, 4] float32: rgba of the geoms pursuer{i} and evader
+    colours: np.ndarray  # [N + K, 4] float32: rgba of the geoms named like the bodies
     capture_radius: float
     max_steps: int
 
@@ -47,7 +47,7 @@ class Episode:
 
 
 def body_colours(env: PursuitEnv) -> np.ndarray:
-    """rgba [N + 1, 4] of the geoms named like the bodies (pursuer{i}, evader)."""
+    """rgba [N + K, 4] of the geoms named like the bodies (pursuer{i}, the evaders)."""
     ids = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in env.layout.body_names]
     return env.mj_model.geom_rgba[ids].astype(np.float32)
 

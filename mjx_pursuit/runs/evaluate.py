@@ -41,12 +41,14 @@ def apf_policy(env: PursuitEnv) -> Policy:
 
 
 def chase_policy(env: PursuitEnv) -> Policy:
-    """Each pursuer accelerates straight at the evader, blind to obstacles and the other
-    pursuers: a yardstick for how much of the task is plain pursuit."""
+    """Each pursuer accelerates straight at its target (the nearest uncaptured evader),
+    blind to obstacles and the other pursuers: a yardstick for how much of the task is
+    plain pursuit."""
     n = env.n_agents
+    targets = jax.vmap(env.targets)
 
     def act(states, key):
-        toward = states.pos[:, n:n + 1] - states.pos[:, :n]  # [B, N, 2]
+        toward = targets(states.pos, states.captured) - states.pos[:, :n]  # [B, N, 2]
         return apf.force_to_action(toward, 0.0)
 
     return act
@@ -63,7 +65,8 @@ def random_policy(env: PursuitEnv) -> Policy:
 def _outcome(before: EnvState, a, after: EnvState) -> dict[str, jax.Array]:
     info = after.info
     return {"done": after.done, "success": info.captured, "length": info.episode_length,
-            "reward": info.episode_return, "collisions": info.episode_collisions, "near": info.episode_near}
+            "reward": info.episode_return, "collisions": info.episode_collisions, "near": info.episode_near,
+            "evaders": info.evaders_captured}
 
 
 RULES = {"apf": apf_policy, "random": random_policy, "chase": chase_policy}
@@ -97,8 +100,9 @@ def compile_with_policy(fn, policy: Policy):
 
 def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str, jax.Array]:
     """Run one episode per key [B]; returns per-episode arrays [B]: success (bool, the
-    evader surrounded), length (int), reward (return), collisions (pursuer-steps in
-    collision), near (bool: every pursuer within d_c at some step, the looser rule).
+    evaders captured), length (int), reward (return), collisions (pursuer-steps in
+    collision), near (bool: enough pursuers within d_c at some step, the looser rule),
+    evaders (evaders captured).
     A reduction over `unroll`: each env's outcome is read at its first done."""
     _, out = unroll_episodes(env, policy, keys, _outcome)
     done = out.pop("done")  # [T, B]
@@ -112,7 +116,7 @@ def summarize(stats: dict[str, np.ndarray]) -> dict:
     out = {}
     for name, key in [("success_rate", "success"), ("episode_length", "length"),
                       ("reward", "reward"), ("collisions_per_episode", "collisions"),
-                      ("near_rate", "near")]:
+                      ("near_rate", "near"), ("evaders_captured", "evaders")]:
         x = np.asarray(stats[key], np.float64)
         out[name] = {"mean": float(x.mean()), "std": float(x.std())}
     out["episodes"] = int(np.asarray(stats["success"]).shape[0])

@@ -52,15 +52,14 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     trained_env = env if not scene else PursuitEnv(trained_cfg, check_placement=False)
     algo = cfg.learner
     nets = algo.make_networks(trained_env, cfg.algo)
-    same = (env.n_agents, env.obs_size) == (trained_env.n_agents, trained_env.obs_size)
+    same = _counts(env) == _counts(trained_env)
     if same or getattr(nets, "any_counts", False):
         env.check_placement()  # a scene that cannot be played is refused after one that cannot be read
     else:
         raise CheckpointError(
-            f"the policy in {run_dir} has fixed-size networks for {trained_env.n_agents} pursuers and "
-            f"{trained_env.obs_layout.k_obstacles} observed obstacle slots ({trained_env.layout.path}); scene "
-            f"{env.layout.path} has {env.n_agents} pursuers and {env.obs_layout.k_obstacles} slots. Evaluate it on "
-            "a scene with the same counts, or train with --network entity for a policy that runs on any")
+            f"the policy in {run_dir} has fixed-size networks for {_counts(trained_env)} ({trained_env.layout.path}); "
+            f"scene {env.layout.path} has {_counts(env)}. Evaluate it on a scene with the same counts, or train "
+            "with --network entity for a policy that runs on any")
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
     # Shapes only (nothing initialised or compiled): the checkpoint's structure [K, ...].
     template = jax.eval_shape(jax.vmap(lambda k: algo.init_actor(trained_env, nets, k)), keys)
@@ -73,3 +72,10 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     if not same:  # entity networks: the same parameters, taking the other scene's inputs apart
         nets = algo.make_networks(env, cfg.algo)
     return LoadedPolicy(env, algo.greedy_policy(nets, params), raw, cfg.method, got.step, note)
+
+
+def _counts(env: PursuitEnv) -> str:
+    """What a fixed-size network's input is built for, in words."""
+    lay = env.obs_layout
+    return (f"{env.n_agents} pursuers ({lay.n_others} other-pursuer slots, {lay.n_evaders} "
+            f"evader{'s' if lay.n_evaders > 1 else ''}, {lay.k_obstacles} observed obstacle slots)")

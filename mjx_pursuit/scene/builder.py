@@ -35,6 +35,7 @@ PURSUER_COLOURS = [
     (0.74, 0.74, 0.13, 1.0),
 ]
 EVADER_COLOUR = (0.84, 0.15, 0.16, 1.0)
+EVADER_COLOURS = [EVADER_COLOUR, (0.60, 0.05, 0.20, 1.0), (0.95, 0.40, 0.35, 1.0), (0.70, 0.25, 0.05, 1.0)]
 OBSTACLE_COLOUR = (0.25, 0.25, 0.25, 1.0)
 WALL_COLOUR = (0.55, 0.55, 0.60, 1.0)
 
@@ -69,6 +70,7 @@ def build_spec(
     n_pursuers: int = 3,
     n_obstacles: int | None = None,
     *,
+    n_evaders: int = 1,
     arena_half: float = 1.0,
     pursuer_radius: float = 0.06,
     evader_radius: float = 0.04,
@@ -81,6 +83,8 @@ def build_spec(
       n_pursuers: N, at least 1.
       n_obstacles: M, at least 0; None is the default scene's count. Obstacle positions
         are placeholders: the env samples them every episode.
+      n_evaders: K, at least 1. One evader is named `evader`, as in the default scene;
+        several are `evader0` .. `evader{K-1}`.
       arena_half: half the side of the square arena (the paper's side is 2.0).
       pursuer_radius, evader_radius: body radii.
       obstacle_radius: each obstacle's radius, one number for all or one per obstacle;
@@ -91,8 +95,10 @@ def build_spec(
     n_obstacles = len(radii)
     if n_pursuers < 1:
         raise ValueError(f"n_pursuers must be at least 1, got {n_pursuers}")
+    if n_evaders < 1:
+        raise ValueError(f"n_evaders must be at least 1, got {n_evaders}")
     spec = mujoco.MjSpec()
-    spec.modelname = f"pursuit_n{n_pursuers}_m{n_obstacles}"
+    spec.modelname = f"pursuit_n{n_pursuers}_m{n_obstacles}" + (f"_k{n_evaders}" if n_evaders > 1 else "")
     spec.option.timestep = physics_dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
     spec.option.iterations = SOLVER_ITERATIONS
@@ -142,7 +148,8 @@ def build_spec(
 
     bodies = [(f"pursuer{i}", pursuer_radius, PURSUER_COLOURS[i % len(PURSUER_COLOURS)])
               for i in range(n_pursuers)]
-    bodies.append(("evader", evader_radius, EVADER_COLOUR))
+    names = ["evader"] if n_evaders == 1 else [f"evader{k}" for k in range(n_evaders)]
+    bodies += [(name, evader_radius, EVADER_COLOURS[k % len(EVADER_COLOURS)]) for k, name in enumerate(names)]
     for name, radius, rgba in bodies:
         body = world.add_body(name=name, pos=[0, 0, BODY_HEIGHT])
         for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0])):
@@ -197,12 +204,13 @@ def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int | None =
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m mjx_pursuit.scene.builder",
-        description="Write a pursuit scene (MJCF) with N pursuers and M obstacles.",
+        description="Write a pursuit scene (MJCF) with N pursuers, K evaders and M obstacles.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("out", help="the XML file to write")
     parser.add_argument("--pursuers", type=int, default=3, help="N, the number of pursuers")
     parser.add_argument("--obstacles", type=int, default=None,
                         help="M, the number of obstacles (default: the default scene's)")
+    parser.add_argument("--evaders", type=int, default=1, help="K, the number of evaders")
     parser.add_argument("--obstacle-radius", type=float, nargs="+", default=None,
                         help="one radius for all obstacles, or one per obstacle (default: the default scene's)")
     parser.add_argument("--arena-half", type=float, default=1.0, help="half the arena's side")
@@ -212,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     if radius is not None and len(radius) == 1:
         radius = radius[0]
     try:
-        path = write_scene(args.out, args.pursuers, args.obstacles, obstacle_radius=radius,
+        path = write_scene(args.out, args.pursuers, args.obstacles, n_evaders=args.evaders, obstacle_radius=radius,
                            arena_half=args.arena_half, overwrite=args.overwrite)
     except (ValueError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -7,7 +7,7 @@ Names the env looks for (made by `builder.py`; an edited XML must keep them):
 | geom | `arena` | plane | `size[0]`: half the arena's side (walls at +-size[0]) |
 | geom | `wall_north`, `wall_south`, `wall_east`, `wall_west` | plane | must lie at +-size[0], facing in |
 | body | `pursuer0` .. `pursuer{N-1}` | body | N; numbered without gaps |
-| body | `evader` | body | |
+| body | `evader`, or `evader0` .. `evader{K-1}` | body | K (one `evader` is K = 1); numbered without gaps |
 | joint | `<body>_x`, `<body>_y` | slide, axis x / y | qpos and qvel addresses |
 | actuator | `<body>_ax`, `<body>_ay` | on that joint | control address; gear and body mass |
 |  |  |  | turn acceleration into control |
@@ -18,8 +18,9 @@ Names the env looks for (made by `builder.py`; an edited XML must keep them):
 | camera | `top` | camera | used by rendering |
 
 Reading is strict: a name that starts like `pursuer`, `evader`, `obstacle` or `wall` but
-does not fit the pattern, a gap in the numbering, or a geom that collides with the bodies
-without being an obstacle or a wall is an error that names the element. The XML's
+does not fit the pattern, `evader` beside numbered evaders, a gap in the numbering, or a
+geom that collides with the bodies without being an obstacle or a wall is an error that
+names the element. The XML's
 `option timestep` is the physics step; the control period is `EnvConfig.control_dt`.
 """
 
@@ -59,31 +60,36 @@ class SceneError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class SceneLayout:
     """Indices and sizes read from a compiled scene. Bodies are ordered pursuers, then
-    the evader, so arrays over bodies have shape [N + 1, ...]."""
+    the evaders, so arrays over bodies have shape [N + K, ...]."""
 
     path: str  # the XML it came from ("<string>" when built in memory)
     n_pursuers: int
     n_obstacles: int
+    evader_names: tuple[str, ...]  # ("evader",) or ("evader0", ..., "evader{K-1}")
     physics_dt: float  # MuJoCo's timestep
     arena_half: float
-    body_radius: np.ndarray  # [N + 1]
-    qpos_adr: np.ndarray  # [N + 1, 2] int: x, y joint addresses in qpos
-    qvel_adr: np.ndarray  # [N + 1, 2] int
-    ctrl_adr: np.ndarray  # [N + 1, 2] int
-    ctrl_per_accel: np.ndarray  # [N + 1, 2] mass / gear: control giving unit acceleration
+    body_radius: np.ndarray  # [N + K]
+    qpos_adr: np.ndarray  # [N + K, 2] int: x, y joint addresses in qpos
+    qvel_adr: np.ndarray  # [N + K, 2] int
+    ctrl_adr: np.ndarray  # [N + K, 2] int
+    ctrl_per_accel: np.ndarray  # [N + K, 2] mass / gear: control giving unit acceleration
     obstacle_body: np.ndarray  # [M] int body ids (mocap bodies)
     obstacle_mocap: np.ndarray  # [M] int rows of mocap_pos
     obstacle_geom: np.ndarray  # [M] int geom ids
     obstacle_radius: np.ndarray  # [M] footprint radius: the largest distance from the body's
     # axis to the geom's outline in the plane (exact for cylinders, capsules and spheres)
-    body_geom: np.ndarray  # [N + 1] int geom ids of the bodies' spheres
-    body_z: np.ndarray  # [N + 1] the height the bodies move at
+    body_geom: np.ndarray  # [N + K] int geom ids of the bodies' spheres
+    body_z: np.ndarray  # [N + K] the height the bodies move at
     wall_geom: np.ndarray  # [4] int geom ids of the wall planes
     camera: int  # id of the `top` camera, -1 if absent
 
     @property
+    def n_evaders(self) -> int:
+        return len(self.evader_names)
+
+    @property
     def body_names(self) -> list[str]:
-        return [f"pursuer{i}" for i in range(self.n_pursuers)] + ["evader"]
+        return [f"pursuer{i}" for i in range(self.n_pursuers)] + list(self.evader_names)
 
 
 def load_model(path: str | Path | None = None) -> tuple[mujoco.MjModel, str]:
@@ -139,7 +145,7 @@ def _find(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str, what: str, path:
 
 WALLS = ("wall_north", "wall_south", "wall_east", "wall_west")
 _WALL_NORMALS = {"wall_north": (0, -1), "wall_south": (0, 1), "wall_east": (-1, 0), "wall_west": (1, 0)}
-_NUMBERED = {"pursuer": re.compile(r"pursuer(0|[1-9][0-9]*)"), "obstacle": re.compile(r"obstacle(0|[1-9][0-9]*)")}
+_NUMBERED = {prefix: re.compile(prefix + r"(0|[1-9][0-9]*)") for prefix in ("pursuer", "evader", "obstacle")}
 
 
 def _names(model: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
@@ -195,10 +201,18 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
     n = _numbered(body_names, "pursuer", "body", path)
     if n == 0:
         raise SceneError(f"{path}: missing body named 'pursuer0' (pursuers are pursuer0, pursuer1, ...)")
-    for name in body_names:
-        if name.startswith("evader") and name != "evader":
-            raise SceneError(f"{path}: body '{name}' does not fit the name 'evader'; rename it")
-    names = [f"pursuer{i}" for i in range(n)] + ["evader"]
+    if "evader" in body_names:
+        others = [b for b in body_names if b.startswith("evader") and b != "evader"]
+        if others:
+            raise SceneError(f"{path}: body '{others[0]}' beside body 'evader': name one evader 'evader', or "
+                             "several evader0, evader1, ...")
+        evaders = ("evader",)
+    else:
+        k = _numbered([b for b in body_names if b != "evader"], "evader", "body", path)
+        if k == 0:
+            raise SceneError(f"{path}: missing body named 'evader' (or evader0, evader1, ... for several)")
+        evaders = tuple(f"evader{i}" for i in range(k))
+    names = [f"pursuer{i}" for i in range(n)] + list(evaders)
 
     radius, qpos, qvel, ctrl, scale, body_geom = [], [], [], [], [], []
     for name in names:
@@ -294,6 +308,7 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
         path=path,
         n_pursuers=n,
         n_obstacles=m,
+        evader_names=evaders,
         physics_dt=float(model.opt.timestep),
         arena_half=arena_half,
         body_radius=np.array(radius, np.float32),
