@@ -38,6 +38,18 @@ def require_int(cfg, names, low: int = 1) -> None:
             _fail(cfg, name, f"an integer of at least {low}", value)
 
 
+def require_count_range(cfg, name: str, low: int) -> None:
+    """The field is None or a pair (lo, hi) of integers with low <= lo <= hi."""
+    value = getattr(cfg, name)
+    if value is None:
+        return
+    ok = (isinstance(value, tuple) and len(value) == 2
+          and all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in value)
+          and low <= value[0] <= value[1])
+    if not ok:
+        _fail(cfg, name, f"None or a pair (lo, hi) of integers with {low} <= lo <= hi", value)
+
+
 def require_one_of(cfg, name: str, choices) -> None:
     """The field is one of `choices`."""
     value = getattr(cfg, name)

@@ -137,8 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--pretrain", choices=PRETRAINING,
                    help="override the method's pretraining (default: the method's own)")
     t.add_argument("--network", choices=NETWORKS,
-                   help="MAPPO's actor and critic: mlp (the paper's; the preset's unless set) or entity "
-                        "(one policy for any number of pursuers and obstacles)")
+                   help="MAPPO's actor and critic: entity (one policy for any number of pursuers, evaders "
+                        "and obstacles) or mlp (the paper's fixed-size networks); default: entity for mappo, "
+                        "mlp for apf_mappo and bctd_mappo, where each learned better")
     t.add_argument("--preset", choices=list(PRESETS), default="default",
                    help="smoke: seconds on a CPU; default: CPU runs of hours; paper: one GPU")
     t.add_argument("--out", required=True, metavar="DIR",
@@ -152,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="call jax.distributed.initialize() first, for a run spanning several hosts")
     t.add_argument("--scene", metavar="PATH",
                    help="MJCF scene (default: the packaged default scene); the run keeps a copy as DIR/scene.xml")
+    t.add_argument("--scene-family", metavar="N,M,K", type=_family,
+                   help="train on a scene family: each episode plays lo-hi pursuers, obstacles and evaders "
+                        "(e.g. 2-5,0-6,1-2), drawn per episode in one compiled program; the scene is --scene "
+                        "or a builder scene of the largest counts")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint (same config and scene)")
     t.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
@@ -171,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override the preset's env-step budget per method")
     tb.add_argument("--methods", metavar="M,M,...",
                     help="the rows to run, in this order (default: every row: chase, apf and each method)")
+    tb.add_argument("--network", choices=NETWORKS, default="mlp",
+                    help="the MAPPO rows' networks (default: mlp, the paper's)")
     tb.add_argument("--no-progress", action="store_true", help="print no phase lines and no progress bars")
     _cache_flags(tb)
 
@@ -229,6 +236,35 @@ def _check_out(path: str) -> None:
         raise FileExistsError(f"--out {path} is a file; name a directory")
 
 
+def _family(text: str) -> tuple[tuple[int, int], ...]:
+    """'2-5,0-6,1-2' -> ((2, 5), (0, 6), (1, 2)): pursuers, obstacles, evaders; '3' is 3-3."""
+    parts = text.split(",")
+    try:
+        ranges = tuple(tuple(int(v) for v in (p.split("-") if "-" in p else (p, p))) for p in parts)
+    except ValueError:
+        ranges = ()
+    if len(ranges) != 3 or any(len(r) != 2 or not 0 <= r[0] <= r[1] for r in ranges):
+        raise argparse.ArgumentTypeError(
+            f"expected three count ranges N,M,K such as 2-5,0-6,1-2 (pursuers, obstacles, evaders), got {text!r}")
+    return ranges
+
+
+def _family_env(env_cfg, ranges):
+    """The env config of a scene family: its counts, on the given scene or, without one,
+    a builder scene of the family's largest counts (written to a temporary file; the run
+    keeps its own copy)."""
+    import tempfile
+
+    from mjx_pursuit.scene.builder import write_scene
+
+    (n, m, k) = ranges
+    scene = env_cfg.scene
+    if scene is None:
+        folder = Path(tempfile.mkdtemp(prefix="mjx_pursuit_family_"))
+        scene = str(write_scene(folder / "family.xml", n[1], m[1], n_evaders=k[1]))
+    return env_cfg.replace(scene=scene, pursuer_counts=n, obstacle_counts=m, evader_counts=k)
+
+
 def _env(scene):
     from mjx_pursuit.env.config import EnvConfig
     from mjx_pursuit.env.pursuit import PursuitEnv
@@ -280,12 +316,12 @@ def cmd_train(args) -> dict:
     if args.pretrain:
         cfg = cfg.replace(pretrain=args.pretrain)
     if args.network:
-        if cfg.algorithm != "mappo":
-            raise ValueError(f"--network chooses MAPPO's networks; {cfg.algorithm} has its own")
-        cfg = cfg.replace(ppo=cfg.ppo.replace(network=args.network))
+        cfg = cfg.with_network(args.network)
     cfg = cfg.replace(seed=args.seed, seeds=args.seeds, devices=args.devices)
     if args.scene:
         cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
+    if args.scene_family:
+        cfg = cfg.replace(env=_family_env(cfg.env, args.scene_family))
     if args.total_env_steps:
         cfg = cfg.replace(total_env_steps=args.total_env_steps)
     try:
@@ -309,7 +345,7 @@ def cmd_table2(args) -> dict:
     _use_compile_cache(args)
     kw = {"methods": [m.strip() for m in args.methods.split(",") if m.strip()]} if args.methods else {}
     doc = run_table2(args.preset, args.seeds, args.out, seed=args.seed, total_env_steps=args.total_env_steps,
-                     progress=not args.no_progress, **kw)
+                     network=args.network, progress=not args.no_progress, **kw)
     print(to_markdown(doc))
     return doc
 

@@ -32,13 +32,16 @@ ROLLOUT_STEPS = 50  # steps per env per update in every timed config, as in the 
 
 def part_config(batch: int, minibatches: int, **ppo) -> mappo.PPOConfig:
     """The PPOConfig this script times: `batch` envs x ROLLOUT_STEPS steps, `minibatches`
-    and the `ppo` fields (PPOConfig's checks refuse an impossible one)."""
+    and the `ppo` fields (PPOConfig's checks refuse an impossible one); the paper's MLP
+    networks unless `network` is given, as in the figures of docs/performance.md."""
+    ppo = {"network": "mlp", **ppo}
     return mappo.PPOConfig(num_envs=batch, rollout_steps=ROLLOUT_STEPS, minibatches=minibatches, **ppo)
 
 
 def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches: int,
-            compute_dtype: str = "float32") -> dict:
-    cfg = part_config(batch, minibatches, epochs=4, updates_per_epoch=updates, compute_dtype=compute_dtype)
+            compute_dtype: str = "float32", network: str = "mlp") -> dict:
+    cfg = part_config(batch, minibatches, epochs=4, updates_per_epoch=updates, compute_dtype=compute_dtype,
+                      network=network)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
     epoch = mappo.make_train_epoch(env, cfg)
     t0 = time.perf_counter()

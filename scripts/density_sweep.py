@@ -27,7 +27,8 @@ if str(ROOT) not in sys.path:
 METHODS = ("mappo", "bctd_mappo")
 
 
-def run(preset: str, seeds: int, counts: list[int], out: Path, total_env_steps: int | None) -> dict:
+def run(preset: str, seeds: int, counts: list[int], out: Path, total_env_steps: int | None,
+        network: str = "mlp") -> dict:
     import numpy as np
 
     from mjx_pursuit.runs.config import PRESETS
@@ -37,12 +38,13 @@ def run(preset: str, seeds: int, counts: list[int], out: Path, total_env_steps: 
     base = dataclasses.replace(PRESETS[preset], seeds=seeds)
     if total_env_steps:
         base = dataclasses.replace(base, total_env_steps=total_env_steps)
-    report = {"preset": preset, "seeds": seeds, "total_env_steps": base.total_env_steps, "rows": []}
+    report = {"preset": preset, "network": network, "seeds": seeds, "total_env_steps": base.total_env_steps, "rows": []}
     for m in counts:
         scene = write_scene(out / f"scene_m{m}.xml", n_obstacles=m, overwrite=True)
         row = {"obstacles": m}
         for method in METHODS:
-            cfg = base.with_method(method).replace(env=base.env.replace(scene=str(scene.resolve())))
+            cfg = base.with_method(method).with_network(network)
+            cfg = cfg.replace(env=base.env.replace(scene=str(scene.resolve())))
             print(f"== {m} obstacles, {method}", flush=True)
             summary = train(cfg, out / f"m{m}_{method}", progress=False)
             per_seed = summary.get("per_seed", [summary])
@@ -93,6 +95,7 @@ def main(argv=None) -> dict:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--obstacles", default=None, help="comma-separated counts (default: half, default, double)")
     p.add_argument("--total-env-steps", type=float, default=None)
+    p.add_argument("--network", choices=["mlp", "entity"], default="mlp", help="MAPPO's networks (the paper's MLP)")
     p.add_argument("--compile-cache", metavar="DIR", default=None, help="persistent XLA cache")
     p.add_argument("--out", default="outputs/density")
     args = p.parse_args(argv)
@@ -107,7 +110,7 @@ def main(argv=None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     return run(args.preset, args.seeds, counts, out,
-               int(args.total_env_steps) if args.total_env_steps else None)
+               int(args.total_env_steps) if args.total_env_steps else None, args.network)
 
 
 if __name__ == "__main__":

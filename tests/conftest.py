@@ -20,8 +20,7 @@ def smoke_config():
     run-machinery tests. The MLP networks train in the registry test."""
     from mjx_pursuit.runs.config import PRESETS
 
-    smoke = PRESETS["smoke"]
-    return smoke.replace(ppo=smoke.ppo.replace(network="entity"))
+    return PRESETS["smoke"].with_network("entity")
 
 
 @pytest.fixture(scope="session", autouse=True)

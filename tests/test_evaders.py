@@ -146,3 +146,16 @@ def test_sparse_sensing_sees_the_nearest_pursuers(tmp_path):
     all_seen = PursuitEnv(EnvConfig(scene=str(scene), physics="pass_through", observed_pursuers=9),
                           check_placement=False)
     assert all_seen.obs_layout.n_others == 5  # asking for more than N - 1 sees all, in index order
+
+
+def test_evaluation_counts_captures_per_episode(env2):
+    """`evaders_captured` is the evaders captured per episode (both, where it succeeded),
+    not the number of evaders the scene holds."""
+    from mjx_pursuit.runs.evaluate import RULES, episode_stats, evaluation_keys, summarize
+
+    stats = jax.device_get(jax.jit(lambda k: episode_stats(env2, RULES["chase"](env2), k))(evaluation_keys(0, 32)))
+    captures, success = np.asarray(stats["captures"]), np.asarray(stats["success"])
+    assert np.all(captures[success] == 2) and np.all(captures[~success] < 2)
+    assert success.any() and (~success).any()
+    got = summarize(stats)
+    assert got["evaders_captured"]["mean"] == pytest.approx(captures.mean())

@@ -21,7 +21,8 @@ OFF = dict(num_envs=8, rollout_steps=4, buffer_capacity=256, batch_size=16, upda
 TINY = TrainConfig(
     pretrain="none", total_env_steps=32, eval_episodes=16, final_eval_episodes=16,
     env=EnvConfig(physics="pass_through", max_steps=20),
-    ppo=mappo.PPOConfig(num_envs=8, rollout_steps=4, epochs=1, minibatches=1, updates_per_epoch=1, hidden=(16,)),
+    ppo=mappo.PPOConfig(num_envs=8, rollout_steps=4, epochs=1, minibatches=1, updates_per_epoch=1, hidden=(16,),
+                        network="mlp"),  # the smoke run trains the entity networks
     qmix=qmix.QMIXConfig(**OFF, mixer_embed=4), maddpg=maddpg.MADDPGConfig(**OFF, logit_reg=0.0))
 
 
@@ -84,6 +85,17 @@ def test_method_names_are_an_algorithm_and_its_pretraining():
     del d["algorithm"], d["pretrain"]
     assert TrainConfig.from_dict(d | {"method": "bctd_mappo"}).method == "bctd_mappo"
     assert TrainConfig.from_dict(TINY.to_dict()) == TINY
+    # The networks a method gets by default: entity from scratch, MLP after pretraining.
+    assert TINY.replace(ppo=mappo.PPOConfig()).algo.network == "entity"
+    assert TINY.replace(ppo=mappo.PPOConfig()).with_method("bctd_mappo").algo.network == "mlp"
+    assert TINY.replace(ppo=mappo.PPOConfig()).with_method("bctd_mappo").with_network("entity").algo.network == "entity"
+    # One written before networks could be chosen trained the MLPs.
+    old = TINY.with_network("entity").to_dict()
+    del old["ppo"]["network"]
+    assert TrainConfig.from_dict(old).ppo.network == "mlp"
+    assert TrainConfig.from_dict(TINY.with_network("entity").to_dict()).ppo.network == "entity"
+    with pytest.raises(ValueError, match="MAPPO's networks"):
+        TINY.replace(algorithm="qmix").with_network("entity")
 
 
 def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():

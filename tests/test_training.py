@@ -133,16 +133,18 @@ def test_resume_reads_a_config_from_before_newer_fields(tmp_path):
 
 def test_an_entity_policy_plays_scenes_of_other_counts_and_missing_checkpoints_are_refused(smoke_run, tmp_path,
                                                                                            capsys):
-    """The smoke run's entity networks, trained on 3 pursuers and 4 obstacles, play a scene
-    of 5 pursuers and 8 obstacles through `eval --checkpoint --scene`, unchanged."""
+    """The smoke run's entity networks, trained on 3 pursuers, 1 evader and 4 obstacles,
+    play a scene of 5 pursuers, 2 evaders and 8 obstacles through `eval --checkpoint
+    --scene`, unchanged."""
     from mjx_pursuit.cli import main
     from mjx_pursuit.scene.builder import write_scene
 
     out, _ = smoke_run
-    scene = write_scene(tmp_path / "five.xml", 5, 8)
+    scene = write_scene(tmp_path / "five.xml", 5, 8, n_evaders=2)
     assert main(["eval", "--checkpoint", str(out), "--scene", str(scene), "--episodes", "16"]) == 0
     got = json.loads(capsys.readouterr().out)
     assert got["scene"] == str(scene.resolve()) and got["episodes"] == 16
+    assert 0.0 <= got["evaders_captured"]["mean"] <= 2.0
     assert 0.0 <= got["success_rate"]["mean"] <= 1.0 and np.isfinite(got["reward"]["mean"])
     with pytest.raises(RunError, match="no config.json"):
         load_policy(tmp_path)

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from mjx_pursuit import checks
-from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, rollout
@@ -108,10 +108,11 @@ def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[Exp
     return data, held
 
 
-def heldout_accuracy(actor: Actor, params, actor_in: jax.Array, expert_action: jax.Array) -> jax.Array:
+def heldout_accuracy(actor: Actor, params, actor_in: jax.Array, expert_action: jax.Array,
+                     mask: jax.Array | None = None) -> jax.Array:
     """How often the greedy actor, on `actor_in` (`actor.input` of the observations), picks
-    the expert's action."""
-    return (jnp.argmax(actor.apply(params, actor_in, built=True), -1) == expert_action).mean()
+    the expert's action (over the agent-steps in mask; None: all)."""
+    return losses.masked_mean(jnp.argmax(actor.apply(params, actor_in, built=True), -1) == expert_action, mask)
 
 
 def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, actor_params, critic_params,
@@ -127,10 +128,14 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
 
     # The actor's inputs are built once, not in every minibatch of every sweep.
     actor_in, held_in = actor.input(tr.obs), actor.input(held.tr.obs)
+    # In a scene family, pursuers sitting out (all-zero observations) are no expert data.
+    mask = ObsLayout.playing(tr.obs) if env.is_family else jnp.ones(tr.action.shape, bool)
+    held_mask = ObsLayout.playing(held.tr.obs) if env.is_family else None
 
-    def loss_fn(params, actor_in, expert_action, gstate, target):
+    def loss_fn(params, actor_in, expert_action, gstate, target, mask):
         ap, cp = params
-        bc, acc = losses.bc_loss(actor.apply(ap, actor_in, built=True), expert_action, cfg.label_smoothing)
+        bc, acc = losses.bc_loss(actor.apply(ap, actor_in, built=True), expert_action, cfg.label_smoothing,
+                                 mask if env.is_family else None)
         vl = losses.value_loss(critic.apply(cp, gstate), None, target, None) if td else jnp.zeros(())
         return bc + vl, (bc, acc, vl)
 
@@ -147,7 +152,7 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
         else:
             target = jnp.zeros_like(tr.reward)
         flat = jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]),
-                            (actor_in, tr.action, tr.global_state, target))
+                            (actor_in, tr.action, tr.global_state, target, mask))
 
         def step(carry, idx):
             params, opt_state = carry
@@ -159,7 +164,7 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
         perm = jax.random.permutation(k, n).reshape(cfg.minibatches, mb)
         (params, opt_state), (bc, acc, vl) = jax.lax.scan(step, (params, opt_state), perm)
         out = {"bc_loss": bc.mean(), "bc_accuracy": acc.mean(), "value_loss": vl.mean(),
-               "heldout_accuracy": heldout_accuracy(actor, params[0], held_in, held.tr.action)}
+               "heldout_accuracy": heldout_accuracy(actor, params[0], held_in, held.tr.action, held_mask)}
         return (params, opt_state, vn), out
 
     params = (actor_params, critic_params)

@@ -13,7 +13,7 @@ import optax
 from flax import struct
 
 from mjx_pursuit import catalog, checks
-from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+from mjx_pursuit.env.pursuit import EnvState, ObsLayout, PursuitEnv
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.networks import COMPUTE_DTYPES, ActorCritic, greedy, make_actor_critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
@@ -40,8 +40,13 @@ class PPOConfig(checks.Config):
     hidden: Sequence[int] = (100, 100, 100)
     obs_features: bool = True
     """The actor also sees the observation's inverse-distance features (learning/features)."""
-    network: str = "mlp"
-    """'mlp' (the paper's) or 'entity' (any number of pursuers and obstacles; learning/entity.py)."""
+    network: str | None = None
+    """'entity' (any number of pursuers, evaders and obstacles; learning/entity.py) or
+    'mlp' (the paper's fixed-size network, which Table 2 and the density sweep train).
+    None is the method's default (`TrainConfig.algo`): entity networks for MAPPO from
+    scratch, MLPs after pretraining from APF, where each learned better (docs/performance.md);
+    entity where no method says. A config.json written before networks could be chosen
+    has no such key and reads as 'mlp'."""
     compute_dtype: str = "float32"
     """What the networks compute in ('float32' or 'bfloat16'; parameters, losses and
     optimiser stay float32), in BC / BCTD pretraining, the rollout and the update alike."""
@@ -58,7 +63,8 @@ class PPOConfig(checks.Config):
             checks.require_positive(self, ["value_clip"])
         checks.require_widths(self, "hidden")
         checks.require_one_of(self, "compute_dtype", COMPUTE_DTYPES)
-        checks.require_one_of(self, "network", catalog.NETWORKS)
+        if self.network is not None:
+            checks.require_one_of(self, "network", catalog.NETWORKS)
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
                 f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "
@@ -87,7 +93,7 @@ class TrainState:
 
 
 def make_networks(env: PursuitEnv, cfg: PPOConfig) -> Networks:
-    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype, cfg.network)
+    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype, cfg.network or "entity")
 
 
 def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
@@ -156,8 +162,9 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
         actor_params, critic_params = params
         logits = nets.actor.apply(actor_params, actor_in, built=True)  # [M, N, A]
         adv_agents = jnp.broadcast_to(adv[:, None], batch.action.shape)
+        mask = ObsLayout.playing(batch.obs) if env.is_family else None  # pursuers sitting out: no loss
         pl, metrics = losses.ppo_policy_loss(logits, batch.action, batch.log_prob, adv_agents,
-                                             cfg.clip, cfg.ent_coef)
+                                             cfg.clip, cfg.ent_coef, mask)
         v = nets.critic.apply(critic_params, batch.global_state)
         vl = losses.value_loss(v, old_v_norm, target, cfg.value_clip)
         return pl + vl, dict(metrics, value_loss=vl)

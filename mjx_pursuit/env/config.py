@@ -44,6 +44,15 @@ class EnvConfig(checks.Config):
     state are computed once and each substep runs the rest; otherwise `mjx.step`. Both
     give the same steps."""
 
+    # --- a scene family (docs/task.md): each episode plays part of the scene ---
+    pursuer_counts: tuple[int, int] | None = None
+    """(lo, hi): each episode plays the first n of the scene's pursuers, n drawn uniformly
+    from lo..hi (hi at most the scene's N); the others sit out. None plays all."""
+    obstacle_counts: tuple[int, int] | None = None
+    """(lo, hi) of the scene's obstacles, likewise (0 <= lo); None places all."""
+    evader_counts: tuple[int, int] | None = None
+    """(lo, hi) of the scene's evaders, likewise (1 <= lo); None plays all."""
+
     # --- bodies (docs/task.md) ---
     pursuer_max_speed: float = 1.0
     evader_max_speed: float = 0.8
@@ -133,3 +142,5 @@ class EnvConfig(checks.Config):
                 checks.require_int(self, [name], low=0)
         if self.capture_pursuers is not None:
             checks.require_int(self, ["capture_pursuers"], low=1)
+        for name, low in (("pursuer_counts", 1), ("obstacle_counts", 0), ("evader_counts", 1)):
+            checks.require_count_range(self, name, low)

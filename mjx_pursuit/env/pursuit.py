@@ -6,6 +6,14 @@ evaders), agents (pursuers) `[N, ...]`, evaders `[K, ...]`; a batch adds a leadi
 With several evaders each flees by its own rule, is captured on its own (`captures`) and
 then stops; the episode succeeds when every evader is captured (docs/task.md).
 
+A scene family (`EnvConfig.pursuer_counts` / `obstacle_counts` / `evader_counts`) plays
+part of the scene each episode: the first n pursuers, k evaders and m obstacles, the counts
+drawn per episode, so envs of one batch have different counts in one compiled program. The
+rest sit out far outside the arena with their contacts switched off (their geoms' margin
+is set so far below zero in that env's model that no contact of theirs is ever active),
+and every rule, observation and loss leaves them out: an absent pursuer's observation is
+all zeros, absent obstacles have radius 0 and absent evaders count as captured.
+
 Physics: MJX steps the scene with MuJoCo's contacts and constraint solver on, so no body
 passes through an obstacle, a wall or another body; it stops at the surface and slides
 along it (frictionless contacts). One control step of `control_dt` is a `lax.scan` of
@@ -74,6 +82,7 @@ class EnvState:
     obstacles: jax.Array  # [M, 3] float32: x, y, radius
     heading: jax.Array  # [K] float32, each evader's wandering direction (rad)
     captured: jax.Array  # [K] bool, evaders captured so far this episode (they stand still)
+    body_on: jax.Array  # [N + K] bool, the bodies this episode plays (all but in a scene family)
     t: jax.Array  # [] int32, steps taken in this episode
     key: jax.Array  # PRNG key
     episode_return: jax.Array  # [] float32, running
@@ -114,6 +123,10 @@ def _sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
     onehot = (rank[..., None] == idx).astype(values.dtype)  # [R, j, slot]
     return (onehot[..., None] * values[:, :, None, :]).sum(axis=1)
 
+
+_OFF_MARGIN = -1e4
+"""A sitting-out geom's contact margin: its contacts' distance minus their margin stays
+positive, so none is ever active (MJX's contact rows are active where that is negative)."""
 
 _PLACEMENT_FAILURE: dict[tuple, float] = {}
 """`PursuitEnv.check_placement`'s verdicts in this process, by geometry and config."""
@@ -160,6 +173,12 @@ class ObsLayout:
         lead = own.shape[:-1]
         return jnp.concatenate([own, others.reshape(lead + (-1,)), obstacles.reshape(lead + (-1,)),
                                 evaders.reshape(lead + (-1,))], -1)
+
+    @staticmethod
+    def playing(obs: jax.Array) -> jax.Array:
+        """[..., obs_size] -> [...] bool: whether the pursuer plays (its own radius is not
+        0; in a scene family the observation of one that sits out is all zeros)."""
+        return obs[..., 4] > 0
 
     def split(self, obs: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         """The inverse of `join`: obs [..., obs_size] -> (own, others, obstacles, evaders)."""
@@ -260,11 +279,22 @@ class PursuitEnv:
         self.k_others = None if config.observed_pursuers is None or config.observed_pursuers >= lay.n_pursuers - 1 \
             else config.observed_pursuers
         """Other-pursuer slots when fewer than N - 1 (the nearest are seen), else None: all."""
-        self.capture_need = config.capture_pursuers or -(-lay.n_pursuers // lay.n_evaders)
-        """Pursuers that must surround an evader to capture it: ceil(N / K) unless set."""
-        if self.capture_need > lay.n_pursuers:
+        if (config.capture_pursuers or 0) > lay.n_pursuers:
             raise ValueError(f"EnvConfig.capture_pursuers = {config.capture_pursuers} is more than the scene's "
                              f"{lay.n_pursuers} pursuers ({path}); lower it or add pursuers")
+        self.count_ranges = {}
+        """Per kind ('pursuers', 'obstacles', 'evaders'): the (lo, hi) counts an episode plays."""
+        for kind, have, rng in (("pursuers", lay.n_pursuers, config.pursuer_counts),
+                                ("obstacles", lay.n_obstacles, config.obstacle_counts),
+                                ("evaders", lay.n_evaders, config.evader_counts)):
+            lo, hi = rng or (have, have)
+            if hi > have:
+                raise ValueError(f"EnvConfig.{kind[:-1]}_counts = {rng} asks for up to {hi} {kind} but scene "
+                                 f"{path} has {have}; build the scene with the family's largest counts")
+            self.count_ranges[kind] = (lo, hi)
+        self.is_family = any(r[0] != r[1] or r[1] != have for r, have in zip(
+            self.count_ranges.values(), (lay.n_pursuers, lay.n_obstacles, lay.n_evaders), strict=True))
+        """Whether episodes play part of the scene (a scene family)."""
         self.dt = config.control_dt
         self.n_substeps = _substeps(config.control_dt, lay.physics_dt, path)
         self.half = lay.arena_half
@@ -293,6 +323,17 @@ class PursuitEnv:
         if check_placement:
             self.check_placement()
 
+    @property
+    def capture_need(self) -> int:
+        """Pursuers that must surround an evader to capture it when the whole scene plays:
+        `capture_pursuers`, or ceil(N / K)."""
+        return self._capture_need(self.n_agents, self.n_evaders)
+
+    def _capture_need(self, n_on, k_on):
+        if self.config.capture_pursuers:
+            return jnp.minimum(self.config.capture_pursuers, n_on) if self.is_family else self.config.capture_pursuers
+        return -(-n_on // jnp.maximum(k_on, 1)) if self.is_family else -(-n_on // k_on)
+
     def _stages_once(self) -> mjx.Data:
         """MJX data holding what the skipped stages compute, from C MuJoCo's forward pass at
         the reference pose (contacts off there: the substeps collide for themselves)."""
@@ -302,11 +343,12 @@ class PursuitEnv:
         mujoco.mj_forward(quiet, data)
         return mjx.put_data(self.physics_model, data)
 
-    def _substep(self, d: mjx.Data) -> mjx.Data:
-        """One physics step: `mjx.step`, or, where the constant stages hold, the stages of it
-        that can change: kinematics, collision, constraints, actuation, acceleration, the
-        constraint solver and the Euler update (tests/test_env.py: equal to `mjx.step`)."""
-        m = self.mjx_model
+    def _substep(self, d: mjx.Data, m: mjx.Model | None = None) -> mjx.Data:
+        """One physics step of model m (default: the scene's): `mjx.step`, or, where the
+        constant stages hold, the stages of it that can change: kinematics, collision,
+        constraints, actuation, acceleration, the constraint solver and the Euler update
+        (tests/test_env.py: equal to `mjx.step`)."""
+        m = self.mjx_model if m is None else m
         if not self.constant_stages:
             return mjx.step(m, d)
         d = collision_driver.collision(m, smooth.kinematics(m, d))
@@ -352,9 +394,28 @@ class PursuitEnv:
                 "obstacle_clearance / spawn_separation")
 
     # ------------------------------------------------------------------ reset
-    def _place(self, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def _park(self) -> np.ndarray:
+        """Where bodies [N + K] and obstacles [M] that sit out an episode wait: apart from
+        one another, far outside the arena."""
+        h, nb, m = self.half, self.n_agents + self.n_evaders, self.n_obstacles
+        return np.concatenate([np.stack([3 * h + 0.3 * np.arange(nb), np.full(nb, 3 * h)], 1),
+                               np.stack([3 * h + 0.3 * np.arange(m), np.full(m, -3 * h)], 1)]).astype(np.float32)
+
+    def _counts(self, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Which bodies [N + K] and obstacles [M] an episode plays: the first n, k and m,
+        drawn per episode from the config's ranges (all of them but in a scene family)."""
+        n, k, m = self.n_agents, self.n_evaders, self.n_obstacles
+        if not self.is_family:
+            return jnp.ones(n + k, bool), jnp.ones(m, bool)
+        draw = [jax.random.randint(kk, (), lo, hi + 1) for kk, (lo, hi) in zip(
+            jax.random.split(key, 3), (self.count_ranges[c] for c in ("pursuers", "evaders", "obstacles")),
+            strict=True)]
+        return (jnp.concatenate([jnp.arange(n) < draw[0], jnp.arange(k) < draw[1]]), jnp.arange(m) < draw[2])
+
+    def _place(self, key: jax.Array, on: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Spawn points [N + K, 2] and obstacles [M, 3] (x, y, footprint radius), placed one
-        after another at the first of `placement_tries` uniform candidates that keeps every gap."""
+        after another at the first of `placement_tries` uniform candidates that keeps every
+        gap; items not `on` [N + K + M] are parked (radius 0) and ignored by the others."""
         cfg, lay = self.config, self.layout
         nb, m = lay.n_pursuers + lay.n_evaders, lay.n_obstacles
         total = nb + m
@@ -382,23 +443,27 @@ class PursuitEnv:
             good = jnp.all((dist >= need[None]) | ~placed[None], axis=1)  # [C]
             choice = jnp.argmax(good)
             xy = xy.at[idx].set(cand[choice])
-            return (xy, placed.at[idx].set(True)), good[choice]
+            return (xy, placed.at[idx].set(on[idx])), good[choice] | ~on[idx]
 
         keys = jax.random.split(k_pos, total)
         init = (jnp.zeros((total, 2)), jnp.zeros(total, bool))
         (xy, _), ok = jax.lax.scan(place_one, init, (jnp.arange(total), keys))
+        if self.is_family:
+            xy = jnp.where(on[:, None], xy, jnp.asarray(self._park()))
+            obst_r = jnp.where(on[nb:], obst_r, 0.0)
         obstacles = jnp.concatenate([xy[nb:], obst_r[:, None]], axis=1)
         return xy[:nb], obstacles, jnp.all(ok)
 
     def reset(self, key: jax.Array) -> EnvState:
         """A fresh episode. key: a PRNG key -> EnvState with done False and zero reward."""
         key, k_place, k_head = jax.random.split(key, 3)
-        pos, obstacles, ok = self._place(k_place)
+        body_on, obstacle_on = self._counts(jax.random.fold_in(k_place, 1))
+        pos, obstacles, ok = self._place(k_place, jnp.concatenate([body_on, obstacle_on]))
         vel = jnp.zeros_like(pos)
         t = jnp.zeros((), jnp.int32)
         zero_f, zero_i = jnp.zeros((), jnp.float32), jnp.zeros((), jnp.int32)
         no = jnp.zeros((), bool)
-        captured = jnp.zeros(self.n_evaders, bool)
+        captured = ~body_on[self.n_agents:]  # evaders that sit out count as captured
         info = StepInfo(zero_f, zero_f, zero_f, zero_f, no, no, zero_i, zero_i, zero_f, zero_i, zero_i, no)
         heading = jax.random.uniform(k_head, (self.n_evaders,), minval=-jnp.pi, maxval=jnp.pi)
         return EnvState(
@@ -407,14 +472,15 @@ class PursuitEnv:
             obstacles=obstacles.astype(jnp.float32),
             heading=heading,
             captured=captured,
+            body_on=body_on,
             t=t,
             key=key,
             episode_return=zero_f,
             episode_collisions=zero_i,
             episode_near=jnp.zeros((), bool),
             placement_ok=ok,
-            obs=self.observe(pos, vel, obstacles, captured),
-            global_state=self.global_state(pos, vel, obstacles, t, captured),
+            obs=self.observe(pos, vel, obstacles, captured, body_on),
+            global_state=self.global_state(pos, vel, obstacles, t, captured, body_on),
             reward=zero_f,
             done=jnp.zeros((), bool),
             info=info,
@@ -425,11 +491,13 @@ class PursuitEnv:
         return jax.vmap(self.reset)(jax.random.split(key, count))
 
     # ------------------------------------------------------------------ observation
-    def observe(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array, captured: jax.Array) -> jax.Array:
+    def observe(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array, captured: jax.Array,
+                body_on: jax.Array | None = None) -> jax.Array:
         """Each pursuer's observation (paper §3.2 (2)), [N, obs_size] as `ObsLayout` lays
         it out: the other pursuers (or the nearest `observed_pursuers`), the nearest
         `observed_obstacles` obstacles within sensing range and the evaders not yet
-        captured (captured [K] bool)."""
+        captured (captured [K] bool). In a scene family, pursuers not `body_on` [N + K]
+        are zero rows, and their own observations are all zeros."""
         n = self.n_agents
         p, v = pos[:n], vel[:n]
         own = jnp.concatenate(
@@ -437,10 +505,14 @@ class PursuitEnv:
         others_idx = jnp.array([[j for j in range(n) if j != i] for i in range(n)], jnp.int32).reshape(n, n - 1)
         if self.k_others is not None:  # the nearest, nearest first
             gap = jnp.linalg.norm(p[others_idx] - p[:, None], axis=-1)  # [N, N-1]
+            if self.is_family:
+                gap = jnp.where(body_on[others_idx], gap, jnp.inf)
             others_idx = jnp.take_along_axis(others_idx, jax.lax.top_k(-gap, self.k_others)[1], axis=1)
         rel_p = p[others_idx] - p[:, None]  # [N, n_others, 2]
         rel_v = v[others_idx] - v[:, None]
         others = jnp.concatenate([rel_p, rel_v, self.radius[others_idx][..., None]], axis=-1)  # [N, n_others, 5]
+        if self.is_family:
+            others = jnp.where(body_on[others_idx][..., None], others, 0.0)
         e = slice(n, None)
         evaders = jnp.concatenate(
             [pos[None, e] - p[:, None], vel[None, e] - v[:, None],
@@ -455,13 +527,16 @@ class PursuitEnv:
                  surface[..., None]], axis=-1)  # [N, M, 4]
             feat = _sort_rows(surface, feat)[:, :self.k_obs]  # nearest first, [N, K, 4]
             seen = feat[..., :3] * (feat[..., 3:] <= self.config.sensing_range)
-        return self.obs_layout.join(own, others, seen, evaders).astype(jnp.float32)
+        obs = self.obs_layout.join(own, others, seen, evaders).astype(jnp.float32)
+        return jnp.where(body_on[:n, None], obs, 0.0) if self.is_family else obs
 
-    def global_state(self, pos, vel, obstacles, t, captured) -> jax.Array:
+    def global_state(self, pos, vel, obstacles, t, captured, body_on: jax.Array | None = None) -> jax.Array:
         """The centralised critic's input [state_size]: all positions, velocities and
-        radii (bodies in order; a captured evader's radius reads 0), obstacles (x, y, r),
-        and the episode's time fraction."""
+        radii (bodies in order; a captured evader's radius, and in a scene family a
+        sitting-out pursuer's, reads 0), obstacles (x, y, r), and the episode's time fraction."""
         radius = self.radius.at[self.n_agents:].multiply(~captured)
+        if self.is_family:
+            radius = radius.at[:self.n_agents].multiply(body_on[:self.n_agents])
         return jnp.concatenate([
             pos.ravel(), vel.ravel(), radius, obstacles.ravel(),
             (t / self.config.max_steps)[None],
@@ -477,44 +552,61 @@ class PursuitEnv:
             mocap_pos=d.mocap_pos.at[lay.obstacle_mocap, :2].set(obstacles[:, :2]),
         )
 
-    def move(self, pos, vel, accel, obstacles, max_speed=None):
+    def _model(self, body_on: jax.Array | None, obstacles: jax.Array) -> mjx.Model:
+        """The MJX model one env steps: the scene's, where in a scene family the geoms of
+        the bodies not `body_on` [N + K] and of the absent obstacles (radius 0) never touch."""
+        if not self.is_family or body_on is None:
+            return self.mjx_model
+        lay, margin = self.layout, self.mjx_model.geom_margin
+        margin = margin.at[lay.body_geom].set(jnp.where(body_on, margin[lay.body_geom], _OFF_MARGIN))
+        margin = margin.at[lay.obstacle_geom].set(
+            jnp.where(obstacles[:, 2] > 0, margin[lay.obstacle_geom], _OFF_MARGIN))
+        return self.mjx_model.replace(geom_margin=margin)
+
+    def move(self, pos, vel, accel, obstacles, max_speed=None, body_on=None):
         """One control step of the bodies under commanded accelerations, all [N + K, 2],
         among obstacles [M, 3]: `n_substeps` MJX steps with contacts, the speed capped in
-        each at max_speed [N + K] (default: each body's own; 0 holds a body still).
-        -> (pos, vel)."""
+        each at max_speed [N + K] (default: each body's own; 0 holds a body still). In a
+        scene family, bodies not `body_on` [N + K] touch nothing. -> (pos, vel)."""
         lay = self.layout
         cap = self.max_speed if max_speed is None else max_speed
         if self.config.physics == "pass_through":
-            return self._pass_through(pos, vel, accel, cap)
+            return self._pass_through(pos, vel, accel, cap, body_on)
         h = lay.physics_dt
         per_accel = jnp.asarray(lay.ctrl_per_accel)
+        m = self._model(body_on, obstacles)
 
         def substep(d, _):
             v = d.qvel[lay.qvel_adr]
             a = (_cap_norm(v + accel * h, cap) - v) / h
             d = d.replace(ctrl=d.ctrl.at[lay.ctrl_adr].set(a * per_accel))
-            return self._substep(d), None
+            return self._substep(d, m), None
 
         d, _ = jax.lax.scan(substep, self._data(pos, vel, obstacles), None, length=self.n_substeps)
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
 
-    def _pass_through(self, pos, vel, accel, cap):
+    def _pass_through(self, pos, vel, accel, cap, body_on=None):
         """The reference without contacts: closed-form point-mass kinematics over the
-        control period, speed capped, walls clamping; bodies pass through obstacles."""
+        control period, speed capped, walls clamping (bodies that sit out stay parked);
+        bodies pass through obstacles."""
+        before = pos
         accel = (_cap_norm(vel + accel * self.dt, cap) - vel) / self.dt
         pos, vel = pos + vel * self.dt + 0.5 * accel * self.dt**2, vel + accel * self.dt
         lim = self.half - self.radius[:, None]
         hit_low, hit_high = pos <= -lim, pos >= lim
         pos = jnp.clip(pos, -lim, lim)
         vel = jnp.where((hit_low & (vel < 0)) | (hit_high & (vel > 0)), 0.0, vel)
+        if self.is_family and body_on is not None:
+            pos = jnp.where(body_on[:, None], pos, before)
         return pos, vel
 
-    def contacts(self, pos: jax.Array, obstacles: jax.Array):
+    def contacts(self, pos: jax.Array, obstacles: jax.Array, body_on: jax.Array | None = None):
         """MuJoCo's contact candidates for bodies at pos [N + K, 2] among obstacles [M, 3]:
         (geom [C, 2] int, dist [C] surface to surface, includemargin [C]), one per candidate
         pair, in the order MJX's collision driver makes them."""
+        m = self._model(body_on, obstacles)
         d = self._data(pos, jnp.zeros_like(pos), obstacles)
-        d = mjx.collision(self.mjx_model, mjx.kinematics(self.mjx_model, d))
+        d = mjx.collision(m, mjx.kinematics(m, d))
         c = d._impl.contact
         return c.geom, c.dist, c.includemargin
 
@@ -547,21 +639,28 @@ class PursuitEnv:
         wander = cfg.wander_accel * cfg.evader_max_accel * jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
         return _cap_norm(force + wander, jnp.full(heading.shape, cfg.evader_max_accel))
 
-    def captures(self, pos: jax.Array, obstacles: jax.Array) -> tuple[jax.Array, jax.Array]:
+    def captures(self, pos: jax.Array, obstacles: jax.Array,
+                 body_on: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
         """Per evader [K] bool: (surrounded by at least `capture_need` pursuers within
-        d_c, that many within d_c at all)."""
+        d_c, that many within d_c at all). In a scene family the need is that of the
+        pursuers and evaders the episode plays (`body_on` [N + K])."""
         cfg, n = self.config, self.n_agents
+        need = self.capture_need
+        if self.is_family and body_on is not None:  # the parked bodies are far from every evader
+            need = self._capture_need(body_on[:n].sum(), body_on[n:].sum())
         near = jnp.sum(jnp.linalg.norm(pos[None, :n] - pos[n:, None], axis=-1) < cfg.capture_radius, 1)
         caught = jax.vmap(lambda e: surrounded(e, pos[:n], obstacles, self.half, cfg.capture_radius,
-                                               self.capture_need))(pos[n:])
-        return caught, near >= self.capture_need
+                                               need))(pos[n:])
+        return caught, near >= need
 
-    def collisions(self, pos: jax.Array, obstacles: jax.Array) -> jax.Array:
+    def collisions(self, pos: jax.Array, obstacles: jax.Array, body_on: jax.Array | None = None) -> jax.Array:
         """Which pursuers collide [N] bool: touching an obstacle, a wall or another pursuer
         by MuJoCo's contacts (`contacts`), or closer than d_s to a blocker's surface, or
-        closer than 2 d_s to another pursuer (centre to centre)."""
-        geom, dist, margin = self.contacts(pos, obstacles)
-        return self.collisions_from_contacts(pos, geom, dist, margin)
+        closer than 2 d_s to another pursuer (centre to centre). Pursuers that sit out an
+        episode of a scene family never do."""
+        geom, dist, margin = self.contacts(pos, obstacles, body_on)
+        hit = self.collisions_from_contacts(pos, geom, dist, margin)
+        return hit & body_on[:self.n_agents] if self.is_family and body_on is not None else hit
 
     def collisions_from_contacts(self, pos, geom, dist, margin) -> jax.Array:
         """`collisions` given the contact candidates: a contact counts when it is active
@@ -592,26 +691,30 @@ class PursuitEnv:
         a_p = apf.ACTION_DIRECTIONS[actions] * cfg.pursuer_max_accel  # [N, 2]
         accel = jnp.concatenate([a_p, self.evader_accel(state, heading)], axis=0)
         free = ~state.captured  # [K]: the evaders still fleeing; a captured one is held still
-        cap = self.max_speed.at[n:].multiply(free)
-        still = state.vel.at[n:].multiply(free[:, None])
-        pos, vel = self.move(state.pos, still, accel, state.obstacles, cap)
+        moving = free if not self.is_family else jnp.concatenate([state.body_on[:n], free])
+        cap = self.max_speed.at[-moving.shape[0]:].multiply(moving)
+        still = state.vel.at[-moving.shape[0]:].multiply(moving[:, None])
+        pos, vel = self.move(state.pos, still, accel, state.obstacles, cap, state.body_on)
         t = state.t + 1
+        on = state.body_on[:n]  # the pursuers this episode plays
 
         # Tracking: each pursuer's distance to its nearest free evader, before and after.
         def nearest(p):
             gap = jnp.linalg.norm(p[:n, None] - p[None, n:], axis=-1)  # [N, K]
             return jnp.min(jnp.where(free[None], gap, jnp.inf), axis=1)
 
-        caught, near_each = self.captures(pos, state.obstacles)
+        caught, near_each = self.captures(pos, state.obstacles, state.body_on)
         newly = free & caught
         captured = state.captured | newly
         success = jnp.all(captured)
         near = jnp.all(near_each | state.captured)
-        colliding = self.collisions(pos, state.obstacles)
+        colliding = self.collisions(pos, state.obstacles, state.body_on)
         n_coll = colliding.sum().astype(jnp.int32)
-        r_track = cfg.w_track * jnp.sum(nearest(state.pos) - nearest(pos))
+        closer = nearest(state.pos) - nearest(pos)
+        r_track = cfg.w_track * jnp.sum(jnp.where(on, closer, 0.0) if self.is_family else closer)
         r_collide = -cfg.w_collide * n_coll.astype(jnp.float32)
-        r_step = -cfg.w_step * n * t.astype(jnp.float32) / cfg.max_steps
+        n_on = on.sum() if self.is_family else n
+        r_step = -cfg.w_step * n_on * t.astype(jnp.float32) / cfg.max_steps
         r_success = cfg.r_success * newly.sum().astype(jnp.float32)
         reward = (r_track + r_collide + r_step + r_success).astype(jnp.float32)
         done = success | (t >= cfg.max_steps)
@@ -624,7 +727,7 @@ class PursuitEnv:
             reward_success=r_success.astype(jnp.float32),
             captured=success,
             near=near,
-            evaders_captured=captured.sum().astype(jnp.int32),
+            evaders_captured=(captured & state.body_on[n:]).sum().astype(jnp.int32),
             collisions=n_coll,
             episode_return=state.episode_return + reward,
             episode_length=t,
@@ -632,11 +735,12 @@ class PursuitEnv:
             episode_near=state.episode_near | near,
         )
         return EnvState(
-            pos=pos, vel=vel, obstacles=state.obstacles, heading=heading, captured=captured, t=t, key=key,
+            pos=pos, vel=vel, obstacles=state.obstacles, heading=heading, captured=captured,
+            body_on=state.body_on, t=t, key=key,
             episode_return=info.episode_return, episode_collisions=info.episode_collisions,
             episode_near=info.episode_near, placement_ok=state.placement_ok,
-            obs=self.observe(pos, vel, state.obstacles, captured),
-            global_state=self.global_state(pos, vel, state.obstacles, t, captured),
+            obs=self.observe(pos, vel, state.obstacles, captured, state.body_on),
+            global_state=self.global_state(pos, vel, state.obstacles, t, captured, state.body_on),
             reward=reward, done=done, info=info)
 
     # ------------------------------------------------------------------ batched

@@ -153,6 +153,6 @@ class EntityCritic(nn.Module):
         pursuers = _Embed(self.embed, self.dtype, name="pursuers")(bodies[..., :n, :])
         evaders = jnp.concatenate([bodies[..., n:, :], jnp.broadcast_to(t[..., None, :], lead + (k, 1))], -1)
         parts = [masked_mean(_Embed(self.embed, self.dtype, name="evader")(evaders), free),
-                 masked_pool(pursuers, jnp.ones(lead + (n,), bool)),
+                 masked_pool(pursuers, radius[..., :n] > 0),  # radius 0: sitting out (a scene family)
                  masked_pool(_Embed(self.embed, self.dtype, name="obstacles")(obstacles), obst[..., 2] > 0)]
         return _head(jnp.concatenate(parts, -1), self.hidden, 1, 1.0, self.dtype)[..., 0]

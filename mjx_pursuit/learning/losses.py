@@ -82,20 +82,29 @@ def categorical_entropy(logits: jax.Array) -> jax.Array:
     return -(jnp.exp(logp) * logp).sum(-1)
 
 
+def masked_mean(x: jax.Array, mask: jax.Array | None) -> jax.Array:
+    """The mean of x over the entries where mask holds (all of them for None)."""
+    if mask is None:
+        return x.mean()
+    return jnp.where(mask, x, 0).sum() / jnp.maximum(mask.sum(), 1)
+
+
 def ppo_policy_loss(logits: jax.Array, action: jax.Array, old_log_prob: jax.Array,
-                    advantage: jax.Array, clip: float, ent_coef: float) -> tuple[jax.Array, dict]:
+                    advantage: jax.Array, clip: float, ent_coef: float,
+                    mask: jax.Array | None = None) -> tuple[jax.Array, dict]:
     """PPO's clipped surrogate with an entropy bonus. logits [..., A]; action,
-    old_log_prob, advantage [...] (one advantage per agent-step). Returns loss, metrics."""
+    old_log_prob, advantage [...] (one advantage per agent-step); mask [...] the
+    agent-steps that count (None: all). Returns loss, metrics."""
     log_prob = categorical_log_prob(logits, action)
     ratio = jnp.exp(log_prob - old_log_prob)
     surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1 - clip, 1 + clip) * advantage)
-    entropy = categorical_entropy(logits).mean()
-    loss = -surrogate.mean() - ent_coef * entropy
+    entropy = masked_mean(categorical_entropy(logits), mask)
+    loss = -masked_mean(surrogate, mask) - ent_coef * entropy
     return loss, {
-        "policy_loss": -surrogate.mean(),
+        "policy_loss": -masked_mean(surrogate, mask),
         "entropy": entropy,
-        "approx_kl": ((ratio - 1) - jnp.log(ratio)).mean(),
-        "clip_fraction": (jnp.abs(ratio - 1) > clip).mean(),
+        "approx_kl": masked_mean((ratio - 1) - jnp.log(ratio), mask),
+        "clip_fraction": masked_mean(jnp.abs(ratio - 1) > clip, mask),
     }
 
 
@@ -108,11 +117,13 @@ def value_loss(pred: jax.Array, old_pred: jax.Array, target: jax.Array, clip: fl
     return 0.5 * err.mean()
 
 
-def bc_loss(logits: jax.Array, expert_action: jax.Array, smoothing: float = 0.0) -> tuple[jax.Array, jax.Array]:
+def bc_loss(logits: jax.Array, expert_action: jax.Array, smoothing: float = 0.0,
+            mask: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Cross-entropy to the expert's actions, with the target spread by `smoothing` over
-    all actions (label smoothing), and the accuracy of argmax. [..., A], [...]."""
+    all actions (label smoothing), and the accuracy of argmax. [..., A], [...]; mask [...]
+    the agent-steps that count (None: all)."""
     n = logits.shape[-1]
     target = jax.nn.one_hot(expert_action, n) * (1.0 - smoothing) + smoothing / n
-    loss = -(target * jax.nn.log_softmax(logits)).sum(-1).mean()
-    acc = (jnp.argmax(logits, -1) == expert_action).mean()
+    loss = masked_mean(-(target * jax.nn.log_softmax(logits)).sum(-1), mask)
+    acc = masked_mean(jnp.argmax(logits, -1) == expert_action, mask)
     return loss, acc

@@ -46,6 +46,11 @@ class TrainConfig(checks.Config):
         checks.require_int(self, ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints",
                                   "seeds", "devices"])
         checks.require_seed(self, "seed", self.seeds)
+        family = any(r is not None for r in (self.env.pursuer_counts, self.env.obstacle_counts,
+                                             self.env.evader_counts))
+        if family and self.algorithm != "mappo":
+            raise ValueError(f"a scene family trains with MAPPO, whose losses leave out the pursuers that sit "
+                             f"an episode out; {self.algorithm} does not")
 
     @property
     def method(self) -> str:
@@ -58,8 +63,13 @@ class TrainConfig(checks.Config):
 
     @property
     def algo(self):
-        """The learner's own config (PPOConfig for MAPPO, else QMIX's or MADDPG's)."""
-        return getattr(self, self.learner.config_field)
+        """The learner's own config (PPOConfig for MAPPO, else QMIX's or MADDPG's). MAPPO's
+        networks, where the config leaves them to the method: MLPs after pretraining from
+        APF, entity networks from scratch (where each learned better, docs/performance.md)."""
+        algo = getattr(self, self.learner.config_field)
+        if self.algorithm == "mappo" and algo.network is None:
+            algo = algo.replace(network="mlp" if self.pretrain != "none" else "entity")
+        return algo
 
     @property
     def epochs(self) -> int:
@@ -73,12 +83,22 @@ class TrainConfig(checks.Config):
         algorithm, pretrain = catalog.METHODS[name]
         return self.replace(algorithm=algorithm, pretrain=pretrain)
 
+    def with_network(self, name: str) -> TrainConfig:
+        """This config with MAPPO's networks `name` (catalog.NETWORKS); an error for a
+        learner that has its own (QMIX, MADDPG)."""
+        if self.algorithm != "mappo":
+            raise ValueError(f"--network chooses MAPPO's networks; {self.algorithm} has its own")
+        return self.replace(ppo=self.ppo.replace(network=name))
+
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
         """The config of a `to_dict` dict or of a run's config.json (its run keys, the task
         version and scene hash, are not config fields; a `method` name is read as its
-        algorithm and pretraining)."""
+        algorithm and pretraining; MAPPO networks it does not name are the MLPs it was
+        written with)."""
         d = {k: v for k, v in d.items() if k not in RUN_KEYS}
+        if isinstance(d.get("ppo"), dict) and "network" not in d["ppo"]:
+            d["ppo"] = {**d["ppo"], "network": "mlp"}
         if "method" in d:
             name = d.pop("method")
             if name not in catalog.METHODS:

@@ -66,7 +66,7 @@ def _outcome(before: EnvState, a, after: EnvState) -> dict[str, jax.Array]:
     info = after.info
     return {"done": after.done, "success": info.captured, "length": info.episode_length,
             "reward": info.episode_return, "collisions": info.episode_collisions, "near": info.episode_near,
-            "evaders": info.evaders_captured}
+            "captures": info.evaders_captured}
 
 
 RULES = {"apf": apf_policy, "random": random_policy, "chase": chase_policy}
@@ -102,13 +102,17 @@ def episode_stats(env: PursuitEnv, policy: Policy, keys: jax.Array) -> dict[str,
     """Run one episode per key [B]; returns per-episode arrays [B]: success (bool, the
     evaders captured), length (int), reward (return), collisions (pursuer-steps in
     collision), near (bool: enough pursuers within d_c at some step, the looser rule),
-    evaders (evaders captured).
+    captures (evaders captured), and the counts each episode played (pursuers, evaders,
+    obstacles: the scene's, or in a scene family that episode's draw).
     A reduction over `unroll`: each env's outcome is read at its first done."""
-    _, out = unroll_episodes(env, policy, keys, _outcome)
+    start, out = unroll_episodes(env, policy, keys, _outcome)
     done = out.pop("done")  # [T, B]
     first = jnp.argmax(done, axis=0)  # [B], 0 where never done
     stats = {k: jnp.take_along_axis(v, first[None], axis=0)[0] for k, v in out.items()}
-    return stats | {"finished": done.any(axis=0)}
+    n = env.n_agents
+    counts = {"pursuers": start.body_on[:, :n].sum(-1), "evaders": start.body_on[:, n:].sum(-1),
+              "obstacles": (start.obstacles[..., 2] > 0).sum(-1)}
+    return stats | counts | {"finished": done.any(axis=0)}
 
 
 def summarize(stats: dict[str, np.ndarray]) -> dict:
@@ -116,10 +120,19 @@ def summarize(stats: dict[str, np.ndarray]) -> dict:
     out = {}
     for name, key in [("success_rate", "success"), ("episode_length", "length"),
                       ("reward", "reward"), ("collisions_per_episode", "collisions"),
-                      ("near_rate", "near"), ("evaders_captured", "evaders")]:
+                      ("near_rate", "near"), ("evaders_captured", "captures")]:
         x = np.asarray(stats[key], np.float64)
         out[name] = {"mean": float(x.mean()), "std": float(x.std())}
     out["episodes"] = int(np.asarray(stats["success"]).shape[0])
+    by_count = {}
+    for kind in ("pursuers", "evaders", "obstacles"):  # a scene family: success per count played
+        values = np.asarray(stats.get(kind, []))
+        if len(np.unique(values)) > 1:
+            success = np.asarray(stats["success"], np.float64)
+            by_count[kind] = {str(int(c)): {"success_rate": float(success[values == c].mean()),
+                                            "episodes": int((values == c).sum())} for c in np.unique(values)}
+    if by_count:
+        out["success_by_count"] = by_count
     return out
 
 

@@ -34,7 +34,8 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     run.
 
     The env is the run's own config on the run's own copy of its scene, or on `scene` when
-    given. On a scene with other numbers of pursuers or observed obstacles, an entity
+    given (all of it: a scene family's counts apply to the run's own scene only). On a
+    scene with other numbers of pursuers, evaders or observed obstacles, an entity
     network's policy runs unchanged and a fixed-size (MLP) one is refused by name."""
     run_dir = Path(run_dir)
     index = 0
@@ -48,7 +49,8 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
         raise CheckpointError(f"{run_dir} trained {cfg.seeds} seeds together; pass one of its seed_<s>/ "
                               "directories to choose a policy")
     trained_cfg = cfg.env.replace(scene=str(run_scene(run_dir, raw)))
-    env = PursuitEnv(trained_cfg.replace(scene=scene) if scene else trained_cfg, check_placement=False)
+    whole = dict(pursuer_counts=None, obstacle_counts=None, evader_counts=None)  # another scene plays whole
+    env = PursuitEnv(trained_cfg.replace(scene=scene, **whole) if scene else trained_cfg, check_placement=False)
     trained_env = env if not scene else PursuitEnv(trained_cfg, check_placement=False)
     algo = cfg.learner
     nets = algo.make_networks(trained_env, cfg.algo)

@@ -7,6 +7,7 @@ writes DIR/<method>/ (each a `train` run directory of K seeds; chase and APF are
 DIR/table2.json, DIR/table2.md (mean ± std over seeds beside the paper's numbers) and
 DIR/curves.png (every method's success and reward against env steps and wall-clock,
 like the paper's Fig. 4). Evaluation uses 1000 episodes from seeds no run trained on.
+The MAPPO rows train the paper's MLP networks unless `--network entity` is given.
 Methods run in the order given (default: the table's) and the table is rewritten after
 each, so a run stopped part way keeps the rows it finished.
 """
@@ -49,7 +50,7 @@ def _fmt(ms, digits=2):
 
 
 def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, methods=ROWS,
-               total_env_steps: int | None = None, progress: bool = True) -> dict:
+               total_env_steps: int | None = None, network: str = "mlp", progress: bool = True) -> dict:
     unknown = [m for m in methods if m not in ROWS]
     if unknown or not methods:
         raise ValueError(f"table2 methods must be some of {', '.join(ROWS)}; got {', '.join(unknown) or 'none'}")
@@ -73,6 +74,8 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
         else:
             cfg = base.with_method(method)
+            if cfg.algorithm == "mappo":  # the paper's MLP unless asked otherwise
+                cfg = cfg.with_network(network)
             summary = train(cfg, out / method, progress=progress)
             per_seed = [summary] if seeds == 1 else summary["per_seed"]
             results[method] = {"finals": [s["final_eval"] for s in per_seed],

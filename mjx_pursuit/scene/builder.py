@@ -166,6 +166,17 @@ def build_spec(
     return spec
 
 
+DEFAULT_DENSITY = (3 + 1 + len(DEFAULT_OBSTACLE_RADII)) / 4.0
+"""Bodies and obstacles per unit area in the default scene (3 pursuers, 1 evader and its
+obstacles in a 2 x 2 arena)."""
+
+
+def scaled_arena_half(n_pursuers: int, n_obstacles: int, n_evaders: int = 1) -> float:
+    """Half the side of the arena that holds these counts at the default scene's density
+    of bodies and obstacles: for swarms, so that crowding stays comparable as N grows."""
+    return round(0.5 * ((n_pursuers + n_obstacles + n_evaders) / DEFAULT_DENSITY) ** 0.5, 3)
+
+
 def _obstacle_radii(n_obstacles: int | None, radius: float | Sequence[float] | None) -> list[float]:
     if radius is not None and not isinstance(radius, (int, float)):
         radii = [float(r) for r in radius]
@@ -213,13 +224,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evaders", type=int, default=1, help="K, the number of evaders")
     parser.add_argument("--obstacle-radius", type=float, nargs="+", default=None,
                         help="one radius for all obstacles, or one per obstacle (default: the default scene's)")
-    parser.add_argument("--arena-half", type=float, default=1.0, help="half the arena's side")
+    parser.add_argument("--arena-half", default="1.0",
+                        help="half the arena's side, or 'scaled': the default scene's density for these counts")
     parser.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     args = parser.parse_args(argv)
     radius = args.obstacle_radius
     if radius is not None and len(radius) == 1:
         radius = radius[0]
     try:
+        n_obstacles = len(_obstacle_radii(args.obstacles, radius))
+        args.arena_half = (scaled_arena_half(args.pursuers, n_obstacles, args.evaders) if args.arena_half == "scaled"
+                           else float(args.arena_half))
         path = write_scene(args.out, args.pursuers, args.obstacles, n_evaders=args.evaders, obstacle_radius=radius,
                            arena_half=args.arena_half, overwrite=args.overwrite)
     except (ValueError, FileExistsError) as e:

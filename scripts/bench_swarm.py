@@ -1,0 +1,101 @@
+"""Swarms: env and training throughput against the number of pursuers N, on one device.
+
+Each swarm scene has N pursuers, K = N / 4 evaders (so ceil(N / K) = 4 pursuers capture
+one), N obstacles, and an arena scaled to the default scene's density
+(`builder.scaled_arena_half`). A pursuer observes its `--sense` nearest pursuers and
+nearest obstacles (O(N k) per env step), or with `--all-pursuers` every other pursuer
+too (O(N^2)), the growth this script shows beside it. For each N: the env step (MJX with
+contacts, random actions, `benchlib.time_env`) and one MAPPO epoch with entity networks
+(rollout + update, `bench_train.measure`), in env-steps/s and agent-steps/s (env-steps
+times N), and peak memory (the device's allocator on a GPU, the process's peak RSS on a
+CPU, which only grows).
+
+    python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
+                                  [--sense 8] [--all-pursuers] [--out PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+
+from mjx_pursuit.env.config import EnvConfig  # noqa: E402
+from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
+from mjx_pursuit.scene.builder import scaled_arena_half, write_scene  # noqa: E402
+
+
+def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8) -> PursuitEnv:
+    """The swarm scene of N pursuers, its env sensing the `sense` nearest (None: all)."""
+    k, m = max(1, n // 4), n
+    scene = write_scene(folder / f"swarm{n}.xml", n, m, n_evaders=k, overwrite=True,
+                        arena_half=scaled_arena_half(n, m, k))
+    return PursuitEnv(EnvConfig(scene=str(scene), observed_pursuers=sense, observed_obstacles=obstacles_seen))
+
+
+def peak_memory() -> dict:
+    stats = jax.devices()[0].memory_stats() or {}
+    if "peak_bytes_in_use" in stats:
+        return {"device_peak_bytes": int(stats["peak_bytes_in_use"])}
+    return {"process_peak_rss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--pursuers", default="16,32,64")
+    p.add_argument("--batch", type=int, default=4096)
+    p.add_argument("--steps", type=int, default=20, help="env steps per timed env call")
+    p.add_argument("--train-batch", type=int, default=None, help="envs of the MAPPO epoch (default: --batch)")
+    p.add_argument("--sense", type=int, default=8, help="nearest pursuers (and obstacles) a pursuer observes")
+    p.add_argument("--all-pursuers", action="store_true", help="also time sensing every other pursuer")
+    p.add_argument("--no-train", action="store_true", help="time the env only")
+    p.add_argument("--out", default="outputs/bench_swarm.json")
+    args = p.parse_args(argv)
+    import benchlib
+    from bench_train import measure
+
+    rows = []
+    folder = Path(tempfile.mkdtemp(prefix="swarm_"))
+    for n in (int(v) for v in args.pursuers.split(",")):
+        for sense in [args.sense] + ([None] if args.all_pursuers else []):
+            env = swarm_env(n, folder, sense, args.sense)
+            row = {"pursuers": n, "evaders": env.n_evaders, "obstacles": env.n_obstacles,
+                   "arena_half": env.half, "observed_pursuers": env.obs_layout.n_others, "obs_size": env.obs_size}
+            got = benchlib.safe_time_env(env, args.batch, args.steps, 2)
+            row["env"] = {k: got.get(k) for k in ("status", "compile_s", "best_s", "env_steps_per_s_best",
+                                                  "agent_steps_per_s_best", "error")}
+            if not args.no_train and got["status"] == "ok":
+                try:
+                    t = measure(env, args.train_batch or args.batch, epochs=2, updates=2, minibatches=4,
+                                network="entity")
+                    row["train"] = {"compile_s": t["compile_s"], "env_steps_per_s_best": t["env_steps_per_s_best"],
+                                    "agent_steps_per_s_best": t["env_steps_per_s_best"] * n}
+                except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
+                    row["train"] = {"status": "oom" if benchlib.is_oom(err) else "error", "error": str(err)[:500]}
+            row.update(peak_memory())
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    report = {"device": str(jax.devices()[0]), "batch": args.batch, "steps": args.steps, "rows": rows,
+              **benchlib.environment_info()}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=2))
+    print(f"{'N':>4} {'seen':>5} {'obs':>5} {'env-steps/s':>12} {'agent-steps/s':>14} {'train agent-steps/s':>20}")
+    for r in rows:
+        tr = r.get("train", {}).get("agent_steps_per_s_best")
+        print(f"{r['pursuers']:>4} {r['observed_pursuers']:>5} {r['obs_size']:>5} "
+              f"{(r['env']['env_steps_per_s_best'] or 0):>12,.0f} {(r['env']['agent_steps_per_s_best'] or 0):>14,.0f} "
+              f"{(tr or 0):>20,.0f}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
