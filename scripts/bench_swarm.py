@@ -84,10 +84,10 @@ def main(argv=None) -> dict:
             row.update(peak_memory())
             rows.append(row)
             print(json.dumps(row), flush=True)
-    report = {"device": str(jax.devices()[0]), "batch": args.batch, "steps": args.steps, "rows": rows,
-              **benchlib.environment_info()}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2))
+            report = {"device": str(jax.devices()[0]), "batch": args.batch, "steps": args.steps, "rows": rows,
+                      **benchlib.environment_info()}
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(report, indent=2))  # after each row: a cut-off run keeps them
     print(f"{'N':>4} {'seen':>5} {'obs':>5} {'env-steps/s':>12} {'agent-steps/s':>14} {'train agent-steps/s':>20}")
     for r in rows:
         tr = r.get("train", {}).get("agent_steps_per_s_best")
