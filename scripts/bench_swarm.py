@@ -3,8 +3,8 @@
 Each swarm scene has N pursuers, K = N / 4 evaders (so ceil(N / K) = 4 pursuers capture
 one), N obstacles, and an arena scaled to the default scene's density
 (`builder.scaled_arena_half`). A pursuer observes its `--sense` nearest pursuers and
-nearest obstacles (O(N k) per env step), or with `--all-pursuers` every other pursuer
-too (O(N^2)), the growth this script shows beside it. For each N: the env step (MJX with
+nearest obstacles and its 2 nearest uncaptured evaders (O(N k) per env step), or with
+`--all-pursuers` every other pursuer too (O(N^2)), the growth this script shows beside it. For each N: the env step (MJX with
 contacts, random actions, `benchlib.time_env`) and one MAPPO epoch with entity networks
 (rollout + update, `bench_train.measure`), in env-steps/s and agent-steps/s (env-steps
 times N), and peak memory (the device's allocator on a GPU, the process's peak RSS on a
@@ -39,7 +39,8 @@ def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8) 
     k, m = max(1, n // 4), n
     scene = write_scene(folder / f"swarm{n}.xml", n, m, n_evaders=k, overwrite=True,
                         arena_half=scaled_arena_half(n, m, k))
-    return PursuitEnv(EnvConfig(scene=str(scene), observed_pursuers=sense, observed_obstacles=obstacles_seen))
+    return PursuitEnv(EnvConfig(scene=str(scene), observed_pursuers=sense, observed_obstacles=obstacles_seen,
+                                observed_evaders=2))
 
 
 def peak_memory() -> dict:

@@ -159,3 +159,16 @@ def test_evaluation_counts_captures_per_episode(env2):
     assert success.any() and (~success).any()
     got = summarize(stats)
     assert got["evaders_captured"]["mean"] == pytest.approx(captures.mean())
+
+
+def test_sparse_sensing_sees_the_nearest_free_evaders(env2):
+    env = PursuitEnv(env2.config.replace(observed_evaders=1), check_placement=False)
+    assert env.obs_layout.n_evaders == 1 and env.obs_size == env2.obs_size - 5
+    pos = jnp.asarray(AT_WALLS, jnp.float32)  # pursuers 0, 1 near evader0, pursuers 2, 3 near evader1
+    for captured, nearest in [((False, False), [4, 4, 5, 5]), ((True, False), [5, 5, 5, 5])]:
+        obs = env.observe(pos, jnp.zeros_like(pos), jnp.asarray(FAR), jnp.asarray(captured))
+        _, _, _, evaders = env.obs_layout.split(obs)
+        np.testing.assert_allclose(np.asarray(evaders[:, 0, :2]), np.asarray(pos[np.array(nearest)] - pos[:4]),
+                                   atol=1e-6)
+    obs = env.observe(pos, jnp.zeros_like(pos), jnp.asarray(FAR), jnp.ones(2, bool))
+    np.testing.assert_array_equal(np.asarray(env.obs_layout.split(obs)[3]), 0.0)  # none left: a zero row

@@ -80,6 +80,8 @@ class EnvConfig(checks.Config):
     observed_pursuers: int | None = None
     """How many nearest other pursuers a pursuer observes; None means all N - 1. For
     swarms: the observation grows with this, not with N."""
+    observed_evaders: int | None = None
+    """How many nearest uncaptured evaders a pursuer observes; None means all K."""
 
     # --- episode starts ---
     spawn_margin: float = 0.1
@@ -137,7 +139,7 @@ class EnvConfig(checks.Config):
         checks.require_in(self, "wander_accel", 0.0, 1.0)
         checks.require_one_of(self, "mjx_substep", ("auto", "step"))
         checks.require_one_of(self, "physics", ("mjx", "pass_through"))
-        for name in ("observed_obstacles", "observed_pursuers"):
+        for name in ("observed_obstacles", "observed_pursuers", "observed_evaders"):
             if getattr(self, name) is not None:
                 checks.require_int(self, [name], low=0)
         if self.capture_pursuers is not None:

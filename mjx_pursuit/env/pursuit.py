@@ -147,6 +147,7 @@ class ObsLayout:
     k_obstacles: int
     arena_half: float
     n_evaders: int = 1
+    """Evader slots: every evader, or the nearest `observed_evaders`."""
     k_others: int | None = None
     """Other-pursuer slots; None: every other pursuer (N - 1)."""
 
@@ -279,6 +280,9 @@ class PursuitEnv:
         self.k_others = None if config.observed_pursuers is None or config.observed_pursuers >= lay.n_pursuers - 1 \
             else config.observed_pursuers
         """Other-pursuer slots when fewer than N - 1 (the nearest are seen), else None: all."""
+        self.k_evaders = None if config.observed_evaders is None or config.observed_evaders >= lay.n_evaders \
+            else config.observed_evaders
+        """Evader slots when fewer than K (the nearest uncaptured are seen), else None: all."""
         if (config.capture_pursuers or 0) > lay.n_pursuers:
             raise ValueError(f"EnvConfig.capture_pursuers = {config.capture_pursuers} is more than the scene's "
                              f"{lay.n_pursuers} pursuers ({path}); lower it or add pursuers")
@@ -302,7 +306,7 @@ class PursuitEnv:
         self.radius = jnp.asarray(lay.body_radius)  # [N + K]
         self.obstacle_radius = jnp.asarray(lay.obstacle_radius)  # [M]
         self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed] * k, jnp.float32)
-        self.obs_layout = ObsLayout(n, self.k_obs, float(self.half), k, self.k_others)
+        self.obs_layout = ObsLayout(n, self.k_obs, float(self.half), self.k_evaders or k, self.k_others)
         self.obs_size = self.obs_layout.obs_size
         self.state_size = 5 * (n + k) + 3 * self.n_obstacles + 1
         self._check_geometry()
@@ -518,6 +522,10 @@ class PursuitEnv:
             [pos[None, e] - p[:, None], vel[None, e] - v[:, None],
              jnp.broadcast_to(self.radius[None, e, None], (n, self.n_evaders, 1))], axis=-1)  # [N, K, 5]
         evaders = jnp.where(captured[None, :, None], 0.0, evaders)
+        if self.k_evaders is not None:  # the nearest free ones, nearest first (zero rows if fewer)
+            gap = jnp.where(captured[None], jnp.inf, jnp.linalg.norm(evaders[..., :2], axis=-1))  # [N, K]
+            pick = jax.lax.top_k(-gap, self.k_evaders)[1]
+            evaders = jnp.take_along_axis(evaders, pick[..., None], axis=1)
         seen = jnp.zeros((n, 0, ObsLayout.OBSTACLE), jnp.float32)
         if self.k_obs:
             rel_o = obstacles[None, :, :2] - p[:, None]  # [N, M, 2]
