@@ -4,11 +4,12 @@ Each swarm scene has N pursuers, K = N / 4 evaders (so ceil(N / K) = 4 pursuers 
 one), N obstacles, and an arena scaled to the default scene's density
 (`builder.scaled_arena_half`). A pursuer observes its `--sense` nearest pursuers and
 nearest obstacles and its 2 nearest uncaptured evaders (O(N k) per env step), or with
-`--all-pursuers` every other pursuer too (O(N^2)), the growth this script shows beside it. For each N: the env step (MJX with
-contacts, random actions, `benchlib.time_env`) and one MAPPO epoch with entity networks
-(rollout + update, `bench_train.measure`), in env-steps/s and agent-steps/s (env-steps
-times N), and peak memory (the device's allocator on a GPU, the process's peak RSS on a
-CPU, which only grows).
+`--all-pursuers` every other pursuer too (O(N^2)), the growth this script shows beside
+it. For each N: the env step (MJX with contacts, random actions, `benchlib.time_env`) and
+one MAPPO epoch with entity networks (rollout + update, `bench_train.measure`), in
+env-steps/s and agent-steps/s (env-steps times N), and peak memory (the device's
+allocator on a GPU, the process's peak RSS on a CPU, which only grows). MJX's contact
+candidates grow as (N + K)^2 whatever a pursuer senses; each row reports their number.
 
     python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
                                   [--sense 8] [--all-pursuers] [--out PATH]
@@ -43,6 +44,13 @@ def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8) 
                                 observed_evaders=2))
 
 
+def contact_candidates(env: PursuitEnv) -> int:
+    """How many contacts MJX's collision driver makes per env step (every candidate pair)."""
+    from mujoco import mjx
+
+    return int(mjx.make_data(env.mjx_model)._impl.contact.dist.shape[0])
+
+
 def peak_memory() -> dict:
     stats = jax.devices()[0].memory_stats() or {}
     if "peak_bytes_in_use" in stats:
@@ -70,7 +78,8 @@ def main(argv=None) -> dict:
         for sense in [args.sense] + ([None] if args.all_pursuers else []):
             env = swarm_env(n, folder, sense, args.sense)
             row = {"pursuers": n, "evaders": env.n_evaders, "obstacles": env.n_obstacles,
-                   "arena_half": env.half, "observed_pursuers": env.obs_layout.n_others, "obs_size": env.obs_size}
+                   "arena_half": env.half, "observed_pursuers": env.obs_layout.n_others, "obs_size": env.obs_size,
+                   "contact_candidates": contact_candidates(env)}
             got = benchlib.safe_time_env(env, args.batch, args.steps, 2)
             row["env"] = {k: got.get(k) for k in ("status", "compile_s", "best_s", "env_steps_per_s_best",
                                                   "agent_steps_per_s_best", "error")}
@@ -89,10 +98,11 @@ def main(argv=None) -> dict:
                       **benchlib.environment_info()}
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps(report, indent=2))  # after each row: a cut-off run keeps them
-    print(f"{'N':>4} {'seen':>5} {'obs':>5} {'env-steps/s':>12} {'agent-steps/s':>14} {'train agent-steps/s':>20}")
+    print(f"{'N':>4} {'seen':>5} {'obs':>5} {'contacts':>8} {'env-steps/s':>12} {'agent-steps/s':>14} "
+          f"{'train agent-steps/s':>20}")
     for r in rows:
         tr = r.get("train", {}).get("agent_steps_per_s_best")
-        print(f"{r['pursuers']:>4} {r['observed_pursuers']:>5} {r['obs_size']:>5} "
+        print(f"{r['pursuers']:>4} {r['observed_pursuers']:>5} {r['obs_size']:>5} {r['contact_candidates']:>8} "
               f"{(r['env']['env_steps_per_s_best'] or 0):>12,.0f} {(r['env']['agent_steps_per_s_best'] or 0):>14,.0f} "
               f"{(tr or 0):>20,.0f}")
     return report
