@@ -93,6 +93,7 @@ def test_pettingzoo_env_passes_the_parallel_api_test_and_renders():
     assert isinstance(rewards[a], float) and jnp.isfinite(rewards[a])
 
 
+@pytest.mark.slow  # about a minute; the jaxmarl adapter's API is checked by the test above
 def test_an_ippo_loop_on_the_multiagentenv_api_alone_beats_random():
     """scripts/ippo_jaxmarl.py trains through JaxMARL's API only, on the default scene (the
     task itself), with the smoke preset's budget of 9600 env steps."""

@@ -15,28 +15,28 @@ from mjx_pursuit.scene.builder import write_scene
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     folder = tmp_path_factory.mktemp("family")
-    return str(write_scene(folder / "plain.xml", 3, 3)), str(write_scene(folder / "big.xml", 5, 5, n_evaders=2))
+    return str(write_scene(folder / "big.xml", 5, 5, n_evaders=2)), str(write_scene(folder / "big1.xml", 5, 5))
 
 
-def test_what_sits_out_changes_nothing(scenes):
-    """A family episode that plays 3 of 5 pursuers, 1 of 2 evaders and 3 of 5 obstacles
-    steps like the 3-pursuer scene itself: the same MJX physics with contacts, reward,
-    captures, and the same entity-actor output from its padded observation."""
-    plain_path, big_path = scenes
-    cfg = EnvConfig(wander_accel=0.0, wander_turn=0.0)
-    plain = PursuitEnv(cfg.replace(scene=plain_path), check_placement=False)
-    fam = PursuitEnv(cfg.replace(scene=big_path, pursuer_counts=(2, 5), obstacle_counts=(0, 5),
-                                 evader_counts=(1, 2)), check_placement=False)
+def test_what_sits_out_changes_nothing(env, scenes):
+    """A family episode that plays 3 of 5 pursuers and 3 of 5 obstacles steps like the
+    default scene (the builder's 3 pursuers and 3 obstacles) itself: the same MJX physics
+    with contacts, reward, captures, the evader's noise, and the same entity-actor output
+    from its padded observation. (Evaders that sit out: the training test below.)"""
+    plain = env  # shared with the env tests: its step is compiled once
+    fam = PursuitEnv(plain.config.replace(scene=scenes[1], pursuer_counts=(2, 5), obstacle_counts=(0, 5)),
+                     check_placement=False)
     assert fam.is_family and not plain.is_family
     s = jax.jit(plain.reset)(jax.random.PRNGKey(3))
     fs = jax.jit(fam.reset)(jax.random.PRNGKey(0))
-    # The family state of the same episode: pursuers 3, 4 and evader 1 parked, obstacles 3, 4 absent.
+    # The family state of the same episode: pursuers 3 and 4 parked, obstacles 3 and 4 absent.
     park = fam._park()
-    on = jnp.array([True, True, True, False, False, True, False])
-    pos = jnp.asarray(park[:7]).at[:3].set(s.pos[:3]).at[5].set(s.pos[3])
-    obst = jnp.concatenate([s.obstacles, jnp.asarray(np.c_[park[7:9], np.zeros(2)], jnp.float32)])
-    captured = jnp.array([False, True])
+    on = jnp.array([True, True, True, False, False, True])
+    pos = jnp.asarray(park[:6]).at[:3].set(s.pos[:3]).at[5].set(s.pos[3])
+    obst = jnp.concatenate([s.obstacles, jnp.asarray(np.c_[park[6:8], np.zeros(2)], jnp.float32)])
+    captured = jnp.array([False])
     fs = fs.replace(pos=pos, vel=jnp.zeros_like(pos), obstacles=obst, captured=captured, body_on=on,
+                    heading=s.heading, key=s.key,
                     obs=fam.observe(pos, jnp.zeros_like(pos), obst, captured, on),
                     global_state=fam.global_state(pos, jnp.zeros_like(pos), obst, fs.t, captured, on))
     actor = make_actor_critic(plain, (16,), network="entity").actor
@@ -50,7 +50,7 @@ def test_what_sits_out_changes_nothing(scenes):
         a = jnp.asarray(rng.integers(0, 9, 3), jnp.int32)
         s, fs = step_plain(s, a), step_fam(fs, jnp.concatenate([a, jnp.array([4, 4], jnp.int32)]))
         np.testing.assert_allclose(np.asarray(fs.pos[np.array([0, 1, 2, 5])]), np.asarray(s.pos), atol=1e-4)
-        np.testing.assert_array_equal(np.asarray(fs.pos[np.array([3, 4, 6])]), park[[3, 4, 6]])  # parked, untouched
+        np.testing.assert_array_equal(np.asarray(fs.pos[np.array([3, 4])]), park[[3, 4]])  # parked, untouched
         assert float(fs.reward) == pytest.approx(float(s.reward), abs=1e-3)
         assert int(fs.info.collisions) == int(s.info.collisions)
         assert bool(fs.info.captured) == bool(s.info.captured)
@@ -58,7 +58,7 @@ def test_what_sits_out_changes_nothing(scenes):
 
 
 def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_path):
-    """BCTD then MAPPO (entity networks) on a family, pass-through physics: the counts
+    """BC then MAPPO (entity networks) on a family, pass-through physics: the counts
     differ across the envs of one batch, the epoch learns, and evaluation reports success
     per count."""
     from mjx_pursuit.algorithms import bctd, mappo
@@ -66,12 +66,12 @@ def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_p
     from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.trainer import get_trainer
 
-    env_cfg = EnvConfig(scene=scenes[1], physics="pass_through", max_steps=20, pursuer_counts=(2, 5),
+    env_cfg = EnvConfig(scene=scenes[0], physics="pass_through", max_steps=20, pursuer_counts=(2, 5),
                         obstacle_counts=(0, 5), evader_counts=(1, 2))
     cfg = TrainConfig(
-        pretrain="bctd", total_env_steps=16 * 5, eval_episodes=32, final_eval_episodes=32, env=env_cfg,
+        pretrain="bc", total_env_steps=16 * 5, eval_episodes=32, final_eval_episodes=32, env=env_cfg,
         ppo=mappo.PPOConfig(num_envs=16, rollout_steps=5, epochs=1, minibatches=1, updates_per_epoch=1,
-                            hidden=(16,)),
+                            hidden=(16,), network="entity"),
         bctd=bctd.BCTDConfig(num_envs=16, rollout_steps=20, heldout_envs=8, sweeps=2, minibatches=2))
     summary = train(cfg, tmp_path / "run", progress=False)
     tr = get_trainer(cfg)
@@ -86,7 +86,7 @@ def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_p
 
 def test_family_config_is_checked(scenes):
     with pytest.raises(ValueError, match="pursuer_counts = \\(2, 6\\) asks for up to 6 pursuers but scene"):
-        PursuitEnv(EnvConfig(scene=scenes[1], pursuer_counts=(2, 6)), check_placement=False)
+        PursuitEnv(EnvConfig(scene=scenes[0], pursuer_counts=(2, 6)), check_placement=False)
     with pytest.raises(ValueError, match="evader_counts must be None or a pair"):
         EnvConfig(evader_counts=(0, 2))
     from mjx_pursuit.runs.config import TrainConfig
