@@ -110,3 +110,22 @@ def test_train_scene_family_on_the_command_line(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit) as stop:
         cli.main(["train", "--scene-family", "2-4,1-3", "--out", str(tmp_path / "g")])
     assert stop.value.code == 2 and "three count ranges" in capsys.readouterr().err
+
+
+def test_losses_leave_out_the_agents_that_sit_out():
+    """PPO's and BC's means run over the playing pursuers only: what the others hold,
+    however wrong, changes nothing; with every pursuer playing they are the plain means."""
+    from mjx_pursuit.learning import losses
+
+    rng = np.random.default_rng(0)
+    logits = jnp.asarray(rng.normal(size=(6, 4, 9)), jnp.float32)
+    action = jnp.asarray(rng.integers(0, 9, (6, 4)), jnp.int32)
+    old, adv = jnp.asarray(rng.normal(size=(6, 4)), jnp.float32), jnp.asarray(rng.normal(size=(6, 4)), jnp.float32)
+    mask = jnp.asarray(rng.random((6, 4)) < 0.6)
+    junk = jnp.where(mask[..., None], logits, 1e3)
+    for fn, args in [(losses.ppo_policy_loss, (action, old, adv, 0.2, 0.01)), (losses.bc_loss, (action, 0.1))]:
+        masked = jax.tree.leaves(fn(logits, *args, mask=mask))
+        np.testing.assert_allclose(jax.tree.leaves(fn(junk, *args, mask=mask)), masked, rtol=1e-6)
+        np.testing.assert_allclose(jax.tree.leaves(fn(logits, *args, mask=jnp.ones_like(mask))),
+                                   jax.tree.leaves(fn(logits, *args)), rtol=1e-6)
+        assert not np.allclose(jax.tree.leaves(fn(logits, *args)), masked)
