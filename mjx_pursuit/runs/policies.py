@@ -54,7 +54,7 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     trained_env = env if not scene else PursuitEnv(trained_cfg, check_placement=False)
     algo = cfg.learner
     nets = algo.make_networks(trained_env, cfg.algo)
-    same = _counts(env) == _counts(trained_env)
+    same = _input_counts(env) == _input_counts(trained_env)
     if same or getattr(nets, "any_counts", False):
         env.check_placement()  # a scene that cannot be played is refused after one that cannot be read
     else:
@@ -76,8 +76,15 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
     return LoadedPolicy(env, algo.greedy_policy(nets, params), raw, cfg.method, got.step, note)
 
 
-def _counts(env: PursuitEnv) -> str:
-    """What a fixed-size network's input is built for, in words."""
+def _input_counts(env: PursuitEnv) -> tuple[int, int, int, int]:
+    """What a fixed-size network's input is built for: pursuers, other-pursuer slots,
+    evader slots, observed obstacle slots."""
     lay = env.obs_layout
-    return (f"{env.n_agents} pursuers ({lay.n_others} other-pursuer slots, {lay.n_evaders} "
-            f"evader{'s' if lay.n_evaders > 1 else ''}, {lay.k_obstacles} observed obstacle slots)")
+    return env.n_agents, lay.n_others, lay.n_evaders, lay.k_obstacles
+
+
+def _counts(env: PursuitEnv) -> str:
+    """`_input_counts` in words."""
+    n, others, evaders, obstacles = _input_counts(env)
+    return (f"{n} pursuers ({others} other-pursuer slots, {evaders} "
+            f"evader{'s' if evaders > 1 else ''}, {obstacles} observed obstacle slots)")
