@@ -157,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train on a scene family: each episode plays lo-hi pursuers, obstacles and evaders "
                         "(e.g. 2-5,0-6,1-2), drawn per episode in one compiled program; the scene is --scene "
                         "or a builder scene of the largest counts")
+    t.add_argument("--sense", metavar="P,O,E", type=_sense,
+                   help="what a pursuer observes: its P nearest other pursuers, O nearest obstacles and E "
+                        "nearest uncaptured evaders, each a count or 'all' (e.g. 8,8,2 for a swarm, whose "
+                        "observation then stays the same size whatever N); default: all of each")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint (same config and scene)")
     t.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
@@ -249,6 +253,20 @@ def _family(text: str) -> tuple[tuple[int, int], ...]:
     return ranges
 
 
+def _sense(text: str) -> tuple[int | None, int | None, int | None]:
+    """'8,8,2' -> (8, 8, 2): nearest pursuers, obstacles, evaders observed; 'all' is None."""
+    parts = text.split(",")
+    try:
+        got = tuple(None if p.strip() == "all" else int(p) for p in parts)
+    except ValueError:
+        got = ()
+    if len(got) != 3 or any(v is not None and v < 0 for v in got):
+        raise argparse.ArgumentTypeError(
+            f"expected three counts P,O,E such as 8,8,2 (pursuers, obstacles, evaders; 'all' for every one), "
+            f"got {text!r}")
+    return got
+
+
 def _family_env(env_cfg, ranges):
     """The env config of a scene family: its counts, on the given scene or, without one,
     a builder scene of the family's largest counts (written to a temporary file; the run
@@ -322,6 +340,9 @@ def cmd_train(args) -> dict:
         cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
     if args.scene_family:
         cfg = cfg.replace(env=_family_env(cfg.env, args.scene_family))
+    if args.sense:
+        p, o, e = args.sense
+        cfg = cfg.replace(env=cfg.env.replace(observed_pursuers=p, observed_obstacles=o, observed_evaders=e))
     if args.total_env_steps:
         cfg = cfg.replace(total_env_steps=args.total_env_steps)
     try:

@@ -2,17 +2,20 @@
 
 Each swarm scene has N pursuers, K = N / 4 evaders (so ceil(N / K) = 4 pursuers capture
 one), N obstacles, and an arena scaled to the default scene's density
-(`builder.scaled_arena_half`). A pursuer observes its `--sense` nearest pursuers and
-nearest obstacles and its 2 nearest uncaptured evaders (O(N k) per env step), or with
-`--all-pursuers` every other pursuer too (O(N^2)), the growth this script shows beside
-it. For each N: the env step (MJX with contacts, random actions, `benchlib.time_env`) and
-one MAPPO epoch with entity networks (rollout + update, `bench_train.measure`), in
+(`builder.scaled_arena_half`); MJX keeps at most `--max-contacts` contacts per physics
+step, the nearest (default `auto`, two per body, `builder.swarm_max_contacts`; `all`
+keeps one per candidate pair, and those grow as (N + K + M)^2). A pursuer observes its
+`--sense` nearest pursuers and nearest obstacles and its 2 nearest uncaptured evaders
+(O(N k) per env step), or with `--all-pursuers` every other pursuer too (O(N^2)), the
+growth this script shows beside it. For each N: the env step (MJX with contacts, random
+actions, `benchlib.time_env`) and one MAPPO epoch (rollout + update, `bench_train.measure`), in
 env-steps/s and agent-steps/s (env-steps times N), and peak memory (the device's
-allocator on a GPU, the process's peak RSS on a CPU, which only grows). MJX's contact
-candidates grow as (N + K)^2 whatever a pursuer senses; each row reports their number.
+allocator on a GPU, the process's peak RSS on a CPU, which only grows). Each row reports
+the candidate pairs and the contacts MJX keeps.
 
     python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
-                                  [--sense 8] [--all-pursuers] [--out PATH]
+                                  [--sense 8] [--all-pursuers] [--max-contacts auto|all|C]
+                                  [--network entity|mlp] [--dtype float32|bfloat16] [--out PATH]
 """
 
 from __future__ import annotations
@@ -32,23 +35,39 @@ import jax  # noqa: E402
 
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
-from mjx_pursuit.scene.builder import scaled_arena_half, write_scene  # noqa: E402
+from mjx_pursuit.scene.builder import scaled_arena_half, swarm_max_contacts, write_scene  # noqa: E402
 
 
-def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8) -> PursuitEnv:
-    """The swarm scene of N pursuers, its env sensing the `sense` nearest (None: all)."""
+def swarm_scene(n: int, path: Path, max_contacts: str = "auto") -> Path:
+    """The swarm scene of N pursuers (K = N / 4 evaders, N obstacles, the default density),
+    MJX keeping `max_contacts` contacts: 'auto' (two per body), 'all' or a number."""
     k, m = max(1, n // 4), n
-    scene = write_scene(folder / f"swarm{n}.xml", n, m, n_evaders=k, overwrite=True,
-                        arena_half=scaled_arena_half(n, m, k))
+    cap = {"auto": swarm_max_contacts(n, k), "all": None}.get(max_contacts)
+    cap = int(max_contacts) if cap is None and max_contacts != "all" else cap
+    return write_scene(path, n, m, n_evaders=k, overwrite=True, arena_half=scaled_arena_half(n, m, k),
+                       max_contacts=cap)
+
+
+def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8,
+              max_contacts: str = "auto") -> PursuitEnv:
+    """The swarm scene's env, sensing the `sense` nearest pursuers (None: all)."""
+    scene = swarm_scene(n, folder / f"swarm{n}_{max_contacts}.xml", max_contacts)
     return PursuitEnv(EnvConfig(scene=str(scene), observed_pursuers=sense, observed_obstacles=obstacles_seen,
                                 observed_evaders=2))
 
 
-def contact_candidates(env: PursuitEnv) -> int:
-    """How many contacts MJX's collision driver makes per env step (every candidate pair)."""
+def contact_rows(env: PursuitEnv) -> int:
+    """How many contacts MJX's collision driver keeps per physics step (rows of the solver)."""
     from mujoco import mjx
 
     return int(mjx.make_data(env.mjx_model)._impl.contact.dist.shape[0])
+
+
+def candidate_pairs(env: PursuitEnv) -> int:
+    """How many geom pairs MJX's collision tests per physics step: bodies with bodies,
+    bodies with obstacles and walls (the static geoms never meet each other)."""
+    bodies = env.n_agents + env.n_evaders
+    return bodies * (bodies - 1) // 2 + bodies * (env.n_obstacles + 4)
 
 
 def peak_memory() -> dict:
@@ -66,6 +85,11 @@ def main(argv=None) -> dict:
     p.add_argument("--train-batch", type=int, default=None, help="envs of the MAPPO epoch (default: --batch)")
     p.add_argument("--sense", type=int, default=8, help="nearest pursuers (and obstacles) a pursuer observes")
     p.add_argument("--all-pursuers", action="store_true", help="also time sensing every other pursuer")
+    p.add_argument("--max-contacts", default="auto",
+                   help="contacts MJX keeps per physics step: auto (two per body), all (every candidate pair) or C")
+    p.add_argument("--network", default="entity", choices=("entity", "mlp"), help="MAPPO's networks in the epoch")
+    p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"),
+                   help="the networks' compute dtype in the epoch")
     p.add_argument("--no-train", action="store_true", help="time the env only")
     p.add_argument("--out", default="outputs/bench_swarm.json")
     args = p.parse_args(argv)
@@ -76,18 +100,20 @@ def main(argv=None) -> dict:
     folder = Path(tempfile.mkdtemp(prefix="swarm_"))
     for n in (int(v) for v in args.pursuers.split(",")):
         for sense in [args.sense] + ([None] if args.all_pursuers else []):
-            env = swarm_env(n, folder, sense, args.sense)
+            env = swarm_env(n, folder, sense, args.sense, args.max_contacts)
             row = {"pursuers": n, "evaders": env.n_evaders, "obstacles": env.n_obstacles,
                    "arena_half": env.half, "observed_pursuers": env.obs_layout.n_others, "obs_size": env.obs_size,
-                   "contact_candidates": contact_candidates(env)}
+                   "candidate_pairs": candidate_pairs(env), "contacts": contact_rows(env),
+                   "max_contacts": args.max_contacts}
             got = benchlib.safe_time_env(env, args.batch, args.steps, 2)
             row["env"] = {k: got.get(k) for k in ("status", "compile_s", "best_s", "env_steps_per_s_best",
                                                   "agent_steps_per_s_best", "error")}
             if not args.no_train and got["status"] == "ok":
                 try:
                     t = measure(env, args.train_batch or args.batch, epochs=2, updates=2, minibatches=4,
-                                network="entity")
-                    row["train"] = {"compile_s": t["compile_s"], "env_steps_per_s_best": t["env_steps_per_s_best"],
+                                network=args.network, compute_dtype=args.dtype)
+                    row["train"] = {"network": args.network, "dtype": args.dtype, "compile_s": t["compile_s"],
+                                    "env_steps_per_s_best": t["env_steps_per_s_best"],
                                     "agent_steps_per_s_best": t["env_steps_per_s_best"] * n}
                 except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
                     row["train"] = {"status": "oom" if benchlib.is_oom(err) else "error", "error": str(err)[:500]}
@@ -98,11 +124,12 @@ def main(argv=None) -> dict:
                       **benchlib.environment_info()}
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps(report, indent=2))  # after each row: a cut-off run keeps them
-    print(f"{'N':>4} {'seen':>5} {'obs':>5} {'contacts':>8} {'env-steps/s':>12} {'agent-steps/s':>14} "
+    print(f"{'N':>4} {'seen':>5} {'obs':>5} {'pairs':>6} {'contacts':>8} {'env-steps/s':>12} {'agent-steps/s':>14} "
           f"{'train agent-steps/s':>20}")
     for r in rows:
         tr = r.get("train", {}).get("agent_steps_per_s_best")
-        print(f"{r['pursuers']:>4} {r['observed_pursuers']:>5} {r['obs_size']:>5} {r['contact_candidates']:>8} "
+        print(f"{r['pursuers']:>4} {r['observed_pursuers']:>5} {r['obs_size']:>5} {r['candidate_pairs']:>6} "
+              f"{r['contacts']:>8} "
               f"{(r['env']['env_steps_per_s_best'] or 0):>12,.0f} {(r['env']['agent_steps_per_s_best'] or 0):>14,.0f} "
               f"{(tr or 0):>20,.0f}")
     return report

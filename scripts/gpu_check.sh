@@ -10,6 +10,11 @@
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), every method plus chase
 #   D  the obstacle-density sweep: MAPPO and BCTD+MAPPO, SEEDS seeds, half/default/double
+#   S  swarms: env and MAPPO-epoch throughput at SWARM_N pursuers (default 32,16,64) on
+#      SWARM_BATCH envs (default 8192), contacts capped at two per body
+#   R  train the 32-pursuer swarm scene (MAPPO, entity networks, 8,8,2 sensed) into
+#      SWARM_RUN (default /tmp/swarm32; resumed when it holds a run) for SWARM_TRAIN_S
+#      seconds at most; the run, less all but its newest checkpoint, ends in OUT/swarm32_run.tgz
 # STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
 # order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
 # The logs end in OUT/logs.tgz.
@@ -47,6 +52,26 @@ if [[ $parts == *D* ]]; then
     --out /tmp/density > "$out/density.log" 2>&1; quiet "$out/density.log" 8
   cp /tmp/density/density.json /tmp/density/density.png "$out/" 2>/dev/null
   (cd /tmp/density && find . -name summary.json -o -name metrics.jsonl | tar czf "$out/density_runs.tgz" -T -)
+fi
+if [[ $parts == *S* ]]; then
+  timeout ${SWARM_S:-300} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32,16,64} --batch ${SWARM_BATCH:-8192} \
+    --steps 10 --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
+fi
+if [[ $parts == *R* ]]; then
+  run=${SWARM_RUN:-/tmp/swarm32}
+  if [[ -f $run/config.json ]]; then
+    how=(--resume --scene "$run/scene.xml")
+  else
+    python3 -m mjx_pursuit.scene.builder /tmp/swarm32.xml --pursuers 32 --obstacles 32 --evaders 8 \
+      --arena-half scaled --max-contacts auto --overwrite > /dev/null
+    how=(--scene /tmp/swarm32.xml)
+  fi
+  timeout ${SWARM_TRAIN_S:-300} python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
+    --sense 8,8,2 --set eval_episodes=512 ${budget:---total-env-steps 200000000} --out "$run" \
+    > "$out/swarm32_train.log" 2>&1; quiet "$out/swarm32_train.log" 6
+  newest=$(ls -d "$run"/checkpoints/* 2>/dev/null | sort -V | tail -1)
+  (cd "$run" && find . -path ./checkpoints -prune -o -type f -print | { cat; [[ -n $newest ]] && echo "./checkpoints/$(basename "$newest")"; } \
+    | tar czf "$out/swarm32_run.tgz" -T -)
 fi
 # The logs as one archive: fewer files to copy back from a remote GPU machine.
 (cd "$out" && ls *.log >/dev/null 2>&1 && tar czf logs.tgz *.log && rm -f *.log)

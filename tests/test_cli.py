@@ -51,6 +51,12 @@ def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, m
     assert got["cfg"].ppo.num_envs == PRESETS["paper"].ppo.num_envs
     main(["train", "--network", "entity", "--out", str(tmp_path / "e")])
     assert got["cfg"].ppo.network == "entity"
+    main(["train", "--sense", "8,all,2", "--out", str(tmp_path / "s")])
+    env = got["cfg"].env
+    assert (env.observed_pursuers, env.observed_obstacles, env.observed_evaders) == (8, None, 2)
+    with pytest.raises(SystemExit):
+        main(["train", "--sense", "8,2", "--out", str(tmp_path / "s2")])
+    assert "three counts P,O,E" in capsys.readouterr().err
     assert main(["train", "--method", "qmix", "--network", "entity", "--out", str(tmp_path / "q")]) == 2
     assert "MAPPO's networks" in capsys.readouterr().err
     for item, message in [("env.capture_radius=0.3", "frozen"), ("ppo.compute_dtype=float16", "compute_dtype")]:

@@ -483,6 +483,11 @@ def test_builder_command_line_makes_the_scene_asked_for(tmp_path, capsys):
     assert (env.n_agents, env.n_obstacles) == (5, 9)
     assert main([str(out), "--pursuers", "5"]) == 2  # exists: refused without --overwrite
     assert "--overwrite" in capsys.readouterr().err
+    swarm = tmp_path / "swarm.xml"
+    assert main([str(swarm), "--pursuers", "8", "--evaders", "2", "--max-contacts", "auto"]) == 0
+    assert '<numeric name="max_contact_points" size="1" data="20"/>' in swarm.read_text()
+    assert main([str(tmp_path / "bad.xml"), "--max-contacts", "many"]) == 2
+    assert "--max-contacts" in capsys.readouterr().err and not (tmp_path / "bad.xml").exists()
     with pytest.raises(SystemExit) as e:
         main(["--help"])
     assert e.value.code == 0 and not (tmp_path / "--help").exists()

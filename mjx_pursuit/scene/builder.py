@@ -76,6 +76,7 @@ def build_spec(
     evader_radius: float = 0.04,
     obstacle_radius: float | Sequence[float] | None = None,
     physics_dt: float = PHYSICS_DT,
+    max_contacts: int | None = None,
 ) -> mujoco.MjSpec:
     """An `MjSpec` of the pursuit scene.
 
@@ -90,6 +91,10 @@ def build_spec(
       obstacle_radius: each obstacle's radius, one number for all or one per obstacle;
         None cycles through the default scene's radii.
       physics_dt: MuJoCo's timestep; the control period must be a whole multiple of it.
+      max_contacts: None, or how many contacts MJX keeps per physics step, those of least
+        distance (MuJoCo's `max_contact_points` custom numeric). MJX's collision makes one
+        contact per candidate pair, (N + K + M)^2 / 2 of them, and its solver pays for
+        each; a swarm has far fewer touching at once (`swarm_max_contacts`).
     """
     radii = _obstacle_radii(n_obstacles, obstacle_radius)
     n_obstacles = len(radii)
@@ -97,7 +102,11 @@ def build_spec(
         raise ValueError(f"n_pursuers must be at least 1, got {n_pursuers}")
     if n_evaders < 1:
         raise ValueError(f"n_evaders must be at least 1, got {n_evaders}")
+    if max_contacts is not None and (not isinstance(max_contacts, int) or max_contacts < 1):
+        raise ValueError(f"max_contacts must be a positive integer or None, got {max_contacts!r}")
     spec = mujoco.MjSpec()
+    if max_contacts is not None:
+        spec.add_numeric(name="max_contact_points", data=[max_contacts])
     spec.modelname = f"pursuit_n{n_pursuers}_m{n_obstacles}" + (f"_k{n_evaders}" if n_evaders > 1 else "")
     spec.option.timestep = physics_dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
@@ -177,6 +186,12 @@ def scaled_arena_half(n_pursuers: int, n_obstacles: int, n_evaders: int = 1) -> 
     return round(0.5 * ((n_pursuers + n_obstacles + n_evaders) / DEFAULT_DENSITY) ** 0.5, 3)
 
 
+def swarm_max_contacts(n_pursuers: int, n_evaders: int = 1) -> int:
+    """A contact budget for a swarm scene: two per body, well above the most that touch at
+    once in its rollouts (docs/performance.md), so no active contact is dropped."""
+    return 2 * (n_pursuers + n_evaders)
+
+
 def _obstacle_radii(n_obstacles: int | None, radius: float | Sequence[float] | None) -> list[float]:
     if radius is not None and not isinstance(radius, (int, float)):
         radii = [float(r) for r in radius]
@@ -212,6 +227,13 @@ def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int | None =
     return path
 
 
+def _int_arg(flag: str, text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"{flag} expects a whole number or 'auto', got {text!r}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m mjx_pursuit.scene.builder",
@@ -226,6 +248,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="one radius for all obstacles, or one per obstacle (default: the default scene's)")
     parser.add_argument("--arena-half", default="1.0",
                         help="half the arena's side, or 'scaled': the default scene's density for these counts")
+    parser.add_argument("--max-contacts", default=None,
+                        help="how many contacts MJX keeps per physics step (the nearest), or 'auto': two per "
+                             "body, for swarms (default: every candidate pair)")
     parser.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     args = parser.parse_args(argv)
     radius = args.obstacle_radius
@@ -235,8 +260,11 @@ def main(argv: list[str] | None = None) -> int:
         n_obstacles = len(_obstacle_radii(args.obstacles, radius))
         args.arena_half = (scaled_arena_half(args.pursuers, n_obstacles, args.evaders) if args.arena_half == "scaled"
                            else float(args.arena_half))
+        cap = args.max_contacts
+        if cap is not None:
+            cap = swarm_max_contacts(args.pursuers, args.evaders) if cap == "auto" else _int_arg("--max-contacts", cap)
         path = write_scene(args.out, args.pursuers, args.obstacles, n_evaders=args.evaders, obstacle_radius=radius,
-                           arena_half=args.arena_half, overwrite=args.overwrite)
+                           arena_half=args.arena_half, max_contacts=cap, overwrite=args.overwrite)
     except (ValueError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
