@@ -11,7 +11,7 @@
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), every method plus chase
 #   D  the obstacle-density sweep: MAPPO and BCTD+MAPPO, SEEDS seeds, half/default/double
 #   S  swarms: env and MAPPO-epoch throughput at SWARM_N pursuers (default 32,16,64) on
-#      SWARM_BATCH envs (default 8192), contacts capped at two per body
+#      SWARM_BATCH envs (default 8192; the epoch on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   R  train the 32-pursuer swarm scene (MAPPO, entity networks, 8,8,2 sensed) into
 #      SWARM_RUN (default /tmp/swarm32; resumed when it holds a run) for SWARM_TRAIN_S
 #      seconds at most; the run, less all but its newest checkpoint, ends in OUT/swarm32_run.tgz
@@ -55,7 +55,7 @@ if [[ $parts == *D* ]]; then
 fi
 if [[ $parts == *S* ]]; then
   timeout ${SWARM_S:-300} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32,16,64} --batch ${SWARM_BATCH:-8192} \
-    --steps 10 --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
+    --steps 10 --train-batch ${SWARM_TRAIN_BATCH:-2048} --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
 fi
 if [[ $parts == *R* ]]; then
   run=${SWARM_RUN:-/tmp/swarm32}
@@ -67,7 +67,7 @@ if [[ $parts == *R* ]]; then
     how=(--scene /tmp/swarm32.xml)
   fi
   timeout ${SWARM_TRAIN_S:-300} python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
-    --sense 8,8,2 --set eval_episodes=512 ${budget:---total-env-steps 200000000} --out "$run" \
+    --sense 8,8,2 --set eval_episodes=512 --set ppo.actor_lr=3e-4 ${budget:---total-env-steps 200000000} --out "$run" \
     > "$out/swarm32_train.log" 2>&1; quiet "$out/swarm32_train.log" 6
   newest=$(ls -d "$run"/checkpoints/* 2>/dev/null | sort -V | tail -1)
   (cd "$run" && find . -path ./checkpoints -prune -o -type f -print | { cat; [[ -n $newest ]] && echo "./checkpoints/$(basename "$newest")"; } \
