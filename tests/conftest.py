@@ -17,10 +17,29 @@ os.environ["XLA_FLAGS"] = " ".join(filter(None, [os.environ.get("XLA_FLAGS"), "-
 def smoke_config():
     """The smoke preset on the task itself (MJX with contacts), with entity networks: the
     end-to-end run that must learn (BCTD, then MAPPO), shared by the training and
-    run-machinery tests. The MLP networks train in the registry test."""
+    run-machinery tests. The MLP networks train in the registry test. Its evaluations
+    hold 64 episodes, half the preset's: evaluation is most of the run's time after
+    compiling, and 64 tell a learned policy from a random one."""
     from mjx_pursuit.runs.config import PRESETS
 
-    return PRESETS["smoke"].with_network("entity")
+    return PRESETS["smoke"].with_network("entity").replace(eval_episodes=64, final_eval_episodes=64)
+
+
+def c_mujoco_control_step(env, data, accel):
+    """One control step of C MuJoCo's `mj_step` on `env.physics_model` with the env's own
+    control law (the commanded accelerations [N + K, 2], the speed capped per substep):
+    the reference the env's MJX physics is checked against. Steps `data` in place."""
+    import mujoco
+    import numpy as np
+
+    lay, h, max_speed = env.layout, env.layout.physics_dt, np.asarray(env.max_speed)
+    for _ in range(env.n_substeps):
+        vel = data.qvel[lay.qvel_adr]
+        target = vel + accel * h
+        norm = np.linalg.norm(target, axis=1, keepdims=True)
+        target = target * np.minimum(1.0, max_speed[:, None] / np.maximum(norm, 1e-9))
+        data.ctrl[lay.ctrl_adr] = (target - vel) / h * lay.ctrl_per_accel
+        mujoco.mj_step(env.physics_model, data)
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import c_mujoco_control_step
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
@@ -115,19 +116,10 @@ def test_mjx_with_contacts_matches_c_mujoco(env):
     move = jax.jit(lambda p, v, a: env.move(p, v, a, jnp.asarray(obst)))
     p, v = jnp.asarray(pos), jnp.zeros((4, 2), jnp.float32)
     towards = np.array([[2.0, 0.0], [-1.4, 1.4], [2.0, -2.0], [0.0, -1.2]], np.float32)
-    h, max_speed = lay.physics_dt, np.asarray(env.max_speed)
-    worst = 0.0
     for step in range(30):
         accel = towards if step < 20 else rng.uniform(-2, 2, (4, 2)).astype(np.float32)
-        for _ in range(env.n_substeps):
-            vel = data.qvel[lay.qvel_adr]
-            target = vel + accel * h
-            norm = np.linalg.norm(target, axis=1, keepdims=True)
-            target = target * np.minimum(1.0, max_speed[:, None] / np.maximum(norm, 1e-9))
-            data.ctrl[lay.ctrl_adr] = (target - vel) / h * lay.ctrl_per_accel
-            mujoco.mj_step(model, data)
+        c_mujoco_control_step(env, data, accel)
         p, v = move(p, v, jnp.asarray(accel))
-        worst = max(worst, float(np.abs(np.asarray(p) - data.qpos[lay.qpos_adr]).max()))
         np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-4)
         np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-3)
     assert data.ncon > 0  # the states were in contact

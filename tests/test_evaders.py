@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import c_mujoco_control_step
 
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv
@@ -176,32 +177,30 @@ def test_sparse_sensing_sees_the_nearest_free_evaders(env2):
 
 def test_a_swarm_contact_budget_keeps_every_touching_contact(tmp_path):
     """A scene written with `max_contacts` gives MJX's solver that many contact rows in
-    place of one per candidate pair, and a crowd of bodies pushed together moves as it
-    does with every candidate kept."""
+    place of one per candidate pair, and a crowd of bodies pushed into each other and into
+    obstacles moves as C MuJoCo moves it (which keeps every contact it finds)."""
+    import mujoco
+
     from mjx_pursuit.scene.builder import swarm_max_contacts
 
     n, k, m = 8, 2, 4
     cap = swarm_max_contacts(n, k)
-    envs = [PursuitEnv(EnvConfig(scene=str(write_scene(tmp_path / f"s{c}.xml", n, m, n_evaders=k, arena_half=0.8,
-                                                       max_contacts=c))), check_placement=False)
-            for c in (None, cap)]
-    rows = [int(e.contacts(jnp.zeros((n + k, 2)), jnp.zeros((m, 3)))[1].shape[0]) for e in envs]
-    assert rows == [(n + k) * (n + k - 1) // 2 + (n + k) * (m + 4), cap]
+    env = PursuitEnv(EnvConfig(scene=str(write_scene(tmp_path / "swarm.xml", n, m, n_evaders=k, arena_half=0.8,
+                                                     max_contacts=cap))), check_placement=False)
+    assert int(env.contacts(jnp.zeros((n + k, 2)), jnp.zeros((m, 3)))[1].shape[0]) == cap  # of 125 pairs
     # Two rows of five bodies driven into each other and into two obstacles between them.
-    x = jnp.linspace(-0.6, 0.6, (n + k) // 2)
-    pos = jnp.concatenate([jnp.stack([x, jnp.full_like(x, 0.2)], 1), jnp.stack([x, jnp.full_like(x, -0.2)], 1)])
-    obstacles = jnp.asarray([[-0.3, 0.0, 0.1], [0.3, 0.0, 0.1], [2.0, 2.0, 0.1], [-2.0, 2.0, 0.1]])
-    accel = jnp.concatenate([jnp.tile(jnp.asarray([[0.0, -2.0]]), ((n + k) // 2, 1)),
-                             jnp.tile(jnp.asarray([[0.0, 2.0]]), ((n + k) // 2, 1))]) + 0.5 * jnp.sin(pos)
-
-    def run(env):
-        def body(c, _):
-            p, v = env.move(*c, accel, obstacles)
-            _, dist, margin = env.contacts(p, obstacles)
-            return (p, v), (p, jnp.sum(dist < margin))
-        return jax.jit(lambda: jax.lax.scan(body, (pos, jnp.zeros_like(pos)), None, length=10)[1])()
-
-    (p_all, touching), (p_cap, touching_cap) = run(envs[0]), run(envs[1])
-    assert int(touching.max()) >= 6  # the crowd touches: bodies and obstacles
-    np.testing.assert_array_equal(np.asarray(touching), np.asarray(touching_cap))
-    np.testing.assert_allclose(np.asarray(p_cap), np.asarray(p_all), atol=1e-4)
+    x = np.linspace(-0.6, 0.6, (n + k) // 2)
+    pos = np.concatenate([np.stack([x, np.full_like(x, 0.2)], 1), np.stack([x, np.full_like(x, -0.2)], 1)])
+    obstacles = np.asarray([[-0.3, 0.0, 0.1], [0.3, 0.0, 0.1], [2.0, 2.0, 0.1], [-2.0, 2.0, 0.1]], np.float32)
+    accel = (np.repeat([[0.0, -2.0], [0.0, 2.0]], (n + k) // 2, axis=0) + 0.5 * np.sin(pos)).astype(np.float32)
+    lay, data = env.layout, mujoco.MjData(env.physics_model)
+    data.mocap_pos[lay.obstacle_mocap, :2] = obstacles[:, :2]
+    data.qpos[lay.qpos_adr] = pos
+    move = jax.jit(lambda p, v: env.move(p, v, jnp.asarray(accel), jnp.asarray(obstacles)))
+    p, v, touching = jnp.asarray(pos, jnp.float32), jnp.zeros((n + k, 2)), []
+    for _ in range(10):
+        c_mujoco_control_step(env, data, accel)
+        p, v = move(p, v)
+        touching.append(data.ncon)
+        np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-4)
+    assert max(touching) >= 6  # the crowd touches: bodies and obstacles

@@ -58,10 +58,10 @@ def test_what_sits_out_changes_nothing(env, scenes):
 
 
 def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_path):
-    """BC then MAPPO (entity networks) on a family, pass-through physics: the counts
-    differ across the envs of one batch, the epoch learns, and evaluation reports success
-    per count."""
-    from mjx_pursuit.algorithms import bctd, mappo
+    """MAPPO (entity networks) on a family, pass-through physics: the counts differ
+    across the envs of one batch, the epoch runs to finite numbers, and evaluation reports
+    success per count. (BC's and PPO's masked losses are tested on their own.)"""
+    from mjx_pursuit.algorithms import mappo
     from mjx_pursuit.runs.config import TrainConfig
     from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.trainer import get_trainer
@@ -69,10 +69,9 @@ def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_p
     env_cfg = EnvConfig(scene=scenes[0], physics="pass_through", max_steps=20, pursuer_counts=(2, 5),
                         obstacle_counts=(0, 5), evader_counts=(1, 2))
     cfg = TrainConfig(
-        pretrain="bc", total_env_steps=16 * 5, eval_episodes=32, final_eval_episodes=32, env=env_cfg,
+        pretrain="none", total_env_steps=16 * 5, eval_episodes=32, final_eval_episodes=32, env=env_cfg,
         ppo=mappo.PPOConfig(num_envs=16, rollout_steps=5, epochs=1, minibatches=1, updates_per_epoch=1,
-                            hidden=(16,), network="entity"),
-        bctd=bctd.BCTDConfig(num_envs=16, rollout_steps=20, heldout_envs=8, sweeps=2, minibatches=2))
+                            hidden=(16,), network="entity"))
     summary = train(cfg, tmp_path / "run", progress=False)
     tr = get_trainer(cfg)
     states = jax.vmap(tr.env.reset)(jax.random.split(jax.random.PRNGKey(0), 16))

@@ -16,7 +16,8 @@ def test_two_devices_match_one():
         from mjx_pursuit.runs.trainer import Trainer
         assert len(jax.devices()) == 2, jax.devices()
         from mjx_pursuit.algorithms.mappo import PPOConfig
-        ppo = PPOConfig(num_envs=16, rollout_steps=8, epochs=1, minibatches=2, updates_per_epoch=1, hidden=(32,))
+        ppo = PPOConfig(num_envs=16, rollout_steps=8, epochs=1, minibatches=2, updates_per_epoch=1, hidden=(32,),
+                        network="mlp")
         import tempfile
         from mjx_pursuit.scene.builder import write_scene
         scene = str(write_scene(tempfile.mkdtemp() + "/tiny.xml", 2, 0))  # cheap to trace and compile

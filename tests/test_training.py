@@ -79,7 +79,7 @@ def test_resume_after_a_kill(tmp_path, monkeypatch):
     cfg = SMOKE.replace(pretrain="none", total_env_steps=3 * 8 * 4, eval_episodes=16, final_eval_episodes=16,
                         env=EnvConfig(scene=str(scene), physics="pass_through", max_steps=20),
                         ppo=SMOKE.ppo.replace(num_envs=8, rollout_steps=4, minibatches=1, updates_per_epoch=1,
-                                              hidden=(16,)))
+                                              hidden=(16,), network="mlp"))
     out = tmp_path / "killed"
     tr = train_mod.get_trainer(cfg)
     real_epoch = tr.epoch_fn
