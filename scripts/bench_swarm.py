@@ -15,7 +15,8 @@ the candidate pairs and the contacts MJX keeps.
 
     python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
                                   [--sense 8] [--all-pursuers] [--max-contacts auto|all|C]
-                                  [--network entity|mlp] [--dtype float32|bfloat16] [--out PATH]
+                                  [--network entity|mlp] [--dtype float32|bfloat16] [--touching]
+                                  [--out PATH]
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ if str(ROOT) not in sys.path:
 import jax  # noqa: E402
 
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
-from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
+from mjx_pursuit.env.pursuit import PursuitEnv, autoreset  # noqa: E402
 from mjx_pursuit.scene.builder import scaled_arena_half, swarm_max_contacts, write_scene  # noqa: E402
 
 
@@ -70,6 +71,21 @@ def candidate_pairs(env: PursuitEnv) -> int:
     return bodies * (bodies - 1) // 2 + bodies * (env.n_obstacles + 4)
 
 
+def most_touching(env: PursuitEnv, batch: int, steps: int = 30) -> int:
+    """The most contacts active at once (distance within margin) in any env over `steps`
+    APF steps from fresh starts: what a contact budget must leave room for."""
+    import jax.numpy as jnp
+
+    def run(key):
+        def body(s, _):
+            s = jax.vmap(autoreset(env))(s, jax.vmap(env.expert_action)(s))
+            _, dist, margin = jax.vmap(env.contacts)(s.pos, s.obstacles)
+            return s, jnp.max(jnp.sum(dist < margin, axis=-1))
+        return jax.lax.scan(body, jax.vmap(env.reset)(jax.random.split(key, batch)), None, length=steps)[1].max()
+
+    return int(jax.jit(run)(jax.random.PRNGKey(0)))
+
+
 def peak_memory() -> dict:
     stats = jax.devices()[0].memory_stats() or {}
     if "peak_bytes_in_use" in stats:
@@ -91,6 +107,8 @@ def main(argv=None) -> dict:
     p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"),
                    help="the networks' compute dtype in the epoch")
     p.add_argument("--no-train", action="store_true", help="time the env only")
+    p.add_argument("--touching", action="store_true",
+                   help="also report the most contacts active at once in 30 APF steps (one more compile per row)")
     p.add_argument("--out", default="outputs/bench_swarm.json")
     args = p.parse_args(argv)
     import benchlib
@@ -105,6 +123,8 @@ def main(argv=None) -> dict:
                    "arena_half": env.half, "observed_pursuers": env.obs_layout.n_others, "obs_size": env.obs_size,
                    "candidate_pairs": candidate_pairs(env), "contacts": contact_rows(env),
                    "max_contacts": args.max_contacts}
+            if args.touching:
+                row["most_touching"] = most_touching(env, args.batch)
             got = benchlib.safe_time_env(env, args.batch, args.steps, 2)
             row["env"] = {k: got.get(k) for k in ("status", "compile_s", "best_s", "env_steps_per_s_best",
                                                   "agent_steps_per_s_best", "error")}
