@@ -267,18 +267,15 @@ def _sense(text: str) -> tuple[int | None, int | None, int | None]:
     return got
 
 
-def _family_env(env_cfg, ranges):
+def _family_env(env_cfg, ranges, folder: Path):
     """The env config of a scene family: its counts, on the given scene or, without one,
-    a builder scene of the family's largest counts (written to a temporary file; the run
-    keeps its own copy)."""
-    import tempfile
-
+    a builder scene of the family's largest counts written into `folder` (the run keeps
+    its own copy)."""
     from mjx_pursuit.scene.builder import write_scene
 
     (n, m, k) = ranges
     scene = env_cfg.scene
     if scene is None:
-        folder = Path(tempfile.mkdtemp(prefix="mjx_pursuit_family_"))
         scene = str(write_scene(folder / "family.xml", n[1], m[1], n_evaders=k[1]))
     return env_cfg.replace(scene=scene, pursuer_counts=n, obstacle_counts=m, evader_counts=k)
 
@@ -324,6 +321,14 @@ def cmd_eval(args) -> dict:
 
 
 def cmd_train(args) -> dict:
+    import tempfile
+
+    # A builder scene for --scene-family lives here until the run has copied it.
+    with tempfile.TemporaryDirectory(prefix="mjx_pursuit_scene_") as scratch:
+        return _train(args, Path(scratch))
+
+
+def _train(args, scratch: Path) -> dict:
     from mjx_pursuit.runs.config import PRESETS
     from mjx_pursuit.runs.loop import train
     from mjx_pursuit.runs.overrides import apply_overrides
@@ -339,7 +344,7 @@ def cmd_train(args) -> dict:
     if args.scene:
         cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
     if args.scene_family:
-        cfg = cfg.replace(env=_family_env(cfg.env, args.scene_family))
+        cfg = cfg.replace(env=_family_env(cfg.env, args.scene_family, scratch))
     if args.sense:
         p, o, e = args.sense
         cfg = cfg.replace(env=cfg.env.replace(observed_pursuers=p, observed_obstacles=o, observed_evaders=e))

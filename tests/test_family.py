@@ -1,6 +1,8 @@
 """Scene families: envs of one batch play different counts of one scene in one compiled
 program, and what sits out changes nothing for the rest."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -95,17 +97,22 @@ def test_family_config_is_checked(scenes):
 
 
 def test_train_scene_family_on_the_command_line(tmp_path, capsys, monkeypatch):
-    """--scene-family builds a scene of the largest counts and sets the ranges; a
-    malformed one is refused in one line."""
+    """--scene-family builds a scene of the largest counts, sets the ranges and leaves no
+    scene file behind once the run has its copy; a malformed one is refused in one line."""
     from mjx_pursuit import cli
 
     got = {}
-    monkeypatch.setattr("mjx_pursuit.runs.loop.train", lambda cfg, out, **kw: got.update(cfg=cfg) or {})
+
+    def train(cfg, out, **kw):
+        got.update(cfg=cfg, env=PursuitEnv(cfg.env, check_placement=False))
+        return {}
+
+    monkeypatch.setattr("mjx_pursuit.runs.loop.train", train)
     assert cli.main(["train", "--scene-family", "2-4,1-3,1-2", "--out", str(tmp_path / "f")]) == 0
-    env = got["cfg"].env
+    env, big = got["cfg"].env, got["env"]
     assert (env.pursuer_counts, env.obstacle_counts, env.evader_counts) == ((2, 4), (1, 3), (1, 2))
-    big = PursuitEnv(env, check_placement=False)
     assert (big.n_agents, big.n_obstacles, big.n_evaders) == (4, 3, 2)
+    assert not Path(env.scene).exists()
     with pytest.raises(SystemExit) as stop:
         cli.main(["train", "--scene-family", "2-4,1-3", "--out", str(tmp_path / "g")])
     assert stop.value.code == 2 and "three count ranges" in capsys.readouterr().err
