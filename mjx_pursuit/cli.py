@@ -161,6 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what a pursuer observes: its P nearest other pursuers, O nearest obstacles and E "
                         "nearest uncaptured evaders, each a count or 'all' (e.g. 8,8,2 for a swarm, whose "
                         "observation then stays the same size whatever N); default: all of each")
+    t.add_argument("--init-from", metavar="RUN",
+                   help="start MAPPO (no pretraining) from the actor, critic and value normalisation of RUN's "
+                        "newest checkpoint (entity networks): fine-tune a policy on another scene, e.g. a swarm "
+                        "from a smaller one")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint (same config and scene)")
     t.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
@@ -345,6 +349,8 @@ def _train(args, scratch: Path) -> dict:
         cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
     if args.scene_family:
         cfg = cfg.replace(env=_family_env(cfg.env, args.scene_family, scratch))
+    if args.init_from:
+        cfg = cfg.replace(init_from=str(Path(args.init_from).resolve()), pretrain="none")
     if args.sense:
         p, o, e = args.sense
         cfg = cfg.replace(env=cfg.env.replace(observed_pursuers=p, observed_obstacles=o, observed_evaders=e))

@@ -156,6 +156,38 @@ def test_an_entity_policy_plays_scenes_of_other_counts_and_missing_checkpoints_a
         load_policy(empty)
 
 
+def test_a_run_starts_from_another_runs_networks_on_another_scene(smoke_run, tmp_path, capsys):
+    """--init-from: a MAPPO run on a scene of other counts starts from the smoke run's
+    newest actor, critic and value normalisation; a source without entity networks or
+    without a run is refused in one line, and nothing is written."""
+    from mjx_pursuit.cli import main
+    from mjx_pursuit.runs.trainer import Trainer
+    from mjx_pursuit.scene.builder import write_scene
+
+    out, _ = smoke_run
+    scene = write_scene(tmp_path / "five.xml", 5, 8, n_evaders=2)
+    cfg = SMOKE.replace(pretrain="none", init_from=str(out),
+                        env=SMOKE.env.replace(scene=str(scene), physics="pass_through"))
+    ts, rows = Trainer(cfg).pretrain()
+    source, _ = Checkpointer(out / "checkpoints").restore_latest(train_mod.get_trainer(SMOKE).template)
+    assert rows == [[]] and ts.env_states.pos.shape[2:] == (5 + 2, 2)  # [K, B, N + K, 2]
+    for name in ("actor_params", "critic_params", "value_norm"):
+        for a, b in zip(jax.tree.leaves(getattr(ts, name)), jax.tree.leaves(getattr(source, name)), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+    with pytest.raises(ValueError, match="needs method mappo without pretraining"):
+        cfg.replace(pretrain="bctd")
+    mlp = SMOKE.with_network("mlp").replace(pretrain="none", init_from=str(out))
+    source_cfg = json.loads((out / "config.json").read_text())
+    fake = tmp_path / "mlp_run"
+    fake.mkdir()
+    (fake / "config.json").write_text(json.dumps({**source_cfg, "ppo": {**source_cfg["ppo"], "network": "mlp"}}))
+    (fake / "scene.xml").write_bytes((out / "scene.xml").read_bytes())
+    with pytest.raises(ValueError, match="a warm start takes MAPPO's entity networks"):
+        Trainer(mlp.replace(init_from=str(fake)))
+    assert main(["train", "--init-from", str(tmp_path / "nothing"), "--out", str(tmp_path / "new")]) == 2
+    assert "not a training run directory" in capsys.readouterr().err and not (tmp_path / "new").exists()
+
+
 def test_corrupt_checkpoint_falls_back_by_name_or_fails_clearly(smoke_run, tmp_path):
     import shutil
 

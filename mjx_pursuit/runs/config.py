@@ -40,9 +40,16 @@ class TrainConfig(checks.Config):
     devices: int = 1
     """Devices the env batch is sharded over (data parallel; XLA reduces the gradients).
     Results do not depend on it beyond float rounding."""
+    init_from: str | None = None
+    """A run directory whose newest checkpoint starts this run: its actor, critic and
+    value normalisation (MAPPO with entity networks, no pretraining). Fine-tuning on
+    another scene, such as a swarm from a policy trained on a smaller one."""
 
     def __post_init__(self):
         registry.check(self.algorithm, self.pretrain)
+        if self.init_from is not None and (self.algorithm, self.pretrain) != ("mappo", "none"):
+            raise ValueError(f"init_from starts MAPPO from a trained run's networks, so it needs method mappo "
+                             f"without pretraining; got {self.method}")
         checks.require_int(self, ["total_env_steps", "eval_episodes", "final_eval_episodes", "keep_checkpoints",
                                   "seeds", "devices"])
         checks.require_seed(self, "seed", self.seeds)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -63,6 +64,8 @@ class Trainer:
         self._start_fn = self._pretrain_fn = None
         if algo.init_pretrain is not None:
             self._start_fn = jax.jit(jax.vmap(lambda k: Start(*algo.init_pretrain(env, nets, k))))
+        # Read now, before the run writes anything: a run that cannot start leaves no trace.
+        self._warm = warm_start(cfg, jax.eval_shape(self._start, self._keys())) if cfg.init_from else None
         if cfg.pretrain != "none":
             td = cfg.pretrain == "bctd"
             self._pretrain_fn = AheadOfTime(jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
@@ -115,6 +118,8 @@ class Trainer:
         """Fresh TrainStates [K], after BC / BCTD where the config asks for it, and each
         seed's pretraining history (empty without pretraining)."""
         cfg, keys = self.cfg, self._keys()
+        if self._warm is not None:
+            return self._state_fn(keys[:, 2], self._warm), [[] for _ in self.seeds]
         start = self._start(keys)
         if self._pretrain_fn is None:
             return self._state_fn(keys[:, 2], start), [[] for _ in self.seeds]
@@ -125,6 +130,39 @@ class Trainer:
                 for i in range(cfg.seeds)]
         value_norm = res.value_norm if cfg.pretrain == "bctd" else start.value_norm
         return self._state_fn(keys[:, 2], Start(res.actor_params, res.critic_params, value_norm)), rows
+
+
+def warm_start(cfg: TrainConfig, expected: Start) -> Start:
+    """The Start [K] of `cfg.init_from`: the actor, critic and value normalisation of that
+    run's newest checkpoint, one seed's for every seed (or seed by seed when both runs
+    train as many). `expected` is the Start this run would make (shapes only): an entity
+    network's parameters do not depend on the counts, so a run on another scene fits."""
+    from mjx_pursuit.runs import checkpoint
+    from mjx_pursuit.runs.rundir import read_run_config, run_scene
+
+    run = Path(cfg.init_from)
+    raw = read_run_config(run)
+    src = TrainConfig.from_dict(raw)
+    if src.algorithm != "mappo" or src.algo.network != "entity":
+        raise ValueError(f"--init-from {run}: that run trained {src.method} with {src.algo.network or 'its own'} "
+                         "networks; a warm start takes MAPPO's entity networks (train it with --network entity)")
+    if src.seeds not in (1, cfg.seeds):
+        raise ValueError(f"--init-from {run}: that run trained {src.seeds} seeds together; pass one of its "
+                         f"seed_<s>/ directories, or train {src.seeds} seeds")
+    src = src.replace(env=src.env.replace(scene=str(run_scene(run, raw))), devices=1, init_from=None)
+    source = Trainer(src)
+    got = checkpoint.Checkpointer(run / "checkpoints").restore_latest(source.template)
+    if got is None:
+        raise checkpoint.CheckpointError(f"--init-from {run}: no checkpoint found in {run / 'checkpoints'}")
+    ts = got[0]
+    start = Start(ts.actor_params, ts.critic_params, ts.value_norm)
+    start = jax.tree.map(lambda x: jnp.broadcast_to(x, (cfg.seeds,) + x.shape[1:]), start)
+    shapes = lambda tree: jax.tree.map(lambda x: (x.shape, x.dtype), tree)  # noqa: E731
+    if jax.tree.structure(start) != jax.tree.structure(expected) or shapes(start) != shapes(expected):
+        raise ValueError(f"--init-from {run}: its networks do not fit this run's (another network size, "
+                         "compute dtype or observation features); train with the same ppo.hidden and "
+                         "ppo.obs_features, or without --init-from")
+    return start
 
 
 def check_devices(cfg: TrainConfig) -> None:
