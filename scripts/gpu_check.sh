@@ -14,7 +14,8 @@
 #      SWARM_BATCH envs (default 8192; the epoch on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   R  train the 32-pursuer swarm scene (MAPPO, entity networks, 8,8,2 sensed) into
 #      SWARM_RUN (default /tmp/swarm32; resumed when it holds a run) for SWARM_TRAIN_S
-#      seconds at most; the run, less all but its newest checkpoint, ends in OUT/swarm32_run.tgz
+#      seconds at most, from the networks of the run in SWARM_INIT when set (--init-from); the
+#      run, less all but its newest checkpoint, ends in OUT/swarm32_run.tgz
 # STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
 # order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
 # The logs end in OUT/logs.tgz.
@@ -66,6 +67,7 @@ if [[ $parts == *R* ]]; then
       --arena-half scaled --max-contacts auto --overwrite > /dev/null
     how=(--scene /tmp/swarm32.xml)
   fi
+  [[ -n ${SWARM_INIT:-} ]] && how+=(--init-from "$SWARM_INIT")
   timeout ${SWARM_TRAIN_S:-300} python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
     --sense 8,8,2 --set eval_episodes=512 --set ppo.actor_lr=3e-4 ${budget:---total-env-steps 200000000} --out "$run" \
     > "$out/swarm32_train.log" 2>&1; quiet "$out/swarm32_train.log" 6
