@@ -43,7 +43,8 @@ class TrainConfig(checks.Config):
     init_from: str | None = None
     """A run directory whose newest checkpoint starts this run: its actor, critic and
     value normalisation (MAPPO with entity networks, no pretraining). Fine-tuning on
-    another scene, such as a swarm from a policy trained on a smaller one."""
+    another scene, such as a swarm from a policy trained on a smaller one. It is read
+    again on --resume, so keep it until the run is done."""
 
     def __post_init__(self):
         registry.check(self.algorithm, self.pretrain)
