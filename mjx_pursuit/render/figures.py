@@ -8,6 +8,9 @@ from mjx_pursuit.render.record import Episode
 from mjx_pursuit.render.video import check_writable
 from mjx_pursuit.scene.layout import SceneLayout
 
+LEGEND_BODIES = 8
+"""Scenes with more bodies get one legend entry per kind: a swarm's would not fit."""
+
 
 def trajectory_figure(episode: Episode, layout: SceneLayout, path: str | Path, *, title: str | None = None,
                       size_in: float = 6.0, dpi: int = 100, overwrite: bool = False) -> Path:
@@ -38,6 +41,11 @@ def trajectory_figure(episode: Episode, layout: SceneLayout, path: str | Path, *
         ax.plot(*xy[0], marker="s", ms=9, color=rgba, mec="black", mew=0.8, ls="none", zorder=4)
         ax.add_patch(Circle(xy[-1], float(layout.body_radius[i]), fc=rgba, ec="black", lw=0.8, zorder=5))
         handles.append(line)
+    n_bodies, n = len(layout.body_names), layout.n_pursuers
+    if n_bodies > LEGEND_BODIES:  # a swarm: one entry per kind, not one per body
+        handles = [Line2D([], [], color=tuple(episode.colours[0]), lw=2.0, label=f"{n} pursuers"),
+                   Line2D([], [], color=tuple(episode.colours[n]), lw=2.0,
+                          label=f"{n_bodies - n} evader{'s' if n_bodies - n > 1 else ''}")]
     if episode.success:
         for i in range(layout.n_pursuers, len(layout.body_names)):
             ax.add_patch(Circle(episode.pos[-1, i], episode.capture_radius, fill=False, ls="--", lw=1.0,
