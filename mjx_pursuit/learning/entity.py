@@ -30,6 +30,7 @@ import numpy as np
 
 from mjx_pursuit.env.pursuit import ObsLayout
 from mjx_pursuit.learning.features import POWERS, entity_offsets, inverse_distance_features
+from mjx_pursuit.learning.losses import masked_mean
 
 KINDS = ("pursuers", "obstacles", "evader", "walls")
 """The row kinds, in `ObsLayout.n_entities` order (the evader kind holds all K evaders)."""
@@ -56,19 +57,12 @@ def kind_slices(layout: ObsLayout) -> dict[str, slice]:
     return {k: slice(int(a), int(b)) for k, a, b in zip(KINDS, starts, ends, strict=True)}
 
 
-def masked_mean(h: jax.Array, mask: jax.Array) -> jax.Array:
-    """The mean over the rows axis (-2) of h [..., R, D] where mask [..., R] holds:
-    [..., D]; zeros where no row does."""
-    m = mask[..., None]
-    return jnp.where(m, h, 0).sum(-2) / jnp.maximum(m.sum(-2), 1)
-
-
 def masked_pool(h: jax.Array, mask: jax.Array) -> jax.Array:
     """Mean and max over the rows axis (-2) of h [..., R, D] where mask [..., R] holds:
     [..., 2 D]; zeros where no row does. Rows outside the mask never reach the output."""
     m = mask[..., None]
     big = jnp.where(m, h, -jnp.inf).max(-2, initial=-jnp.inf)
-    return jnp.concatenate([masked_mean(h, mask), jnp.where(m.sum(-2) > 0, big, 0)], -1)
+    return jnp.concatenate([masked_mean(h, mask, axis=-2), jnp.where(m.sum(-2) > 0, big, 0)], -1)
 
 
 class _Embed(nn.Module):
@@ -152,7 +146,7 @@ class EntityCritic(nn.Module):
         obstacles = jnp.concatenate([obst[..., :2], from_nearest_free(obst[..., :2]), obst[..., 2:]], -1)
         pursuers = _Embed(self.embed, self.dtype, name="pursuers")(bodies[..., :n, :])
         evaders = jnp.concatenate([bodies[..., n:, :], jnp.broadcast_to(t[..., None, :], lead + (k, 1))], -1)
-        parts = [masked_mean(_Embed(self.embed, self.dtype, name="evader")(evaders), free),
+        parts = [masked_mean(_Embed(self.embed, self.dtype, name="evader")(evaders), free, axis=-2),
                  masked_pool(pursuers, radius[..., :n] > 0),  # radius 0: sitting out (a scene family)
                  masked_pool(_Embed(self.embed, self.dtype, name="obstacles")(obstacles), obst[..., 2] > 0)]
         return _head(jnp.concatenate(parts, -1), self.hidden, 1, 1.0, self.dtype)[..., 0]

@@ -82,11 +82,14 @@ def categorical_entropy(logits: jax.Array) -> jax.Array:
     return -(jnp.exp(logp) * logp).sum(-1)
 
 
-def masked_mean(x: jax.Array, mask: jax.Array | None) -> jax.Array:
-    """The mean of x over the entries where mask holds (all of them for None)."""
+def masked_mean(x: jax.Array, mask: jax.Array | None, axis: int | None = None) -> jax.Array:
+    """The mean of x over `axis` (every axis for None), of the entries where mask holds
+    (all of them for None); zero where none does. mask lines up with x's leading axes
+    and holds for its trailing ones alike: a mask [..., R] of rows h [..., R, D]."""
     if mask is None:
-        return x.mean()
-    return jnp.where(mask, x, 0).sum() / jnp.maximum(mask.sum(), 1)
+        return x.mean(axis)
+    m = jnp.broadcast_to(jnp.reshape(mask, mask.shape + (1,) * (x.ndim - mask.ndim)), x.shape)
+    return jnp.where(m, x, 0).sum(axis) / jnp.maximum(m.sum(axis), 1)
 
 
 def ppo_policy_loss(logits: jax.Array, action: jax.Array, old_log_prob: jax.Array,
