@@ -36,17 +36,15 @@ import jax  # noqa: E402
 
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv, autoreset  # noqa: E402
-from mjx_pursuit.scene.builder import scaled_arena_half, swarm_max_contacts, write_scene  # noqa: E402
+from mjx_pursuit.scene.builder import max_contacts_arg, scaled_arena_half, write_scene  # noqa: E402
 
 
 def swarm_scene(n: int, path: Path, max_contacts: str = "auto") -> Path:
     """The swarm scene of N pursuers (K = N / 4 evaders, N obstacles, the default density),
     MJX keeping `max_contacts` contacts: 'auto' (two per body), 'all' or a number."""
     k, m = max(1, n // 4), n
-    cap = {"auto": swarm_max_contacts(n, k), "all": None}.get(max_contacts)
-    cap = int(max_contacts) if cap is None and max_contacts != "all" else cap
     return write_scene(path, n, m, n_evaders=k, overwrite=True, arena_half=scaled_arena_half(n, m, k),
-                       max_contacts=cap)
+                       max_contacts=max_contacts_arg(max_contacts, n, k))
 
 
 def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8,

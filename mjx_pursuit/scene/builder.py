@@ -227,11 +227,17 @@ def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int | None =
     return path
 
 
-def _int_arg(flag: str, text: str) -> int:
+def max_contacts_arg(text: str | None, n_pursuers: int, n_evaders: int = 1) -> int | None:
+    """A `--max-contacts` value as `build_spec`'s max_contacts: None or 'all' keeps every
+    candidate pair, 'auto' is `swarm_max_contacts`, else a whole number."""
+    if text is None or text == "all":
+        return None
+    if text == "auto":
+        return swarm_max_contacts(n_pursuers, n_evaders)
     try:
         return int(text)
     except ValueError:
-        raise ValueError(f"{flag} expects a whole number or 'auto', got {text!r}") from None
+        raise ValueError(f"--max-contacts expects a whole number, 'auto' or 'all', got {text!r}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -249,8 +255,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--arena-half", default="1.0",
                         help="half the arena's side, or 'scaled': the default scene's density for these counts")
     parser.add_argument("--max-contacts", default=None,
-                        help="how many contacts MJX keeps per physics step (the nearest), or 'auto': two per "
-                             "body, for swarms (default: every candidate pair)")
+                        help="how many contacts MJX keeps per physics step (the nearest), 'auto': two per "
+                             "body, for swarms, or 'all' (default: all, one per candidate pair)")
     parser.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     args = parser.parse_args(argv)
     radius = args.obstacle_radius
@@ -260,9 +266,7 @@ def main(argv: list[str] | None = None) -> int:
         n_obstacles = len(_obstacle_radii(args.obstacles, radius))
         args.arena_half = (scaled_arena_half(args.pursuers, n_obstacles, args.evaders) if args.arena_half == "scaled"
                            else float(args.arena_half))
-        cap = args.max_contacts
-        if cap is not None:
-            cap = swarm_max_contacts(args.pursuers, args.evaders) if cap == "auto" else _int_arg("--max-contacts", cap)
+        cap = max_contacts_arg(args.max_contacts, args.pursuers, args.evaders)
         path = write_scene(args.out, args.pursuers, args.obstacles, n_evaders=args.evaders, obstacle_radius=radius,
                            arena_half=args.arena_half, max_contacts=cap, overwrite=args.overwrite)
     except (ValueError, FileExistsError) as e:
