@@ -12,10 +12,14 @@
 #   D  the obstacle-density sweep: MAPPO and BCTD+MAPPO, SEEDS seeds, half/default/double
 #   S  swarms: env and MAPPO-epoch throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the epoch on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
-#   R  train the 32-pursuer swarm scene (MAPPO, entity networks, 8,8,2 sensed) into
-#      SWARM_RUN (default /tmp/swarm32; resumed when it holds a run) for SWARM_TRAIN_S
-#      seconds at most, from the networks of the run in SWARM_INIT when set (--init-from); the
-#      run, less all but its newest checkpoint, ends in OUT/swarm32_run.tgz
+#   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
+#      networks, 8,8,2 sensed) into SWARM8_RUN (default /tmp/swarm8) for SWARM8_S seconds at
+#      most: the start of R's curriculum; the run ends in OUT/swarm8_run.tgz
+#   R  train the 32-pursuer swarm scene (32, 8, 32; the same method) into SWARM_RUN (default
+#      /tmp/swarm32; resumed when it holds a run) for SWARM_TRAIN_S seconds at most, from the
+#      networks of the run in SWARM_INIT (--init-from), by default part 8's run when it has
+#      one; the run ends in OUT/swarm32_run.tgz
+# A run is archived with its newest checkpoint only.
 # STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
 # order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
 # The logs end in OUT/logs.tgz.
@@ -58,22 +62,31 @@ if [[ $parts == *S* ]]; then
   timeout ${SWARM_S:-300} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32,16,64} --batch ${SWARM_BATCH:-8192} \
     --steps 10 --train-batch ${SWARM_TRAIN_BATCH:-2048} --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
 fi
-if [[ $parts == *R* ]]; then
-  run=${SWARM_RUN:-/tmp/swarm32}
+# swarm NAME RUN SECONDS INIT BUILDER-ARGS...: train (or resume) one swarm run and archive it.
+swarm() {
+  local name=$1 run=$2 secs=$3 init=$4 how; shift 4
   if [[ -f $run/config.json ]]; then
     how=(--resume --scene "$run/scene.xml")
   else
-    python3 -m mjx_pursuit.scene.builder /tmp/swarm32.xml --pursuers 32 --obstacles 32 --evaders 8 \
-      --arena-half scaled --max-contacts auto --overwrite > /dev/null
-    how=(--scene /tmp/swarm32.xml)
+    python3 -m mjx_pursuit.scene.builder "/tmp/$name.xml" "$@" --arena-half scaled --max-contacts auto \
+      --overwrite > /dev/null
+    how=(--scene "/tmp/$name.xml")
+    [[ -n $init && -f $init/config.json ]] && how+=(--init-from "$init")
   fi
-  [[ -n ${SWARM_INIT:-} ]] && how+=(--init-from "$SWARM_INIT")
-  timeout ${SWARM_TRAIN_S:-300} python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
+  timeout "$secs" python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
     --sense 8,8,2 --set eval_episodes=512 --set ppo.actor_lr=3e-4 ${budget:---total-env-steps 200000000} --out "$run" \
-    > "$out/swarm32_train.log" 2>&1; quiet "$out/swarm32_train.log" 6
+    > "$out/${name}_train.log" 2>&1; quiet "$out/${name}_train.log" 6
+  local newest
   newest=$(ls -d "$run"/checkpoints/* 2>/dev/null | sort -V | tail -1)
   (cd "$run" && find . -path ./checkpoints -prune -o -type f -print | { cat; [[ -n $newest ]] && echo "./checkpoints/$(basename "$newest")"; } \
-    | tar czf "$out/swarm32_run.tgz" -T -)
+    | tar czf "$out/${name}_run.tgz" -T -)
+}
+swarm8=${SWARM8_RUN:-/tmp/swarm8}
+if [[ $parts == *8* ]]; then
+  swarm swarm8 "$swarm8" ${SWARM8_S:-300} "" --pursuers 8 --obstacles 8 --evaders 2
+fi
+if [[ $parts == *R* ]]; then
+  swarm swarm32 "${SWARM_RUN:-/tmp/swarm32}" ${SWARM_TRAIN_S:-300} "${SWARM_INIT:-$swarm8}" --pursuers 32 --obstacles 32 --evaders 8
 fi
 # The logs as one archive: fewer files to copy back from a remote GPU machine.
 (cd "$out" && ls *.log >/dev/null 2>&1 && tar czf logs.tgz *.log && rm -f *.log)
