@@ -19,6 +19,9 @@ NETWORKS = ("mlp", "entity")
 """MAPPO's actor and critic: the paper's MLPs on fixed-size inputs, or entity networks that
 run on any number of pursuers and obstacles (learning/entity.py)."""
 
+COMBINERS = ("pool", "attention")
+"""How an entity network combines the rows of one kind: a masked mean and max, or attention."""
+
 RULES = ("apf", "random", "chase")
 """The scripted policies (runs/evaluate.py)."""
 

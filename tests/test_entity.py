@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from mjx_pursuit.env.pursuit import ObsLayout
-from mjx_pursuit.learning.entity import EntityActor, EntityCritic, masked_pool
+from mjx_pursuit.learning.entity import Combine, EntityActor, EntityCritic, masked_pool
 from mjx_pursuit.learning.networks import make_actor_critic
 
 LAYOUT = ObsLayout(n_agents=4, k_obstacles=5, arena_half=1.0)
 
 
-@pytest.fixture(scope="module")
-def actor():
-    net = EntityActor(9, LAYOUT, hidden=(32,), embed=16)
+@pytest.fixture(scope="module", params=["pool", "attention"])
+def actor(request):
+    net = EntityActor(9, LAYOUT, hidden=(32,), embed=16, combiner=request.param)
     obs = jnp.zeros((LAYOUT.n_agents, LAYOUT.obs_size))
     return jax.jit(net.apply), jax.jit(net.init)(jax.random.PRNGKey(0), obs)  # jitted: one compile each
 
@@ -67,6 +67,21 @@ def test_masked_pool_reads_only_masked_rows():
     got = masked_pool(h, jnp.array([True, True, False]))
     np.testing.assert_allclose(got, [2.0, -1.0, 3.0, 2.0])
     np.testing.assert_array_equal(masked_pool(h, jnp.zeros(3, bool)), np.zeros(4))
+
+
+def test_attention_reads_only_masked_rows_and_depends_on_the_query():
+    rng = np.random.default_rng(0)
+    h, q = jnp.asarray(rng.normal(size=(5, 8)), jnp.float32), jnp.asarray(rng.normal(size=8), jnp.float32)
+    mask = jnp.array([True, True, True, False, False])
+    net = Combine("attention", heads=2)
+    params = net.init(jax.random.PRNGKey(0), h, mask, q)
+    base = net.apply(params, h, mask, q)
+    junk = h.at[3:].set(1e6)  # absent rows: weight 0, no value
+    np.testing.assert_array_equal(net.apply(params, junk, mask, q), base)
+    np.testing.assert_allclose(net.apply(params, h[jnp.array([2, 0, 1, 3, 4])], mask, q), base, atol=1e-6)
+    np.testing.assert_array_equal(net.apply(params, h, jnp.zeros(5, bool), q), np.zeros(8))
+    assert np.abs(net.apply(params, h, mask, -q) - base).max() > 1e-4  # the query steers it
+    assert np.abs(net.apply(params, h, mask.at[3].set(True), q) - base).max() > 1e-4
 
 
 def test_entity_parameters_fit_scenes_of_any_counts():

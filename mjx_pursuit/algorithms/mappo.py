@@ -47,6 +47,10 @@ class PPOConfig(checks.Config):
     scratch, MLPs after pretraining from APF, where each learned better (docs/performance.md);
     entity where no method says. A config.json written before networks could be chosen
     has no such key and reads as 'mlp'."""
+    combiner: str = "pool"
+    """How entity networks combine each kind's rows: 'pool' (masked mean and max) or
+    'attention' (multi-head, the pursuer's own embedding as the query); see
+    docs/performance.md for which learned better."""
     compute_dtype: str = "float32"
     """What the networks compute in ('float32' or 'bfloat16'; parameters, losses and
     optimiser stay float32), in BC / BCTD pretraining, the rollout and the update alike."""
@@ -65,6 +69,7 @@ class PPOConfig(checks.Config):
         checks.require_one_of(self, "compute_dtype", COMPUTE_DTYPES)
         if self.network is not None:
             checks.require_one_of(self, "network", catalog.NETWORKS)
+        checks.require_one_of(self, "combiner", catalog.COMBINERS)
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError(
                 f"PPOConfig: num_envs * rollout_steps = {self.num_envs * self.rollout_steps} must be "
@@ -93,7 +98,8 @@ class TrainState:
 
 
 def make_networks(env: PursuitEnv, cfg: PPOConfig) -> Networks:
-    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype, cfg.network or "entity")
+    return make_actor_critic(env, cfg.hidden, cfg.obs_features, cfg.compute_dtype, cfg.network or "entity",
+                             cfg.combiner)
 
 
 def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:

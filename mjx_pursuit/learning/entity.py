@@ -4,14 +4,16 @@ set of parameters runs on scenes with any number of pursuers and obstacles.
 The actor sees each entity of a pursuer's observation (the other pursuers, the observed
 obstacles, the evaders, the four walls) as one row: its offset, relative velocity, radius
 and inverse-distance features (learning/features.py). A small network per kind embeds each
-row; a masked mean and max over each kind's rows pool them, so the order within a kind does
-not matter and an absent entity (an unseen obstacle slot, a captured evader: radius 0)
-changes nothing. The
-pursuer's own state and the pooled kinds go through an MLP to the logits. No one-hot agent
+row; each kind's rows are combined, so the order within a kind does not matter and an
+absent entity (an unseen obstacle slot, a captured evader: radius 0) changes nothing. The
+combiner is `pool` (a masked mean and max over the rows) or `attention` (the pursuer's
+own embedding as the query of multi-head attention over the rows, masked). The
+pursuer's own state and the combined kinds go through an MLP to the logits. No one-hot agent
 id: the policy is the same function for every pursuer, whatever their number.
 
 The critic reads the global state the same way: each pursuer and obstacle as a row (its
-position, and offset from the nearest uncaptured evader), pooled per kind, with the
+position, and offset from the nearest uncaptured evader), combined per kind (attention's
+query is a learned vector there), with the
 evaders' rows (and the episode's time fraction) averaged over those not yet captured.
 
 Neither network's parameter shapes depend on the counts (pursuers, obstacles, evaders); the env's layout only tells them
@@ -28,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_pursuit.catalog import COMBINERS
 from mjx_pursuit.env.pursuit import ObsLayout
 from mjx_pursuit.learning.features import POWERS, entity_offsets, inverse_distance_features
 from mjx_pursuit.learning.losses import masked_mean
@@ -65,6 +68,39 @@ def masked_pool(h: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.concatenate([masked_mean(h, mask, axis=-2), jnp.where(m.sum(-2) > 0, big, 0)], -1)
 
 
+class Combine(nn.Module):
+    """A kind's rows h [..., R, D], where mask [..., R] holds, as one vector. 'pool':
+    `masked_pool` [..., 2 D]. 'attention': `heads`-head dot-product attention from query
+    [..., Q] (a learned vector when None) over the rows [..., D]; masked rows get weight 0
+    exactly and contribute no value, and no row at all gives zeros."""
+
+    kind: str = "pool"
+    heads: int = 4
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, h: jax.Array, mask: jax.Array, query: jax.Array | None = None) -> jax.Array:
+        if self.kind not in COMBINERS:
+            raise ValueError(f"combiner must be one of {COMBINERS}, got {self.kind!r}")
+        if self.kind == "pool":
+            return masked_pool(h, mask)
+        width = h.shape[-1]
+        if width % self.heads:
+            raise ValueError(f"attention: the embedding width {width} must be divisible by heads = {self.heads}")
+        if query is None:
+            seed = self.param("query", nn.initializers.normal(1.0), (width,))
+            query = jnp.broadcast_to(seed, h.shape[:-2] + (width,))
+        split = lambda x: x.reshape(x.shape[:-1] + (self.heads, width // self.heads))  # noqa: E731
+        q = split(nn.Dense(width, dtype=self.dtype, name="q")(query))  # [..., H, d]
+        k = split(nn.Dense(width, dtype=self.dtype, name="k")(h))  # [..., R, H, d]
+        v = split(jnp.where(mask[..., None], nn.Dense(width, dtype=self.dtype, name="v")(h), 0))
+        logits = jnp.einsum("...hd,...rhd->...hr", q, k) / np.sqrt(width // self.heads)
+        logits = jnp.where(mask[..., None, :], logits, -1e9)
+        w = jnp.where(mask[..., None, :], jax.nn.softmax(logits.astype(jnp.float32), -1), 0).astype(v.dtype)
+        out = jnp.einsum("...hr,...rhd->...hd", w, v).reshape(h.shape[:-2] + (width,))
+        return nn.tanh(nn.Dense(width, dtype=self.dtype, name="out")(out)) * mask.any(-1, keepdims=True)
+
+
 class _Embed(nn.Module):
     width: int
     dtype: Any = jnp.float32
@@ -91,6 +127,7 @@ class EntityActor(nn.Module):
     layout: ObsLayout
     hidden: Sequence[int] = (100, 100)
     embed: int = 64
+    combiner: str = "pool"
     dtype: Any = jnp.float32
 
     def input(self, obs: jax.Array) -> jax.Array:
@@ -106,10 +143,11 @@ class EntityActor(nn.Module):
         own = x[..., :own_n]
         rows = x[..., own_n:own_n + e * ROW].reshape(lead + (e, ROW))
         present = x[..., own_n + e * ROW:] > 0.5
-        parts = [_Embed(self.embed, self.dtype, name="own")(own)]
+        me = _Embed(self.embed, self.dtype, name="own")(own)
+        parts = [me]
         for kind, sl in kind_slices(self.layout).items():
             h = _Embed(self.embed, self.dtype, name=kind)(rows[..., sl, :])
-            parts.append(masked_pool(h, present[..., sl]))
+            parts.append(Combine(self.combiner, dtype=self.dtype, name=f"{kind}_combine")(h, present[..., sl], me))
         return _head(jnp.concatenate(parts, -1), self.hidden, self.n_actions, 0.01, self.dtype)
 
 
@@ -123,6 +161,7 @@ class EntityCritic(nn.Module):
     n_evaders: int = 1
     hidden: Sequence[int] = (100, 100)
     embed: int = 64
+    combiner: str = "pool"
     dtype: Any = jnp.float32
 
     @nn.compact
@@ -146,7 +185,9 @@ class EntityCritic(nn.Module):
         obstacles = jnp.concatenate([obst[..., :2], from_nearest_free(obst[..., :2]), obst[..., 2:]], -1)
         pursuers = _Embed(self.embed, self.dtype, name="pursuers")(bodies[..., :n, :])
         evaders = jnp.concatenate([bodies[..., n:, :], jnp.broadcast_to(t[..., None, :], lead + (k, 1))], -1)
+        combine = lambda name: Combine(self.combiner, dtype=self.dtype, name=name)  # noqa: E731
         parts = [masked_mean(_Embed(self.embed, self.dtype, name="evader")(evaders), free, axis=-2),
-                 masked_pool(pursuers, radius[..., :n] > 0),  # radius 0: sitting out (a scene family)
-                 masked_pool(_Embed(self.embed, self.dtype, name="obstacles")(obstacles), obst[..., 2] > 0)]
+                 combine("pursuers_combine")(pursuers, radius[..., :n] > 0),  # radius 0: sitting out (a family)
+                 combine("obstacles_combine")(_Embed(self.embed, self.dtype, name="obstacles")(obstacles),
+                                              obst[..., 2] > 0)]
         return _head(jnp.concatenate(parts, -1), self.hidden, 1, 1.0, self.dtype)[..., 0]

@@ -127,15 +127,17 @@ NETWORKS = catalog.NETWORKS
 
 
 def make_actor_critic(env: PursuitEnv, hidden: Sequence[int], obs_features: bool = True,
-                      compute_dtype: str = "float32", network: str = "mlp") -> ActorCritic:
+                      compute_dtype: str = "float32", network: str = "mlp", combiner: str = "pool") -> ActorCritic:
     """The pair for `env`'s agents. network 'mlp': the paper's MLPs, the actor's input with
     the inverse-distance features when `obs_features`; 'entity': the entity networks
-    (learning/entity.py, which always read the features). `compute_dtype` ('float32' or
+    (learning/entity.py, which always read the features, combining each kind's rows by
+    `combiner`, 'pool' or 'attention'). `compute_dtype` ('float32' or
     'bfloat16') is what the hidden layers compute in."""
     dtype = COMPUTE_DTYPES[compute_dtype]
     if network == "entity":
-        return ActorCritic(EntityActor(env.n_actions, env.obs_layout, tuple(hidden), dtype=dtype),
-                           EntityCritic(env.n_agents, env.n_obstacles, env.n_evaders, tuple(hidden), dtype=dtype))
+        return ActorCritic(EntityActor(env.n_actions, env.obs_layout, tuple(hidden), combiner=combiner, dtype=dtype),
+                           EntityCritic(env.n_agents, env.n_obstacles, env.n_evaders, tuple(hidden),
+                                        combiner=combiner, dtype=dtype))
     if network != "mlp":
         raise ValueError(f"network must be one of {NETWORKS}, got {network!r}")
     layout = env.obs_layout if obs_features else None

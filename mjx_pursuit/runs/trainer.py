@@ -160,8 +160,8 @@ def warm_start(cfg: TrainConfig, expected: Start) -> Start:
     shapes = lambda tree: jax.tree.map(lambda x: (x.shape, x.dtype), tree)  # noqa: E731
     if jax.tree.structure(start) != jax.tree.structure(expected) or shapes(start) != shapes(expected):
         raise ValueError(f"--init-from {run}: its networks do not fit this run's (another network size, "
-                         "compute dtype or observation features); train with the same ppo.hidden and "
-                         "ppo.obs_features, or without --init-from")
+                         "combiner, compute dtype or observation features); train with the same ppo.hidden, "
+                         "ppo.combiner and ppo.obs_features, or without --init-from")
     return start
 
 
