@@ -19,7 +19,8 @@
 #      /tmp/swarm32; resumed when it holds a run) for SWARM_TRAIN_S seconds at most, from the
 #      networks of the run in SWARM_INIT (--init-from), by default part 8's run when it has
 #      one; the run ends in OUT/swarm32_run.tgz
-# Both on SWARM_ENVS envs (default 2048). A run is archived with its newest checkpoint only.
+# Both on SWARM_ENVS envs (default 2048), entity networks combining by SWARM_COMBINER
+# (default attention, which learned the 8-pursuer swarm faster on the CPU). A run is archived with its newest checkpoint only.
 # STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
 # order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
 # The logs end in OUT/logs.tgz.
@@ -74,7 +75,7 @@ swarm() {
     [[ -n $init && -f $init/config.json ]] && how+=(--init-from "$init")
   fi
   timeout "$secs" python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
-    --sense 8,8,2 --set ppo.num_envs=${SWARM_ENVS:-2048} --set eval_episodes=512 --set ppo.actor_lr=3e-4 ${budget:---total-env-steps 200000000} --out "$run" \
+    --sense 8,8,2 --set ppo.combiner=${SWARM_COMBINER:-attention} --set ppo.num_envs=${SWARM_ENVS:-2048} --set eval_episodes=512 --set ppo.actor_lr=3e-4 ${budget:---total-env-steps 200000000} --out "$run" \
     > "$out/${name}_train.log" 2>&1; quiet "$out/${name}_train.log" 6
   local newest
   newest=$(ls -d "$run"/checkpoints/* 2>/dev/null | sort -V | tail -1)
