@@ -49,8 +49,8 @@ def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, m
           "--set", "ppo.compute_dtype=float32", "--set", "ppo.actor_lr=3e-4"])
     assert got["cfg"].ppo.compute_dtype == "float32" and got["cfg"].ppo.actor_lr == 3e-4
     assert got["cfg"].ppo.num_envs == PRESETS["paper"].ppo.num_envs
-    main(["train", "--network", "entity", "--out", str(tmp_path / "e")])
-    assert got["cfg"].ppo.network == "entity"
+    main(["train", "--network", "entity", "--set", "ppo.combiner=attention", "--out", str(tmp_path / "e")])
+    assert got["cfg"].ppo.network == "entity" and got["cfg"].ppo.combiner == "attention"
     main(["train", "--sense", "8,all,2", "--out", str(tmp_path / "s")])
     env = got["cfg"].env
     assert (env.observed_pursuers, env.observed_obstacles, env.observed_evaders) == (8, None, 2)
@@ -59,7 +59,8 @@ def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, m
     assert "three counts P,O,E" in capsys.readouterr().err
     assert main(["train", "--method", "qmix", "--network", "entity", "--out", str(tmp_path / "q")]) == 2
     assert "MAPPO's networks" in capsys.readouterr().err
-    for item, message in [("env.capture_radius=0.3", "frozen"), ("ppo.compute_dtype=float16", "compute_dtype")]:
+    for item, message in [("env.capture_radius=0.3", "frozen"), ("ppo.compute_dtype=float16", "compute_dtype"),
+                          ("ppo.combiner=sum", "combiner")]:
         assert main(["train", "--out", str(tmp_path / "b"), "--set", item]) == 2
         err = capsys.readouterr().err
         assert "--set" in err and message in err
