@@ -70,8 +70,8 @@ def masked_pool(h: jax.Array, mask: jax.Array) -> jax.Array:
 
 class Combine(nn.Module):
     """A kind's rows h [..., R, D], where mask [..., R] holds, as one vector. 'pool':
-    `masked_pool` [..., 2 D]. 'attention': `heads`-head dot-product attention from query
-    [..., Q] (a learned vector when None) over the rows [..., D]; masked rows get weight 0
+    `masked_pool`, [..., 2 D]. 'attention': `heads`-head dot-product attention from query
+    [..., Q] (a learned vector when None) over the rows, [..., D]; masked rows get weight 0
     exactly and contribute no value, and no row at all gives zeros."""
 
     kind: str = "pool"
