@@ -7,7 +7,8 @@ default scene; a builder scene of counts inside the family's range that it never
 on as a scene (--inside, default 4,5,2: pursuers, obstacles, evaders); one outside it
 (--outside, default 8,10,3); and the default scene with its obstacles edited into boxes by
 hand. Every policy is MAPPO with entity networks on the `default` preset, with the same
---total-env-steps; each is evaluated on --episodes episodes from seeds no run trained on.
+--total-env-steps and --combiner; each is evaluated on --episodes episodes from seeds no
+run trained on.
 
     python scripts/zero_shot.py --out outputs/zero_shot [--total-env-steps 640000]
 
@@ -25,6 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+from mjx_pursuit.catalog import COMBINERS  # noqa: E402  (imports nothing)
 
 
 def _counts(text: str) -> tuple[int, int, int]:
@@ -45,7 +48,7 @@ def box_scene(path: Path) -> Path:
     return path
 
 
-def run(out: Path, family, inside, outside, steps: int, episodes: int) -> dict:
+def run(out: Path, family, inside, outside, steps: int, episodes: int, combiner: str = "pool") -> dict:
     from mjx_pursuit.env.pursuit import PursuitEnv
     from mjx_pursuit.runs.config import PRESETS
     from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, RULES, evaluate
@@ -65,6 +68,7 @@ def run(out: Path, family, inside, outside, steps: int, episodes: int) -> dict:
         "box obstacles (hand-edited XML)": box_scene(scenes / "boxes.xml"),
     }
     base = PRESETS["default"].with_method("mappo").with_network("entity").replace(total_env_steps=steps)
+    base = base.replace(ppo=base.ppo.replace(combiner=combiner))
 
     def trained(name: str, env_cfg) -> Path:
         run_dir = out / name
@@ -76,7 +80,7 @@ def run(out: Path, family, inside, outside, steps: int, episodes: int) -> dict:
     (n, m, k) = family
     fam_dir = trained("family", base.env.replace(scene=str(big), pursuer_counts=n, obstacle_counts=m,
                                                  evader_counts=k))
-    report = {"family": {"pursuers": n, "obstacles": m, "evaders": k}, "total_env_steps": steps,
+    report = {"family": {"pursuers": n, "obstacles": m, "evaders": k}, "total_env_steps": steps, "combiner": combiner,
               "episodes": episodes, "family_eval": json.loads((fam_dir / "summary.json").read_text())["final_eval"],
               "rows": []}
     seed = FINAL_EVAL_OFFSET
@@ -120,6 +124,8 @@ def main(argv=None) -> dict:
     p.add_argument("--outside", type=_counts, default=(8, 10, 3), help="held-out N,M,K outside the range")
     p.add_argument("--total-env-steps", type=float, default=640_000)
     p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--combiner", choices=COMBINERS, default="pool",
+                   help="how every policy's entity networks combine each kind's rows (ppo.combiner)")
     p.add_argument("--compile-cache", metavar="DIR", default=None, help="persistent XLA cache")
     p.add_argument("--out", default="outputs/zero_shot")
     args = p.parse_args(argv)
@@ -129,7 +135,7 @@ def main(argv=None) -> dict:
     if args.compile_cache:
         enable_compile_cache(args.compile_cache)
     report = run(Path(args.out), _family(args.family), args.inside, args.outside, int(args.total_env_steps),
-                 args.episodes)
+                 args.episodes, args.combiner)
     print(to_markdown(report))
     return report
 
