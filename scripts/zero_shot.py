@@ -14,6 +14,7 @@ run trained on.
 
 writes OUT/zero_shot.json and OUT/zero_shot.md, with a run directory per policy; a run
 directory that already holds a summary.json is reused, so a stopped sweep goes on.
+--no-specialists trains the family policy alone and compares it with APF only.
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ def box_scene(path: Path) -> Path:
     return path
 
 
-def run(out: Path, family, inside, outside, steps: int, episodes: int, combiner: str = "pool") -> dict:
+def run(out: Path, family, inside, outside, steps: int, episodes: int, combiner: str = "pool",
+        specialists: bool = True) -> dict:
     from mjx_pursuit.env.pursuit import PursuitEnv
     from mjx_pursuit.runs.config import PRESETS
     from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, RULES, evaluate
@@ -86,13 +88,14 @@ def run(out: Path, family, inside, outside, steps: int, episodes: int, combiner:
     seed = FINAL_EVAL_OFFSET
     for i, (label, scene) in enumerate(held.items()):
         env = PursuitEnv(base.env.replace(scene=str(scene)))
-        spec_dir = trained(f"specialist_{i}", env.config)
         row = {"scene": label, "path": str(scene), "pursuers": env.n_agents, "obstacles": env.n_obstacles,
                "evaders": env.n_evaders}
         fam = load_policy(fam_dir, scene=str(scene))
-        spec = load_policy(spec_dir)
-        for name, e, policy in [("family", fam.env, fam.policy), ("specialist", spec.env, spec.policy),
-                                ("apf", env, RULES["apf"](env))]:
+        players = [("family", fam.env, fam.policy), ("apf", env, RULES["apf"](env))]
+        if specialists:
+            spec = load_policy(trained(f"specialist_{i}", env.config))
+            players.insert(1, ("specialist", spec.env, spec.policy))
+        for name, e, policy in players:
             got = evaluate(e, policy, episodes=episodes, seed=seed)
             row[name] = {key: got[key]["mean"] for key in ("success_rate", "episode_length", "reward",
                                                              "collisions_per_episode", "evaders_captured")}
@@ -111,9 +114,9 @@ def to_markdown(report: dict) -> str:
              f"{report['episodes']} evaluation episodes.", "",
              "| held-out scene | N, M, K | family policy | specialist | APF |", "|---|---|---|---|---|"]
     for r in report["rows"]:
+        spec = f"{r['specialist']['success_rate']:.3f}" if "specialist" in r else "—"
         lines.append(f"| {r['scene']} | {r['pursuers']}, {r['obstacles']}, {r['evaders']} | "
-                     f"{r['family']['success_rate']:.3f} | {r['specialist']['success_rate']:.3f} | "
-                     f"{r['apf']['success_rate']:.3f} |")
+                     f"{r['family']['success_rate']:.3f} | {spec} | {r['apf']['success_rate']:.3f} |")
     return "\n".join(lines)
 
 
@@ -126,6 +129,8 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--combiner", choices=COMBINERS, default="pool",
                    help="how every policy's entity networks combine each kind's rows (ppo.combiner)")
+    p.add_argument("--no-specialists", action="store_true",
+                   help="evaluate the family policy and APF only, training no specialist")
     p.add_argument("--compile-cache", metavar="DIR", default=None, help="persistent XLA cache")
     p.add_argument("--out", default="outputs/zero_shot")
     args = p.parse_args(argv)
@@ -135,7 +140,7 @@ def main(argv=None) -> dict:
     if args.compile_cache:
         enable_compile_cache(args.compile_cache)
     report = run(Path(args.out), _family(args.family), args.inside, args.outside, int(args.total_env_steps),
-                 args.episodes, args.combiner)
+                 args.episodes, args.combiner, not args.no_specialists)
     print(to_markdown(report))
     return report
 
