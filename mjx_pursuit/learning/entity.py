@@ -96,7 +96,7 @@ class Combine(nn.Module):
         v = split(jnp.where(mask[..., None], nn.Dense(width, dtype=self.dtype, name="v")(h), 0))
         logits = jnp.einsum("...hd,...rhd->...hr", q, k) / np.sqrt(width // self.heads)
         logits = jnp.where(mask[..., None, :], logits, -1e9)
-        w = jnp.where(mask[..., None, :], jax.nn.softmax(logits.astype(jnp.float32), -1), 0).astype(v.dtype)
+        w = jax.nn.softmax(logits.astype(jnp.float32), -1).astype(v.dtype)  # exp(-1e9) is 0: masked rows weigh 0
         out = jnp.einsum("...hr,...rhd->...hd", w, v).reshape(h.shape[:-2] + (width,))
         return nn.tanh(nn.Dense(width, dtype=self.dtype, name="out")(out)) * mask.any(-1, keepdims=True)
 
