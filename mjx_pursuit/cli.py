@@ -29,6 +29,9 @@ def _quiet():
     # MJX logs when its optional warp backend is missing; orbax logs each failed restore,
     # which the command reports itself.
     logging.getLogger("absl").setLevel(logging.CRITICAL)
+    # The same failed restore can leave TensorStore tasks whose exceptions asyncio logs
+    # ("Task exception was never retrieved") when they are collected, at a time that varies.
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     for name in ("mujoco.mjx", "mujoco.mjx._src.io", "mujoco.mjx.warp"):
         logging.getLogger(name).setLevel(logging.ERROR)
     default_hook = sys.unraisablehook
