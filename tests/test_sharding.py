@@ -32,6 +32,7 @@ def test_two_devices_match_one():
                 assert len(ts.env_states.pos.sharding.device_set) == 2
             for _ in range(2):
                 ts, m = tr.epoch_fn(ts)
+            assert len(tr.epoch_fn.compiled) == 1  # the epoch's output is laid out as its input
             out[n] = (jax.device_get(m), jax.device_get(ts.actor_params))
         (m1, p1), (m2, p2) = out[1], out[2]
         for k in ("policy_loss", "value_loss", "entropy", "train_episode_return"):

@@ -77,9 +77,11 @@ class Trainer:
         if self.mesh is None:
             return ts
         data, replicated = NamedSharding(self.mesh, P(None, "data")), NamedSharding(self.mesh, P())
+        # An empty array (a scene without obstacles) comes out of the epoch replicated;
+        # placed so from the start, the second epoch reuses the first one's program.
         shardings = ts.replace(**{f.name: jax.tree.map(lambda _: replicated, getattr(ts, f.name))
                                   for f in dataclasses.fields(ts) if f.name != "env_states"},
-                               env_states=jax.tree.map(lambda _: data, ts.env_states))
+                               env_states=jax.tree.map(lambda x: data if x.size else replicated, ts.env_states))
         return jax.device_put(ts, shardings)
 
     @property
