@@ -182,3 +182,23 @@ def test_fresh_train_state_can_be_donated(pass_env):
     leaves = jax.tree.leaves(ts)
     pointers = [x.unsafe_buffer_pointer() for x in leaves]
     assert len(set(pointers)) == len(pointers)
+
+
+def test_over_seeds_is_vmap_and_one_seed_is_the_function_itself():
+    """A run's programs map over the seed axis [K]; one seed skips vmap but must compute the
+    same rows, through a scan and a random draw, and pass an absent input (None) through."""
+    from mjx_pursuit.runs.trainer import over_seeds
+
+    def f(x, key, nothing):
+        total, ys = jax.lax.scan(lambda c, v: (c + v, c * v), 0.0, x)
+        return {"y": ys + jax.random.normal(key, x.shape), "total": total, "nothing": nothing}
+
+    x = jnp.arange(6.0).reshape(2, 3)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    both = jax.jit(over_seeds(f, 2))(x, keys, None)
+    assert both["total"].shape == (2,) and both["nothing"] is None
+    for i in range(2):
+        one = jax.jit(over_seeds(f, 1))(x[i:i + 1], keys[i:i + 1], None)
+        assert one["total"].shape == (1,) and one["nothing"] is None
+        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(both), strict=True):
+            np.testing.assert_allclose(a, b[i:i + 1], rtol=1e-6)

@@ -1,6 +1,6 @@
 """The compiled pieces of a run: the env, the learner's epoch, evaluation and pretraining,
-each vmapped over a leading seed axis [K] and compiled ahead of their first call so that
-compile time is measured apart from run time.
+each mapped over a leading seed axis [K] (`over_seeds`) and compiled ahead of their first
+call so that compile time is measured apart from run time.
 """
 
 from __future__ import annotations
@@ -42,6 +42,18 @@ class AheadOfTime:
         return self.compiled[sig](*args)
 
 
+def over_seeds(f, seeds: int):
+    """`jax.vmap(f)` over the leading seed axis [K]. For one seed, `f` itself on the inputs'
+    only row: the same computation, traced without vmap's second pass over every operation
+    of the body (about half the tracing time of a run's programs)."""
+    if seeds > 1:
+        return jax.vmap(f)
+
+    def one(*args):
+        return jax.tree.map(lambda x: x[None], f(*jax.tree.map(lambda x: x[0], args)))
+    return one
+
+
 class Trainer:
     """The compiled pieces of a run of `cfg`, through the learner's registry record
     (`cfg.learner`). `get_trainer` caches them per config, so runs of one config in one
@@ -52,24 +64,26 @@ class Trainer:
         self.env = env = PursuitEnv(cfg.env)
         algo = self.algorithm = cfg.learner
         self.nets = nets = algo.make_networks(env, cfg.algo)
-        self.epoch_fn = AheadOfTime(jax.jit(jax.vmap(algo.make_train_epoch(env, cfg.algo)), donate_argnums=0))
+        self.epoch_fn = AheadOfTime(jax.jit(over_seeds(algo.make_train_epoch(env, cfg.algo), cfg.seeds),
+                                            donate_argnums=0))
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
-        self.eval_fn = AheadOfTime(jax.jit(jax.vmap(
-            lambda params, keys: episode_stats(env, algo.greedy_policy(nets, params), keys))))
+        self.eval_fn = AheadOfTime(jax.jit(over_seeds(
+            lambda params, keys: episode_stats(env, algo.greedy_policy(nets, params), keys), cfg.seeds)))
         self.mesh = None
         if cfg.devices > 1:
             check_devices(cfg)
             self.mesh = Mesh(np.array(jax.devices()[:cfg.devices]), ("data",))
-        self._state_fn = jax.jit(jax.vmap(lambda k, start: algo.init_train_state(env, cfg.algo, k, start)))
+        self._state_fn = jax.jit(over_seeds(lambda k, start: algo.init_train_state(env, cfg.algo, k, start),
+                                             cfg.seeds))
         self._start_fn = self._pretrain_fn = None
         if algo.init_pretrain is not None:
-            self._start_fn = jax.jit(jax.vmap(lambda k: Start(*algo.init_pretrain(env, nets, k))))
+            self._start_fn = jax.jit(over_seeds(lambda k: Start(*algo.init_pretrain(env, nets, k)), cfg.seeds))
         # Read now, before the run writes anything: a run that cannot start leaves no trace.
         self._warm = warm_start(cfg, jax.eval_shape(self._start, self._keys())) if cfg.init_from else None
         if cfg.pretrain != "none":
             td = cfg.pretrain == "bctd"
-            self._pretrain_fn = AheadOfTime(jax.jit(jax.vmap(lambda a, c, k: bctd.pretrain(
-                env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td))))
+            self._pretrain_fn = AheadOfTime(jax.jit(over_seeds(lambda a, c, k: bctd.pretrain(
+                env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td), cfg.seeds)))
 
     def place(self, ts):
         """Shard the env batch (axis 1, after the seed axis) over the mesh and replicate
