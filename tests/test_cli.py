@@ -92,10 +92,12 @@ def test_batched_mjx_rollout_does_not_deadlock():
         run = jax.jit(lambda s: jax.lax.scan(
             lambda s, _: (jax.vmap(env.step)(s, jnp.ones((4096, env.n_agents), jnp.int32)), None),
             s, None, length=3)[0])
+        lowered = run.lower(states)
+        text = lowered.as_text().lower()  # the lowered program names its LAPACK calls
+        run = lowered.compile()
         a = run(states)
         b = run(a)  # dispatched before a is waited on
         jax.block_until_ready(b)
-        text = run.lower(states).as_text().lower()  # the lowered program names its LAPACK calls
         assert "potrf" in text or "cholesky" in text, "the env no longer factors a matrix per step"
         print("ok", jax.__version__)
     """)

@@ -33,7 +33,7 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
                                np.cumsum([r["epoch_episodes"] for r in rows[1:]]))
     assert rows[-1]["episodes"] > rows[1]["episodes"] > 0
     env = train_mod.get_trainer(SMOKE).env
-    random = evaluate(env, random_policy(env), episodes=200)
+    random = evaluate(env, random_policy(env), episodes=SMOKE.final_eval_episodes)
     final = summary["final_eval"]
     assert final["episodes"] == SMOKE.final_eval_episodes
     # On the task itself random pursuers almost never surround the evader; the smoke
