@@ -56,6 +56,21 @@ from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.scene.layout import SceneError, SceneLayout, load_model, physics_model, read_layout
 
 
+def traced_once(method):
+    """`method` jitted once per env. Every program that calls it (an epoch, an evaluation,
+    pretraining's expert rollout) then reuses one trace of it, the MJX step's above all,
+    instead of tracing it again; XLA inlines the call, so each program compiles as before."""
+    attr = f"_jitted_{method.__name__}"
+
+    @functools.wraps(method)
+    def call(self, *args, **kwargs):
+        fn = self.__dict__.get(attr)
+        if fn is None:
+            fn = self.__dict__[attr] = jax.jit(functools.partial(method, self))
+        return fn(*args, **kwargs)
+    return call
+
+
 @struct.dataclass
 class StepInfo:
     """Per-step terms, all scalars. Episode totals include this step; they describe a
@@ -458,6 +473,7 @@ class PursuitEnv:
         obstacles = jnp.concatenate([xy[nb:], obst_r[:, None]], axis=1)
         return xy[:nb], obstacles, jnp.all(ok)
 
+    @traced_once
     def reset(self, key: jax.Array) -> EnvState:
         """A fresh episode. key: a PRNG key -> EnvState with done False and zero reward."""
         key, k_place, k_head = jax.random.split(key, 3)
@@ -627,6 +643,7 @@ class PursuitEnv:
         gap = jnp.where(captured[None] & ~jnp.all(captured), jnp.inf, gap)
         return pos[n:][jnp.argmin(gap, axis=1)]
 
+    @traced_once
     def expert_action(self, state: EnvState) -> jax.Array:
         """The APF expert's action for each pursuer: attraction to its target (`targets`).
         -> [N] int32."""
@@ -688,6 +705,7 @@ class PursuitEnv:
         return pair | touching
 
     # ------------------------------------------------------------------ step
+    @traced_once
     def step(self, state: EnvState, actions: jax.Array) -> EnvState:
         """One control step for pursuer actions [N] int32, without reset: the returned
         state is the one the step reached, with its reward, `done` and, in `info`, the
