@@ -539,3 +539,16 @@ def test_reset_and_step_have_identical_types(env):
     assert step._cache_size() == 1
 
 
+
+
+def test_a_used_env_copies_and_pickles_without_its_jitted_functions(pass_env):
+    """`reset` and `step` are jitted once per env and bound to it: a copy or an unpickled
+    env must make its own, not call the original's (nor fail to pickle them)."""
+    import copy
+    import pickle
+
+    pass_env.reset(jax.random.PRNGKey(0))
+    assert any(k.startswith("_jitted_") for k in vars(pass_env))
+    for other in (copy.copy(pass_env), pickle.loads(pickle.dumps(pass_env))):
+        assert not any(k.startswith("_jitted_") or k.startswith("batch_") for k in vars(other))
+        assert other.n_agents == pass_env.n_agents and other.obs_size == pass_env.obs_size

@@ -55,12 +55,16 @@ from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.scene.layout import SceneError, SceneLayout, load_model, physics_model, read_layout
 
+_JITTED = "_jitted_"
+
 
 def traced_once(method):
     """`method` jitted once per env. Every program that calls it (an epoch, an evaluation,
-    pretraining's expert rollout) then reuses one trace of it, the MJX step's above all,
-    instead of tracing it again; XLA inlines the call, so each program compiles as before."""
-    attr = f"_jitted_{method.__name__}"
+    pretraining's expert rollout) then reuses one trace of it per input signature, the MJX
+    step's above all, instead of tracing it again; XLA inlines the call, so each program
+    compiles as before. The jitted function is kept in the env's `__dict__` (left out when
+    the env is copied or pickled), so an env's attributes are fixed once it has been called."""
+    attr = f"{_JITTED}{method.__qualname__}"
 
     @functools.wraps(method)
     def call(self, *args, **kwargs):
@@ -341,6 +345,12 @@ class PursuitEnv:
         self._geom_pursuer, self._geom_blocker = jnp.asarray(pursuer_of), jnp.asarray(blocker)
         if check_placement:
             self.check_placement()
+
+    def __getstate__(self):
+        """A copied or pickled env leaves its jitted functions behind (they are bound to this
+        env and cannot be pickled) and makes its own on first use."""
+        return {k: v for k, v in self.__dict__.items()
+                if not k.startswith(_JITTED) and k not in ("batch_reset", "batch_step")}
 
     @property
     def capture_need(self) -> int:
