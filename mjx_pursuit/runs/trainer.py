@@ -87,7 +87,8 @@ class Trainer:
 
     def place(self, ts):
         """Shard the env batch (axis 1, after the seed axis) over the mesh and replicate
-        everything else; the jitted epoch then runs data-parallel (GSPMD)."""
+        everything else, empty env-state arrays included; the jitted epoch then runs
+        data-parallel (GSPMD)."""
         if self.mesh is None:
             return ts
         data, replicated = NamedSharding(self.mesh, P(None, "data")), NamedSharding(self.mesh, P())
