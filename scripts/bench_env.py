@@ -10,9 +10,11 @@ Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps 
 --batches envs (physics, evader, observation, reward, collisions, auto-reset), with the
 pursuers' actions drawn inside the loop: uniform random actions (the env alone) by
 default, or the APF expert's (env plus expert) with --policy apf. Compiled once per
-(physics, batch, policy), compile time reported apart; the state buffer is donated; the
-best and the median of --repeats calls are reported. Out-of-memory at a batch is recorded
-in the JSON and the larger batches of that (physics, policy) are skipped.
+(physics, batch, policy), compile time reported apart (the env traces its step once, so
+the first batch's compile time holds that trace and later batches' do not); the state
+buffer is donated; the best and the median of --repeats calls are reported. Out-of-memory
+at a batch is recorded in the JSON and the larger batches of that (physics, policy) are
+skipped.
 
     python scripts/bench_env.py [--batches 256,1024,4096] [--steps 100] [--repeats 3]
                                 [--physics mjx,mjx_step,pass_through] [--policy random[,apf]]
