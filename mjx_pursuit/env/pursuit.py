@@ -347,10 +347,12 @@ class PursuitEnv:
             self.check_placement()
 
     def __getstate__(self):
-        """A copied or pickled env leaves its jitted functions behind (they are bound to this
-        env and cannot be pickled) and makes its own on first use."""
-        return {k: v for k, v in self.__dict__.items()
-                if not k.startswith(_JITTED) and k not in ("batch_reset", "batch_step")}
+        """A copied or pickled env leaves its jitted functions behind, `traced_once`'s and the
+        cached properties' (they are bound to this env and cannot be pickled), and makes its
+        own on first use."""
+        lazy = {name for cls in type(self).__mro__ for name, v in vars(cls).items()
+                if isinstance(v, functools.cached_property)}
+        return {k: v for k, v in self.__dict__.items() if not k.startswith(_JITTED) and k not in lazy}
 
     @property
     def capture_need(self) -> int:
