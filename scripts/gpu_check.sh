@@ -20,7 +20,8 @@
 #      networks of the run in SWARM_INIT (--init-from), by default part 8's run when it has
 #      one; the run ends in OUT/swarm32_run.tgz
 # Both on SWARM_ENVS envs (default 2048), entity networks combining by SWARM_COMBINER
-# (default attention, which learned the 8-pursuer swarm faster on the CPU). A run is archived with its newest checkpoint only.
+# (default attention, which learned the 8-pursuer swarm faster on the CPU). A run is
+# archived with its newest checkpoint only.
 # STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
 # order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
 # The logs end in OUT/logs.tgz.

@@ -539,8 +539,6 @@ def test_reset_and_step_have_identical_types(env):
     assert step._cache_size() == 1
 
 
-
-
 def test_a_used_env_copies_and_pickles_without_its_jitted_functions(pass_env):
     """`reset` and `step` are jitted once per env and bound to it: a copy or an unpickled
     env must make its own, not call the original's (nor fail to pickle them)."""
