@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
@@ -92,10 +93,12 @@ def view(env: PursuitEnv, policy: Policy, seed: int = 0, seconds: float | None =
     act_key = jax.random.PRNGKey(seed)
     show_state(env, model, data, state)
     period = env.config.control_dt / speed
+    before = set(threading.enumerate())
     try:
         handle = mujoco.viewer.launch_passive(model, data, show_left_ui=False, show_right_ui=False)
     except Exception as err:  # GLFW or GL could not make a window
         raise ViewerError(f"could not open the viewer window ({' '.join(str(err).split())})") from err
+    window_threads = [t for t in threading.enumerate() if t not in before]  # the viewer's own threads
     log(f"viewer: {env.layout.path}, {period:.3g} s per step; close the window or press Ctrl-C to stop")
     start = time.perf_counter()
     tick = start
@@ -121,9 +124,13 @@ def view(env: PursuitEnv, policy: Policy, seed: int = 0, seconds: float | None =
     except KeyboardInterrupt:
         pass
     finally:
+        stopped = time.perf_counter()
         handle.close()
-        deadline = time.perf_counter() + 5.0
-        while handle.is_running() and time.perf_counter() < deadline:  # let the window thread end
-            time.sleep(0.05)
-    seconds_played = round(time.perf_counter() - start, 1)
+        # is_running() is False as soon as the exit is asked for, while the window thread may still
+        # be drawing: wait for it to destroy its window, or glfw.terminate at exit pulls the window
+        # from under its last buffer swap, and the X error's handler exits a process already
+        # exiting, which can hang it.
+        for thread in window_threads:
+            thread.join(timeout=60.0)
+    seconds_played = round(stopped - start, 1)
     return {"episodes": finished, "captured": captured, "steps": steps, "seconds": seconds_played}
