@@ -1,12 +1,14 @@
 """The live viewer: without a display it says so in one line; under Xvfb it opens MuJoCo's
 window, plays the policy (the bodies appear and move) and closes cleanly."""
 
+import contextlib
 import json
 import os
 import shutil
 import struct
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -23,6 +25,50 @@ def test_view_without_a_display_is_one_line():
     out, err = _cli("--method", "apf", env=env).communicate(timeout=120)
     assert err.strip().count("\n") == 0 and "no display" in err and "mjx-pursuit render" in err, err
     assert out == ""
+
+
+class _SlowWindow:
+    """A stand-in for the viewer's handle whose window thread, like MuJoCo's, is still
+    drawing for a moment after the exit is asked for, while is_running() is already False."""
+
+    def __init__(self, model, data, **kw):
+        import mujoco
+
+        self.cam, self.exit_asked = mujoco.MjvCamera(), threading.Event()
+        self.thread = threading.Thread(target=lambda: (self.exit_asked.wait(), time.sleep(0.5)), daemon=True)
+        self.thread.start()
+
+    def is_running(self):
+        return not self.exit_asked.is_set()
+
+    def close(self):
+        self.exit_asked.set()
+
+    def lock(self):
+        return contextlib.nullcontext()
+
+    def set_texts(self, texts):
+        pass
+
+    def sync(self):
+        pass
+
+
+def test_view_returns_only_once_the_window_thread_has_ended(pass_env, monkeypatch):
+    """Returning earlier lets the process exit under the window thread (glfw.terminate while
+    it swaps buffers: an X error that hangs the exit)."""
+    import mujoco.viewer
+
+    from mjx_pursuit.render.viewer import view
+    from mjx_pursuit.runs.evaluate import random_policy
+
+    windows = []
+    monkeypatch.setattr(mujoco.viewer, "launch_passive", lambda *a, **kw: windows.append(_SlowWindow(*a, **kw))
+                        or windows[-1])
+    monkeypatch.setenv("DISPLAY", ":0")
+    played = view(pass_env, random_policy(pass_env), seconds=0.3, log=lambda line: None)
+    assert played["steps"] >= 1 and len(windows) == 1
+    assert not windows[0].thread.is_alive()
 
 
 def _screen(fbdir) -> np.ndarray:
