@@ -66,7 +66,7 @@ if [[ $parts == *S* ]]; then
     --steps 10 --train-batch ${SWARM_TRAIN_BATCH:-2048} --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
 fi
 # swarm NAME RUN SECONDS INIT ENT BUILDER-ARGS...: train (or resume) one swarm run, entropy
-# coefficient ENT, and archive it.
+# coefficient ENT (empty: the preset's), and archive it.
 swarm() {
   local name=$1 run=$2 secs=$3 init=$4 ent=$5 how; shift 5
   if [[ -f $run/config.json ]]; then
@@ -78,7 +78,7 @@ swarm() {
     [[ -n $init && -f $init/config.json ]] && how+=(--init-from "$init")
   fi
   timeout "$secs" python3 -m mjx_pursuit.cli train --method mappo --preset paper "${how[@]}" \
-    --sense 8,8,2 --set ppo.combiner=${SWARM_COMBINER:-attention} --set ppo.num_envs=${SWARM_ENVS:-2048} --set eval_episodes=512 --set ppo.actor_lr=3e-4 --set ppo.ent_coef=$ent ${budget:---total-env-steps 200000000} --out "$run" \
+    --sense 8,8,2 --set ppo.combiner=${SWARM_COMBINER:-attention} --set ppo.num_envs=${SWARM_ENVS:-2048} --set eval_episodes=512 --set ppo.actor_lr=3e-4 ${ent:+--set ppo.ent_coef=$ent} ${budget:---total-env-steps 200000000} --out "$run" \
     > "$out/${name}_train.log" 2>&1; quiet "$out/${name}_train.log" 6
   local newest
   newest=$(ls -d "$run"/checkpoints/* 2>/dev/null | sort -V | tail -1)
@@ -87,10 +87,10 @@ swarm() {
 }
 swarm8=${SWARM8_RUN:-/tmp/swarm8}
 if [[ $parts == *8* ]]; then
-  swarm swarm8 "$swarm8" ${SWARM8_S:-300} "" 0.01 --pursuers 8 --obstacles 8 --evaders 2
+  swarm swarm8 "$swarm8" ${SWARM8_S:-300} "" "" --pursuers 8 --obstacles 8 --evaders 2
 fi
 if [[ $parts == *R* ]]; then
-  swarm swarm32 "${SWARM_RUN:-/tmp/swarm32}" ${SWARM_TRAIN_S:-300} "${SWARM_INIT:-$swarm8}" ${SWARM_R_ENT:-0} --pursuers 32 --obstacles 32 --evaders 8
+  swarm swarm32 "${SWARM_RUN:-/tmp/swarm32}" ${SWARM_TRAIN_S:-300} "${SWARM_INIT:-$swarm8}" "${SWARM_R_ENT:-0}" --pursuers 32 --obstacles 32 --evaders 8
 fi
 # The logs as one archive: fewer files to copy back from a remote GPU machine.
 (cd "$out" && ls *.log >/dev/null 2>&1 && tar czf logs.tgz *.log && rm -f *.log)
