@@ -108,6 +108,19 @@ def seed_problem(value: int, count: int = 1) -> str | None:
         f" with {count} seeds from it" if count > 1 else "")
 
 
+def parse_count_ranges(text: str) -> tuple[tuple[int, int], ...]:
+    """A scene family's counts: '2-5,0-6,1-2' -> ((2, 5), (0, 6), (1, 2)) for pursuers,
+    obstacles and evaders; '3' is 3-3. ValueError naming the expected form otherwise."""
+    try:
+        ranges = tuple(tuple(int(v) for v in (p.split("-") if "-" in p else (p, p))) for p in text.split(","))
+    except ValueError:
+        ranges = ()
+    if len(ranges) != 3 or any(len(r) != 2 or not 0 <= r[0] <= r[1] for r in ranges):
+        raise ValueError(f"expected three count ranges N,M,K such as 2-5,0-6,1-2 (pursuers, obstacles, evaders), "
+                         f"got {text!r}")
+    return ranges
+
+
 def from_dict(cls, d: dict):
     """An instance of the config dataclass `cls` from `dataclasses.asdict` output or its
     JSON: nested configs are built from their dicts, lists become tuples, fields missing

@@ -10,7 +10,8 @@ from conftest import c_mujoco_control_step
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv, autoreset, constant_stages_blocker, surrounded
+from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
+from mjx_pursuit.env.rules import surrounded
 from mjx_pursuit.scene.builder import build_xml, write_scene
 from mjx_pursuit.scene.layout import SceneError
 
@@ -58,7 +59,7 @@ def _box_scene(tmp_path):
 
 def _drive(env, start, vel, accel, obstacles, steps):
     """Positions [steps, N + 1, 2] of the bodies under a held command, from `start`."""
-    move = jax.jit(lambda p, v: env.move(p, v, accel, obstacles))
+    move = jax.jit(lambda p, v: env.physics.move(p, v, accel, obstacles))
     p, v, out = jnp.asarray(start, jnp.float32), jnp.asarray(vel, jnp.float32), []
     for _ in range(steps):
         p, v = move(p, v)
@@ -106,14 +107,14 @@ def test_pursuer_stops_at_an_obstacle_and_slides_past_it(env, tmp_path, shape):
 def test_mjx_with_contacts_matches_c_mujoco(env):
     """The env's MJX substeps against C MuJoCo's mj_step on the same model and states,
     control step by control step, with bodies pressed into obstacles, walls and each other."""
-    lay, model = env.layout, env.physics_model
+    lay, model = env.layout, env.physics.model
     data = mujoco.MjData(model)
     obst = np.array([[0.3, 0.0, 0.1], [-0.5, 0.5, 0.1], [0.5, -0.6, 0.1]], np.float32)
     data.mocap_pos[lay.obstacle_mocap, :2] = obst[:, :2]
     pos = np.array([[0.1, 0.02], [-0.3, 0.45], [0.85, -0.85], [0.55, -0.35]], np.float32)
     data.qpos[lay.qpos_adr] = pos
     rng = np.random.default_rng(1)
-    move = jax.jit(lambda p, v, a: env.move(p, v, a, jnp.asarray(obst)))
+    move = jax.jit(lambda p, v, a: env.physics.move(p, v, a, jnp.asarray(obst)))
     p, v = jnp.asarray(pos), jnp.zeros((4, 2), jnp.float32)
     towards = np.array([[2.0, 0.0], [-1.4, 1.4], [2.0, -2.0], [0.0, -1.2]], np.float32)
     for step in range(30):
@@ -123,35 +124,6 @@ def test_mjx_with_contacts_matches_c_mujoco(env):
         np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-4)
         np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-3)
     assert data.ncon > 0  # the states were in contact
-
-
-def test_constant_stages_equal_mjx_step(env):
-    """A substep that skips the stages whose results cannot change equals `mjx.step`, in
-    states far from the reference pose those stages were computed at, with contacts."""
-    from mujoco import mjx
-
-    assert env.constant_stages and constant_stages_blocker(env.physics_model) is None
-    rng = np.random.default_rng(3)
-    lean, full = jax.jit(env._substep), jax.jit(lambda d: mjx.step(env.mjx_model, d))
-    for _ in range(3):
-        pos = rng.uniform(-0.9, 0.9, (4, 2)).astype(np.float32)
-        obst = np.concatenate([pos[:3] + rng.uniform(-0.12, 0.12, (3, 2)), np.full((3, 1), 0.1)], 1)
-        d = env._data(jnp.asarray(pos), jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32),
-                      jnp.asarray(obst, jnp.float32))
-        d = d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
-        a, b = lean(d), full(d)
-        np.testing.assert_allclose(np.asarray(a.qpos), np.asarray(b.qpos), atol=1e-6)
-        np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
-
-
-def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
-    xml = build_xml(3, 4).replace('<joint name="pursuer0_x" type="slide"',
-                                  '<joint name="pursuer0_x" type="slide" damping="3"')
-    assert 'damping="3"' in xml
-    path = tmp_path / "damped.xml"
-    path.write_text(xml)
-    env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
-    assert not env.constant_stages and "damping" in constant_stages_blocker(env.physics_model)
 
 
 def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
@@ -180,7 +152,7 @@ def test_speed_is_capped_and_walls_hold(env):
     traj = []
     p, v = jnp.asarray([[0.5, 0.5], [-0.5, 0.5], [0.5, -0.5], [-0.5, -0.5]], jnp.float32), jnp.zeros((4, 2))
     obst = jnp.asarray([[-0.8, -0.8, 0.1]] * env.n_obstacles, jnp.float32)
-    move = jax.jit(lambda p, v: env.move(p, v, jnp.full((4, 2), 2.0), obst))
+    move = jax.jit(lambda p, v: env.physics.move(p, v, jnp.full((4, 2), 2.0), obst))
     for _ in range(40):  # full acceleration towards the corner (1, 1)
         p, v = move(p, v)
         assert np.all(np.linalg.norm(np.asarray(v), axis=1) <= np.asarray(env.max_speed) + 1e-4)
@@ -298,7 +270,7 @@ def test_collision_count_and_penalty_on_hand_built_contact_states(env):
     cfg, r = env.config, float(env.radius[0])
     obst = jnp.asarray([[-0.5, -0.5 + 0.1 + r + 0.004, 0.1]] + FAR[1:], jnp.float32)  # 0.004 from pursuer 2
     pos = jnp.asarray([[0.0, 0.0], [0.1, 0.0], [-0.5, -0.5], [0.5, 0.3]], jnp.float32)
-    geom, dist, margin = jax.jit(env.contacts)(pos, obst)
+    geom, dist, margin = jax.jit(env.physics.contacts)(pos, obst)
     assert float(np.min(np.asarray(dist))) < 0.005 and float(np.asarray(margin).max()) > 0.004
     collisions = jax.jit(env.collisions)
     np.testing.assert_array_equal(np.asarray(collisions(pos, obst)), [True, True, True])
@@ -350,7 +322,7 @@ def test_pass_through_reference_is_the_closed_form_kinematics():
     pos = jnp.array([[0.1, -0.2], [0.3, 0.3], [-0.4, 0.1], [0.0, 0.5]], jnp.float32)
     vel = jnp.array([[0.2, 0.1], [-0.3, 0.0], [0.0, 0.0], [0.1, -0.2]], jnp.float32)
     acc = jnp.array([[2.0, 0.0], [0.0, -2.0], [1.4, 1.4], [-0.5, 0.3]], jnp.float32)
-    new_pos, new_vel = jax.jit(env.move)(pos, vel, acc, jnp.asarray(FAR, jnp.float32))
+    new_pos, new_vel = jax.jit(env.physics.move)(pos, vel, acc, jnp.asarray(FAR, jnp.float32))
     dt = env.dt
     np.testing.assert_allclose(new_pos, pos + vel * dt + 0.5 * acc * dt**2, atol=1e-6)
     np.testing.assert_allclose(new_vel, vel + acc * dt, atol=1e-6)

@@ -187,16 +187,16 @@ def test_a_swarm_contact_budget_keeps_every_touching_contact(tmp_path):
     cap = swarm_max_contacts(n, k)
     env = PursuitEnv(EnvConfig(scene=str(write_scene(tmp_path / "swarm.xml", n, m, n_evaders=k, arena_half=0.8,
                                                      max_contacts=cap))), check_placement=False)
-    assert int(env.contacts(jnp.zeros((n + k, 2)), jnp.zeros((m, 3)))[1].shape[0]) == cap  # of 125 pairs
+    assert int(env.physics.contacts(jnp.zeros((n + k, 2)), jnp.zeros((m, 3)))[1].shape[0]) == cap  # of 125 pairs
     # Two rows of five bodies driven into each other and into two obstacles between them.
     x = np.linspace(-0.6, 0.6, (n + k) // 2)
     pos = np.concatenate([np.stack([x, np.full_like(x, 0.2)], 1), np.stack([x, np.full_like(x, -0.2)], 1)])
     obstacles = np.asarray([[-0.3, 0.0, 0.1], [0.3, 0.0, 0.1], [2.0, 2.0, 0.1], [-2.0, 2.0, 0.1]], np.float32)
     accel = (np.repeat([[0.0, -2.0], [0.0, 2.0]], (n + k) // 2, axis=0) + 0.5 * np.sin(pos)).astype(np.float32)
-    lay, data = env.layout, mujoco.MjData(env.physics_model)
+    lay, data = env.layout, mujoco.MjData(env.physics.model)
     data.mocap_pos[lay.obstacle_mocap, :2] = obstacles[:, :2]
     data.qpos[lay.qpos_adr] = pos
-    move = jax.jit(lambda p, v: env.move(p, v, jnp.asarray(accel), jnp.asarray(obstacles)))
+    move = jax.jit(lambda p, v: env.physics.move(p, v, jnp.asarray(accel), jnp.asarray(obstacles)))
     p, v, touching = jnp.asarray(pos, jnp.float32), jnp.zeros((n + k, 2)), []
     for _ in range(10):
         c_mujoco_control_step(env, data, accel)

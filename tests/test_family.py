@@ -32,7 +32,7 @@ def test_what_sits_out_changes_nothing(env, scenes):
     s = jax.jit(plain.reset)(jax.random.PRNGKey(3))
     fs = jax.jit(fam.reset)(jax.random.PRNGKey(0))
     # The family state of the same episode: pursuers 3 and 4 parked, obstacles 3 and 4 absent.
-    park = fam._park()
+    park = fam.placement.park()
     on = jnp.array([True, True, True, False, False, True])
     pos = jnp.asarray(park[:6]).at[:3].set(s.pos[:3]).at[5].set(s.pos[3])
     obst = jnp.concatenate([s.obstacles, jnp.asarray(np.c_[park[6:8], np.zeros(2)], jnp.float32)])
@@ -72,7 +72,7 @@ def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_p
                         obstacle_counts=(0, 5), evader_counts=(1, 2))
     cfg = TrainConfig(
         pretrain="none", total_env_steps=16 * 5, eval_episodes=32, final_eval_episodes=32, env=env_cfg,
-        ppo=mappo.PPOConfig(num_envs=16, rollout_steps=5, epochs=1, minibatches=1, updates_per_epoch=1,
+        ppo=mappo.PPOConfig(num_envs=16, rollout_steps=5, epochs=1, minibatches=1, updates_per_iteration=1,
                             hidden=(16,), network="entity"))
     summary = train(cfg, tmp_path / "run", progress=False)
     tr = get_trainer(cfg)
@@ -92,7 +92,7 @@ def test_family_config_is_checked(scenes):
         EnvConfig(evader_counts=(0, 2))
     from mjx_pursuit.runs.config import TrainConfig
 
-    with pytest.raises(ValueError, match="a scene family trains with MAPPO"):
+    with pytest.raises(ValueError, match="a scene family trains with a learner whose losses .*mappo.*; qmix does not"):
         TrainConfig(algorithm="qmix", pretrain="none", env=EnvConfig(pursuer_counts=(2, 3)))
 
 

@@ -9,6 +9,7 @@ targets are met by better learning, never by retuning these.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Literal
 
 from mjx_pursuit import checks
@@ -40,7 +41,7 @@ class EnvConfig(checks.Config):
     mjx_substep: Literal["auto", "step"] = "auto"
     """How MJX advances a physics substep. 'step': `mjx.step`. 'auto': where the scene has
     slide joints only and nothing else makes forces depend on the state
-    (`pursuit.constant_stages_blocker`), the stages whose results are the same in every
+    (`physics.constant_stages_blocker`), the stages whose results are the same in every
     state are computed once and each substep runs the rest; otherwise `mjx.step`. Both
     give the same steps."""
 
@@ -126,6 +127,18 @@ class EnvConfig(checks.Config):
     w_step: float = 0.1
     """Weight of the step penalty -t / T_max, per pursuer."""
     r_success: float = 10.0
+
+    def as_family(self, ranges, folder) -> EnvConfig:
+        """This config on a scene family of `ranges` ((lo, hi) pursuers, obstacles,
+        evaders; `checks.parse_count_ranges`): on its own scene or, without one, on a
+        builder scene of the family's largest counts written into `folder`."""
+        from mjx_pursuit.scene.builder import write_scene
+
+        (n, m, k) = ranges
+        scene = self.scene
+        if scene is None:
+            scene = str(write_scene(Path(folder) / "family.xml", n[1], m[1], n_evaders=k[1]))
+        return self.replace(scene=scene, pursuer_counts=tuple(n), obstacle_counts=tuple(m), evader_counts=tuple(k))
 
     def __post_init__(self):
         checks.require_int(self, ["max_steps", "placement_tries"])

@@ -1,0 +1,259 @@
+"""The bodies' motion: MuJoCo's contacts and constraint solver stepped by MJX, or the
+pass-through reference without contacts.
+
+One control step of `control_dt` is a `lax.scan` of substeps of the scene's timestep.
+Obstacles are mocap bodies: each env's obstacle positions go into its `mocap_pos`. Speed
+caps act through the control: in every substep the commanded acceleration is cut so the
+velocity at the substep's end is within the body's max speed. Bodies and obstacles that
+sit an episode out (`playing`) touch nothing: their geoms' contact margin is set so far
+below zero in that env's model that no contact of theirs is ever active.
+
+Every use of MJX's internals (`mujoco.mjx._src`, `Data._impl`) in the package is in this
+module, and `check_mjx` says whether the installed MJX still has each piece it relies on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import inspect
+import io
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.scene.layout import SceneError, SceneLayout, physics_model
+
+OFF_MARGIN = -1e4
+"""A sitting-out geom's contact margin: its contacts' distance minus their margin stays
+positive, so none is ever active (MJX's contact rows are active where that is negative)."""
+
+MJX_INTERNALS = {
+    "smooth.kinematics": (smooth, "kinematics", ("m", "d")),
+    "collision_driver.collision": (collision_driver, "collision", ("m", "d")),
+    "constraint.make_constraint": (constraint, "make_constraint", ("m", "d")),
+    "forward.fwd_actuation": (forward, "fwd_actuation", ("m", "d")),
+    "forward.fwd_acceleration": (forward, "fwd_acceleration", ("m", "d")),
+    "solver.solve": (solver, "solve", ("m", "d")),
+    "forward.euler": (forward, "euler", ("m", "d")),
+}
+"""The private MJX functions the lean substep calls: (module, name, leading parameters)."""
+CONTACT_FIELDS = ("geom", "dist", "includemargin")
+"""What `contacts` reads of `Data._impl.contact`."""
+
+
+class MJXMismatch(RuntimeError):
+    """The installed MJX lacks a private piece this module relies on."""
+
+
+def check_mjx(internals=MJX_INTERNALS, data: mjx.Data | None = None) -> None:
+    """Raise MJXMismatch naming the first private function (and its leading parameters)
+    or contact field that the installed MJX no longer has. `data`: MJX data whose
+    contacts to check (None checks the functions only)."""
+    version = getattr(mujoco, "__version__", "?")
+    for what, (module, name, params) in internals.items():
+        fn = getattr(module, name, None)
+        if not callable(fn):
+            raise MJXMismatch(f"MJX {version} has no mujoco.mjx._src.{what}; set EnvConfig.mjx_substep='step' "
+                              "or install mujoco-mjx 3.17.0")
+        got = tuple(inspect.signature(fn).parameters)[:len(params)]
+        if got != params:
+            raise MJXMismatch(f"MJX {version}: mujoco.mjx._src.{what} takes {got}, expected {params}; set "
+                              "EnvConfig.mjx_substep='step' or install mujoco-mjx 3.17.0")
+    if data is not None:
+        contact = getattr(getattr(data, "_impl", None), "contact", None)
+        missing = [f for f in CONTACT_FIELDS if not hasattr(contact, f)]
+        if missing:
+            raise MJXMismatch(f"MJX {version}: Data._impl.contact lacks {missing}; install mujoco-mjx 3.17.0")
+
+
+def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
+    """Why some of MJX's per-step stages could change with the state in `model`, or None.
+    With slide joints only, bodies translate without turning, so the mass matrix and its
+    factorisation, the com-based quantities, bias and passive forces and actuator moments
+    are the same in every state, provided nothing else makes forces depend on position or
+    velocity: no springs or damping, fluid forces, tendons, flexes or plugins, and fixed-gain
+    actuators without bias or dynamics on joints. Then a substep runs only kinematics,
+    collision, constraints, actuation, acceleration, the solver and Euler (`Physics.substep`)."""
+    checks = [
+        (model.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER, "the scene's integrator is not Euler"),
+        (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE), "a joint other than slide"),
+        (any(np.any(getattr(model, f, 0)) for f in (
+            "jnt_stiffness", "jnt_stiffnesspoly", "dof_damping", "dof_dampingpoly")), "joint springs or damping"),
+        (any(np.any(getattr(model, f, 0)) for f in ("actuator_damping", "actuator_dampingpoly")),
+         "actuator damping"),
+        (model.opt.density > 0 or model.opt.viscosity > 0, "fluid forces (density or viscosity)"),
+        (model.ntendon > 0 or model.nflex > 0 or model.nplugin > 0, "tendons, flexes or plugins"),
+        (np.any(model.actuator_dyntype != mujoco.mjtDyn.mjDYN_NONE), "actuator dynamics"),
+        (np.any(model.actuator_gaintype != mujoco.mjtGain.mjGAIN_FIXED), "a non-fixed actuator gain"),
+        (np.any(model.actuator_biastype != mujoco.mjtBias.mjBIAS_NONE), "an actuator bias"),
+        (np.any(model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT), "a non-joint transmission"),
+    ]
+    return next((why for bad, why in checks if bad), None)
+
+
+def cap_norm(v: jax.Array, cap: jax.Array) -> jax.Array:
+    """Scale each row of v [..., 2] down to norm at most cap [...]."""
+    norm = jnp.linalg.norm(v, axis=-1, keepdims=True)
+    return v * jnp.minimum(1.0, cap[..., None] / jnp.maximum(norm, 1e-9))
+
+
+def substeps(control_dt: float, physics_dt: float, path: str) -> int:
+    """How many physics steps make one control step; an error unless a whole number."""
+    k = round(control_dt / physics_dt)
+    if k < 1 or abs(k * physics_dt - control_dt) > 1e-9 * control_dt:
+        raise SceneError(f"{path}: option timestep {physics_dt:g} must divide the control period "
+                         f"EnvConfig.control_dt = {control_dt:g}")
+    return k
+
+
+class Contacts(NamedTuple):
+    """MuJoCo's contact candidates, one per candidate pair in the order MJX's collision
+    driver makes them: geom [C, 2] int, dist [C] surface to surface, margin [C]."""
+
+    geom: jax.Array
+    dist: jax.Array
+    margin: jax.Array
+
+
+class Physics:
+    """The motion of the N + K bodies among M obstacles in one scene (module docstring).
+    Bodies are `[N + K, ...]` (pursuers, then evaders), obstacles `[M, 3]` (x, y, radius;
+    radius 0 is an obstacle that sits out)."""
+
+    def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
+        self.layout, self.config = layout, config
+        self.model = physics_model(mj_model, layout)
+        """The model MJX steps (cylinder obstacles collide as capsules)."""
+        if self.model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+            raise SceneError(f"{layout.path}: contacts or constraints are disabled in <option><flag>; obstacles, "
+                             "walls and bodies block only through them")
+        self.n_substeps = substeps(config.control_dt, layout.physics_dt, layout.path)
+        n, k = layout.n_pursuers, layout.n_evaders
+        self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed] * k, jnp.float32)
+        self.radius = jnp.asarray(layout.body_radius)  # [N + K]
+        self._build()
+
+    def _build(self):
+        self.mjx_model = mjx.put_model(self.model)
+        self.constant_stages = self.config.mjx_substep == "auto" and constant_stages_blocker(self.model) is None
+        """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
+        if self.constant_stages:
+            check_mjx()
+        self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
+        """MJX data the states are written into (`data`)."""
+        check_mjx({}, self.template)
+
+    def with_options(self, **options) -> Physics:
+        """A copy whose model has other solver or contact settings: `model.opt` fields
+        (iterations, ls_iterations, solver, ...) or `condim` of every colliding geom."""
+        other = copy.copy(self)
+        other.model = copy.copy(self.model)
+        for name, value in options.items():
+            if name == "condim":
+                other.model.geom_condim[other.model.geom_contype + other.model.geom_conaffinity > 0] = value
+            else:
+                setattr(other.model.opt, name, value)
+        other._build()
+        return other
+
+    def _stages_once(self) -> mjx.Data:
+        """MJX data holding what the skipped stages compute, from C MuJoCo's forward pass at
+        the reference pose (contacts off there: the substeps collide for themselves)."""
+        quiet = copy.copy(self.model)
+        quiet.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        data = mujoco.MjData(quiet)
+        mujoco.mj_forward(quiet, data)
+        return mjx.put_data(self.model, data)
+
+    def stages(self) -> dict[str, object]:
+        """The pieces of a lean substep by name, each (m, d) -> d, for profiling."""
+        return {name: getattr(module, fn) for name, (module, fn, _) in MJX_INTERNALS.items()}
+
+    def data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
+        """MJX data holding bodies at pos, vel [N + K, 2] and obstacles [M, 3]."""
+        lay, d = self.layout, self.template
+        return d.replace(
+            qpos=d.qpos.at[lay.qpos_adr].set(pos),
+            qvel=d.qvel.at[lay.qvel_adr].set(vel),
+            mocap_pos=d.mocap_pos.at[lay.obstacle_mocap, :2].set(obstacles[:, :2]),
+        )
+
+    def _playing(self, body_on: jax.Array | None) -> jax.Array:
+        return jnp.ones(self.radius.shape, bool) if body_on is None else body_on
+
+    def model_for(self, body_on: jax.Array | None, obstacles: jax.Array) -> mjx.Model:
+        """The MJX model one env steps: the scene's, where the geoms of the bodies not
+        `body_on` [N + K] and of the absent obstacles (radius 0) never touch."""
+        lay, margin = self.layout, self.mjx_model.geom_margin
+        margin = margin.at[lay.body_geom].set(jnp.where(self._playing(body_on), margin[lay.body_geom], OFF_MARGIN))
+        margin = margin.at[lay.obstacle_geom].set(
+            jnp.where(obstacles[:, 2] > 0, margin[lay.obstacle_geom], OFF_MARGIN))
+        return self.mjx_model.replace(geom_margin=margin)
+
+    def substep(self, d: mjx.Data, m: mjx.Model | None = None) -> mjx.Data:
+        """One physics step of model m (default: the scene's): `mjx.step`, or, where the
+        constant stages hold, the stages of it that can change: kinematics, collision,
+        constraints, actuation, acceleration, the constraint solver and the Euler update
+        (tests/test_physics.py: equal to `mjx.step`)."""
+        m = self.mjx_model if m is None else m
+        if not self.constant_stages:
+            return mjx.step(m, d)
+        d = collision_driver.collision(m, smooth.kinematics(m, d))
+        d = constraint.make_constraint(m, d)
+        d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
+        return forward.euler(m, solver.solve(m, d))
+
+    def move(self, pos, vel, accel, obstacles, max_speed=None, body_on=None):
+        """One control step of the bodies under commanded accelerations, all [N + K, 2],
+        among obstacles [M, 3]: `n_substeps` MJX steps with contacts, the speed capped in
+        each at max_speed [N + K] (default: each body's own; 0 holds a body still). Bodies
+        not `body_on` [N + K] (default: all play) touch nothing. -> (pos, vel)."""
+        cap = self.max_speed if max_speed is None else max_speed
+        if self.config.physics == "pass_through":
+            return self.pass_through(pos, vel, accel, cap, body_on)
+        lay, h = self.layout, self.layout.physics_dt
+        per_accel = jnp.asarray(lay.ctrl_per_accel)
+        m = self.model_for(body_on, obstacles)
+
+        def substep(d, _):
+            v = d.qvel[lay.qvel_adr]
+            a = (cap_norm(v + accel * h, cap) - v) / h
+            d = d.replace(ctrl=d.ctrl.at[lay.ctrl_adr].set(a * per_accel))
+            return self.substep(d, m), None
+
+        d, _ = jax.lax.scan(substep, self.data(pos, vel, obstacles), None, length=self.n_substeps)
+        return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
+
+    def pass_through(self, pos, vel, accel, cap, body_on=None):
+        """The reference without contacts: closed-form point-mass kinematics over the
+        control period, speed capped, walls clamping (bodies that sit out stay parked);
+        bodies pass through obstacles."""
+        dt, before = self.config.control_dt, pos
+        accel = (cap_norm(vel + accel * dt, cap) - vel) / dt
+        pos, vel = pos + vel * dt + 0.5 * accel * dt**2, vel + accel * dt
+        lim = self.layout.arena_half - self.radius[:, None]
+        hit_low, hit_high = pos <= -lim, pos >= lim
+        pos = jnp.clip(pos, -lim, lim)
+        vel = jnp.where((hit_low & (vel < 0)) | (hit_high & (vel > 0)), 0.0, vel)
+        return jnp.where(self._playing(body_on)[:, None], pos, before), vel
+
+    def contacts(self, pos: jax.Array, obstacles: jax.Array, body_on: jax.Array | None = None) -> Contacts:
+        """MuJoCo's contact candidates for bodies at pos [N + K, 2] among obstacles [M, 3]."""
+        m = self.model_for(body_on, obstacles)
+        d = mjx.collision(m, mjx.kinematics(m, self.data(pos, jnp.zeros_like(pos), obstacles)))
+        c = d._impl.contact
+        return Contacts(c.geom, c.dist, c.includemargin)
+
+    @property
+    def contact_pairs(self) -> int:
+        """How many candidate pairs MJX's collision driver makes for the scene."""
+        return int(self.template._impl.contact.dist.shape[0])

@@ -1,0 +1,65 @@
+"""The physics module: the lean substep equals `mjx.step`, a scene that needs `mjx.step`
+gets it, and `check_mjx` fails where the installed MJX no longer has a private piece the
+lean substep relies on (a stand-in module shows it can)."""
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.physics import MJX_INTERNALS, MJXMismatch, check_mjx, constant_stages_blocker
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.scene.builder import build_xml
+
+
+def test_the_installed_mjx_has_what_the_lean_substep_relies_on(env):
+    check_mjx()
+    check_mjx({}, env.physics.template)
+    assert env.physics.contact_pairs > 0
+
+
+@pytest.mark.parametrize("change", ["missing", "renamed parameters"])
+def test_check_mjx_names_a_piece_the_installed_mjx_lacks(change):
+    what, (module, name, params) = next(iter(MJX_INTERNALS.items()))
+    if change == "missing":
+        stand_in = types.SimpleNamespace()
+    else:
+        stand_in = types.SimpleNamespace(**{name: lambda model, data: data})
+    with pytest.raises(MJXMismatch, match=what.replace(".", r"\.")):
+        check_mjx({what: (stand_in, name, params)})
+    with pytest.raises(MJXMismatch, match="lacks"):
+        check_mjx({}, types.SimpleNamespace(_impl=types.SimpleNamespace(contact=types.SimpleNamespace(geom=1))))
+
+
+def test_constant_stages_equal_mjx_step(env):
+    """A substep that skips the stages whose results cannot change equals `mjx.step`, in
+    states far from the reference pose those stages were computed at, with contacts."""
+    from mujoco import mjx
+
+    assert env.physics.constant_stages and constant_stages_blocker(env.physics.model) is None
+    rng = np.random.default_rng(3)
+    lean, full = jax.jit(env.physics.substep), jax.jit(lambda d: mjx.step(env.physics.mjx_model, d))
+    for _ in range(3):
+        pos = rng.uniform(-0.9, 0.9, (4, 2)).astype(np.float32)
+        obst = np.concatenate([pos[:3] + rng.uniform(-0.12, 0.12, (3, 2)), np.full((3, 1), 0.1)], 1)
+        d = env.physics.data(jnp.asarray(pos), jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32),
+                      jnp.asarray(obst, jnp.float32))
+        d = d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
+        a, b = lean(d), full(d)
+        np.testing.assert_allclose(np.asarray(a.qpos), np.asarray(b.qpos), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
+
+
+def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
+    xml = build_xml(3, 4).replace('<joint name="pursuer0_x" type="slide"',
+                                  '<joint name="pursuer0_x" type="slide" damping="3"')
+    assert 'damping="3"' in xml
+    path = tmp_path / "damped.xml"
+    path.write_text(xml)
+    env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
+    assert not env.physics.constant_stages and "damping" in constant_stages_blocker(env.physics.model)
+
+
