@@ -1,4 +1,4 @@
-"""`mjx-pursuit`: eval, train, render and view from the command line.
+"""`mjx-pursuit`: eval, train, table2, study, render and view from the command line.
 
 Only argument parsing lives here; each command calls a function of `mjx_pursuit.runs`.
 Every bad argument or input (a broken scene, a missing or damaged checkpoint, a run of
@@ -15,8 +15,8 @@ import sys
 import types
 from pathlib import Path
 
-from mjx_pursuit.catalog import METHODS, NETWORKS, PRESETS, PRETRAINING, RULES
-from mjx_pursuit.checks import SEED_LIMIT
+from mjx_pursuit.catalog import DEFAULT_METHOD, METHODS, NETWORKS, PRESETS, PRETRAINING, RULES
+from mjx_pursuit.checks import SEED_LIMIT, parse_count_ranges
 
 COUNT_LIMIT = 2**31 - 1  # episodes, seeds and devices become int32 array sizes or keys
 
@@ -134,22 +134,22 @@ def build_parser() -> argparse.ArgumentParser:
     _cache_flags(e)
 
     t = command("train", f"train a method ({methods}) into a run directory")
-    t.add_argument("--method", choices=list(METHODS), default="bctd_mappo",
-                   help="the learner and its pretraining: apf_mappo and bctd_mappo are MAPPO after BC "
-                        "and after BCTD from the APF expert")
+    t.add_argument("--method", choices=list(METHODS), default=DEFAULT_METHOD,
+                   help="the learner and its pretraining: " + "; ".join(
+                       f"{name}: {m.label}" for name, m in METHODS.items()))
     t.add_argument("--pretrain", choices=PRETRAINING,
                    help="override the method's pretraining (default: the method's own)")
     t.add_argument("--network", choices=NETWORKS,
-                   help="MAPPO's actor and critic: entity (one policy for any number of pursuers, evaders "
-                        "and obstacles) or mlp (the paper's fixed-size networks); default: entity for mappo, "
-                        "mlp for apf_mappo and bctd_mappo, where each learned better")
+                   help="the actor and critic, for a learner that chooses: entity (one policy for any number of "
+                        "pursuers, evaders and obstacles) or mlp (the paper's fixed-size networks); default: "
+                        "entity from scratch, mlp after pretraining, where each learned better")
     t.add_argument("--preset", choices=list(PRESETS), default="default",
                    help="smoke: seconds on a CPU; default: CPU runs of hours; paper: one GPU")
     t.add_argument("--out", required=True, metavar="DIR",
                    help="the run directory: new or empty, or a run to continue with --resume")
     t.add_argument("--seed", type=_seed, default=0, help="the first seed")
     t.add_argument("--seeds", type=_count, default=1,
-                   help="train seeds S..S+K-1 together in one compiled (vmapped) program")
+                   help="train S seeds, --seed and the S - 1 after it, together in one compiled (vmapped) program")
     t.add_argument("--devices", type=_count, default=1,
                    help="shard the env batch over this many devices (data parallel)")
     t.add_argument("--distributed", action="store_true",
@@ -165,9 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "nearest uncaptured evaders, each a count or 'all' (e.g. 8,8,2 for a swarm, whose "
                         "observation then stays the same size whatever N); default: all of each")
     t.add_argument("--init-from", metavar="RUN",
-                   help="start MAPPO (no pretraining) from the actor, critic and value normalisation of RUN's "
-                        "newest checkpoint (entity networks): fine-tune a policy on another scene, e.g. a swarm "
-                        "from a smaller one")
+                   help="start the learner (no pretraining) from the actor, critic and value normalisation of "
+                        "RUN's newest checkpoint (entity networks): fine-tune a policy on another scene, e.g. a "
+                        "swarm from a smaller one")
     t.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest checkpoint (same config and scene)")
     t.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
@@ -191,6 +191,25 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the MAPPO rows' networks (default: mlp, the paper's)")
     tb.add_argument("--no-progress", action="store_true", help="print no phase lines and no progress bars")
     _cache_flags(tb)
+
+    st = command("study", "train several configs (arms) over the same seeds and compare them: IQM with 95 % "
+                          "bootstrap intervals of env steps to success thresholds and of success at the budget")
+    st.add_argument("--arm", action="append", default=[], metavar="NAME=METHOD[,FIELD=VALUE...]",
+                    help="an arm: its name (a folder of --out), its method and overrides of learning fields, e.g. "
+                         "scratch=mappo or slow=mappo,ppo.actor_lr=1e-4 (repeatable)")
+    st.add_argument("--preset", choices=list(PRESETS), default="default",
+                    help="smoke: seconds on a CPU; default: CPU runs of hours; paper: one GPU")
+    st.add_argument("--seeds", type=_count, default=5, help="seeds per arm, trained together in one program")
+    st.add_argument("--seed", type=_seed, default=0, help="the first seed")
+    st.add_argument("--total-env-steps", type=_steps, metavar="N", help="override the preset's env-step budget")
+    st.add_argument("--network", choices=NETWORKS, help="the networks of every arm whose learner chooses")
+    st.add_argument("--scene", metavar="PATH", help="MJCF scene of every arm (default: the packaged default scene)")
+    st.add_argument("--title", default="", help="a line above the study's table")
+    st.add_argument("--out", required=True, metavar="DIR",
+                    help="where each arm's run directory and study.json, study.md, curves.png go; an arm already "
+                         "trained there is read, not trained again")
+    st.add_argument("--no-progress", action="store_true", help="print no phase lines and no progress bars")
+    _cache_flags(st)
 
     r = command("render", "render rollouts to mp4 and a trajectory figure")
     src = r.add_mutually_exclusive_group(required=True)
@@ -242,22 +261,11 @@ def _use_compile_cache(args):
     enable_compile_cache(args.compile_cache)
 
 
-def _check_out(path: str) -> None:
-    if Path(path).exists() and not Path(path).is_dir():
-        raise FileExistsError(f"--out {path} is a file; name a directory")
-
-
 def _family(text: str) -> tuple[tuple[int, int], ...]:
-    """'2-5,0-6,1-2' -> ((2, 5), (0, 6), (1, 2)): pursuers, obstacles, evaders; '3' is 3-3."""
-    parts = text.split(",")
     try:
-        ranges = tuple(tuple(int(v) for v in (p.split("-") if "-" in p else (p, p))) for p in parts)
-    except ValueError:
-        ranges = ()
-    if len(ranges) != 3 or any(len(r) != 2 or not 0 <= r[0] <= r[1] for r in ranges):
-        raise argparse.ArgumentTypeError(
-            f"expected three count ranges N,M,K such as 2-5,0-6,1-2 (pursuers, obstacles, evaders), got {text!r}")
-    return ranges
+        return parse_count_ranges(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _sense(text: str) -> tuple[int | None, int | None, int | None]:
@@ -272,19 +280,6 @@ def _sense(text: str) -> tuple[int | None, int | None, int | None]:
             f"expected three counts P,O,E such as 8,8,2 (pursuers, obstacles, evaders; 'all' for every one), "
             f"got {text!r}")
     return got
-
-
-def _family_env(env_cfg, ranges, folder: Path):
-    """The env config of a scene family: its counts, on the given scene or, without one,
-    a builder scene of the family's largest counts written into `folder` (the run keeps
-    its own copy)."""
-    from mjx_pursuit.scene.builder import write_scene
-
-    (n, m, k) = ranges
-    scene = env_cfg.scene
-    if scene is None:
-        scene = str(write_scene(folder / "family.xml", n[1], m[1], n_evaders=k[1]))
-    return env_cfg.replace(scene=scene, pursuer_counts=n, obstacle_counts=m, evader_counts=k)
 
 
 def _env(scene):
@@ -341,7 +336,6 @@ def _train(args, scratch: Path) -> dict:
     from mjx_pursuit.runs.overrides import apply_overrides
     from mjx_pursuit.runs.records import to_json
 
-    _check_out(args.out)
     cfg = PRESETS[args.preset].with_method(args.method)
     if args.pretrain:
         cfg = cfg.replace(pretrain=args.pretrain)
@@ -351,9 +345,9 @@ def _train(args, scratch: Path) -> dict:
     if args.scene:
         cfg = cfg.replace(env=cfg.env.replace(scene=args.scene))
     if args.scene_family:
-        cfg = cfg.replace(env=_family_env(cfg.env, args.scene_family, scratch))
+        cfg = cfg.replace(env=cfg.env.as_family(args.scene_family, scratch))
     if args.init_from:
-        cfg = cfg.replace(init_from=str(Path(args.init_from).resolve()), pretrain="none")
+        cfg = cfg.starting_from(Path(args.init_from).resolve())
     if args.sense:
         p, o, e = args.sense
         cfg = cfg.replace(env=cfg.env.replace(observed_pursuers=p, observed_obstacles=o, observed_evaders=e))
@@ -376,7 +370,6 @@ def _train(args, scratch: Path) -> dict:
 def cmd_table2(args) -> dict:
     from mjx_pursuit.runs.table2 import run_table2, to_markdown
 
-    _check_out(args.out)
     _use_compile_cache(args)
     kw = {"methods": [m.strip() for m in args.methods.split(",") if m.strip()]} if args.methods else {}
     doc = run_table2(args.preset, args.seeds, args.out, seed=args.seed, total_env_steps=args.total_env_steps,
@@ -385,17 +378,61 @@ def cmd_table2(args) -> dict:
     return doc
 
 
+def _arm(text: str) -> tuple[str, str, list[str]]:
+    """'NAME=METHOD,FIELD=VALUE,...' -> (NAME, METHOD, [overrides])."""
+    name, sep, rest = text.partition("=")
+    method, *overrides = rest.split(",")
+    if not sep or not name or method not in METHODS:
+        raise ValueError(f"--arm {text!r}: expected NAME=METHOD[,FIELD=VALUE...] with METHOD one of "
+                         f"{', '.join(METHODS)}")
+    return name, method, [o for o in overrides if o.strip()]
+
+
+def cmd_study(args) -> dict:
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.runs.overrides import apply_overrides
+    from mjx_pursuit.runs.study import run_study
+
+    if not args.arm:
+        raise ValueError("study: give one --arm or more")
+    base = PRESETS[args.preset]
+    if args.total_env_steps:
+        base = base.replace(total_env_steps=args.total_env_steps)
+    if args.scene:
+        base = base.replace(env=base.env.replace(scene=args.scene))
+    arms = {}
+    for text in args.arm:
+        name, method, overrides = _arm(text)
+        if name in arms:
+            raise ValueError(f"--arm {name}: two arms of that name")
+        cfg = base.with_method(method)
+        if args.network and args.network in cfg.learner.networks:
+            cfg = cfg.with_network(args.network)
+        try:
+            arms[name] = apply_overrides(cfg, overrides)
+        except ValueError as err:
+            raise ValueError(f"--arm {name}: {err}") from err
+    _use_compile_cache(args)
+    doc = run_study(arms, args.out, seeds=args.seeds, seed=args.seed, progress=not args.no_progress,
+                    title=args.title)
+    from mjx_pursuit.runs.study import to_markdown
+
+    print(to_markdown(doc))
+    return doc
+
+
 def cmd_render(args) -> dict:
     from mjx_pursuit.render.job import render_command
     from mjx_pursuit.runs import evaluate as ev
     from mjx_pursuit.runs.records import to_json
+    from mjx_pursuit.runs.rundir import check_out
 
     if args.method == "apf" and args.with_apf:
         raise ValueError("--with-apf renders APF beside --checkpoint policies or --method random; "
                          "--method apf renders APF already")
     if args.step is not None and not args.checkpoint:
         raise ValueError("--step picks a checkpoint step; it needs --checkpoint")
-    _check_out(args.out)
+    check_out(Path(args.out), empty=False)
     _use_compile_cache(args)
     policies, sources = {}, {}
     if args.checkpoint:
@@ -446,15 +483,18 @@ def main(argv: list[str] | None = None) -> int:
     from mjx_pursuit.runs.checkpoint import CheckpointError
     from mjx_pursuit.scene.layout import SceneError
 
-    commands = {"eval": cmd_eval, "train": cmd_train, "table2": cmd_table2, "render": cmd_render, "view": cmd_view}
+    commands = {"eval": cmd_eval, "train": cmd_train, "table2": cmd_table2, "study": cmd_study, "render": cmd_render,
+                "view": cmd_view}
     try:
         commands[args.command](args)
     except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError, ViewerError) as e:
         print(f"mjx-pursuit {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        hint = (f"; the run in {args.out} keeps its last complete checkpoint: continue it with the same "
-                "command and --resume") if args.command == "train" else ""
+        hint = {"train": f"; the run in {args.out} keeps its last complete checkpoint: continue it with the same "
+                         "command and --resume",
+                "study": f"; the arms in {args.out} keep what they trained: the same command goes on from there"}
+        hint = hint.get(args.command, "")
         print(f"\nmjx-pursuit {args.command}: interrupted{hint}", file=sys.stderr)
         return 130
     return 0

@@ -1,4 +1,4 @@
-"""The four speed figures of the README's "Performance" section, in one run and one JSON:
+"""The four speed figures of the README's "Speed" section, in one run and one JSON:
 
   1. env throughput against batch size, the MJX env and its plain-JAX reference side by
      side (`scripts/bench_env.py`: the full step with the pooled auto-reset training uses);

@@ -165,8 +165,8 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **PHYSICS[ph]), check_placement=False)
         print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
-              f"M={envs[ph].n_obstacles} obstacles, {envs[ph].n_substeps} substeps, "
-              f"stages computed once {envs[ph].constant_stages}", flush=True)
+              f"M={envs[ph].n_obstacles} obstacles, {envs[ph].physics.n_substeps} substeps, "
+              f"stages computed once {envs[ph].physics.constant_stages}", flush=True)
 
     failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped
     for batch in batches:

@@ -8,7 +8,7 @@ keeps one per candidate pair, and those grow as (N + K + M)^2). A pursuer observ
 `--sense` nearest pursuers and nearest obstacles and its 2 nearest uncaptured evaders
 (O(N k) per env step), or with `--all-pursuers` every other pursuer too (O(N^2)), the
 growth this script shows beside it. For each N: the env step (MJX with contacts, random
-actions, `benchlib.time_env`) and one MAPPO epoch (rollout + update, `bench_train.measure`), in
+actions, `benchlib.time_env`) and one MAPPO iteration (rollout + update, `bench_train.measure`), in
 env-steps/s and agent-steps/s (env-steps times N), and peak memory (the device's
 allocator on a GPU, the process's peak RSS on a CPU, which only grows). Each row reports
 the candidate pairs and the contacts MJX keeps.
@@ -57,9 +57,8 @@ def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8,
 
 def contact_rows(env: PursuitEnv) -> int:
     """How many contacts MJX's collision driver keeps per physics step (rows of the solver)."""
-    from mujoco import mjx
 
-    return int(mjx.make_data(env.mjx_model)._impl.contact.dist.shape[0])
+    return env.physics.contact_pairs
 
 
 def candidate_pairs(env: PursuitEnv) -> int:
@@ -77,7 +76,7 @@ def most_touching(env: PursuitEnv, batch: int, steps: int = 30) -> int:
     def run(key):
         def body(s, _):
             s = jax.vmap(autoreset(env))(s, jax.vmap(env.expert_action)(s))
-            _, dist, margin = jax.vmap(env.contacts)(s.pos, s.obstacles)
+            _, dist, margin = jax.vmap(env.physics.contacts)(s.pos, s.obstacles)
             return s, jnp.max(jnp.sum(dist < margin, axis=-1))
         return jax.lax.scan(body, jax.vmap(env.reset)(jax.random.split(key, batch)), None, length=steps)[1].max()
 
@@ -96,14 +95,14 @@ def main(argv=None) -> dict:
     p.add_argument("--pursuers", default="16,32,64")
     p.add_argument("--batch", type=int, default=4096)
     p.add_argument("--steps", type=int, default=20, help="env steps per timed env call")
-    p.add_argument("--train-batch", type=int, default=None, help="envs of the MAPPO epoch (default: --batch)")
+    p.add_argument("--train-batch", type=int, default=None, help="envs of the MAPPO iteration (default: --batch)")
     p.add_argument("--sense", type=int, default=8, help="nearest pursuers (and obstacles) a pursuer observes")
     p.add_argument("--all-pursuers", action="store_true", help="also time sensing every other pursuer")
     p.add_argument("--max-contacts", default="auto",
                    help="contacts MJX keeps per physics step: auto (two per body), all (every candidate pair) or C")
-    p.add_argument("--network", default="entity", choices=("entity", "mlp"), help="MAPPO's networks in the epoch")
+    p.add_argument("--network", default="entity", choices=("entity", "mlp"), help="MAPPO's networks in the iteration")
     p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"),
-                   help="the networks' compute dtype in the epoch")
+                   help="the networks' compute dtype in the iteration")
     p.add_argument("--no-train", action="store_true", help="time the env only")
     p.add_argument("--touching", action="store_true",
                    help="also report the most contacts active at once in 30 APF steps (one more compile per row)")
@@ -128,7 +127,7 @@ def main(argv=None) -> dict:
                                                   "agent_steps_per_s_best", "error")}
             if not args.no_train and got["status"] == "ok":
                 try:
-                    t = measure(env, args.train_batch or args.batch, epochs=2, updates=2, minibatches=4,
+                    t = measure(env, args.train_batch or args.batch, repeats=2, updates=2, minibatches=4,
                                 network=args.network, compute_dtype=args.dtype)
                     row["train"] = {"network": args.network, "dtype": args.dtype, "compile_s": t["compile_s"],
                                     "env_steps_per_s_best": t["env_steps_per_s_best"],

@@ -1,11 +1,11 @@
 """Training throughput: MAPPO rollout + PPO update together, in env-steps per second.
 
-    python scripts/bench_train.py [--batches 512,4096] [--epochs 3] [--physics mjx]
+    python scripts/bench_train.py [--batches 512,4096] [--repeats 3] [--physics mjx]
                                   [--compute-dtype float32] [--parts default,bf16act] [--out PATH]
 
-For each batch size it compiles one training epoch (`updates_per_epoch` rollout+update
+For each batch size it compiles one training iteration (`updates_per_iteration` rollout+update
 iterations scanned together, as `mjx-pursuit train` runs them), reports the compile
-time, then times `--epochs` epochs. Prints a table and writes JSON.
+time, then times `--repeats` iterations. Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -38,25 +38,26 @@ def part_config(batch: int, minibatches: int, **ppo) -> mappo.PPOConfig:
     return mappo.PPOConfig(num_envs=batch, rollout_steps=ROLLOUT_STEPS, minibatches=minibatches, **ppo)
 
 
-def measure(env: PursuitEnv, batch: int, epochs: int, updates: int, minibatches: int,
+def measure(env: PursuitEnv, batch: int, repeats: int, updates: int, minibatches: int,
             compute_dtype: str = "float32", network: str = "mlp") -> dict:
-    cfg = part_config(batch, minibatches, epochs=4, updates_per_epoch=updates, compute_dtype=compute_dtype,
+    cfg = part_config(batch, minibatches, epochs=4, updates_per_iteration=updates, compute_dtype=compute_dtype,
                       network=network)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
-    epoch = mappo.make_train_epoch(env, cfg)
+    iteration = mappo.make_train_iteration(env, cfg)
     t0 = time.perf_counter()
-    compiled = epoch.lower(ts).compile()
+    compiled = iteration.lower(ts).compile()
     compile_s = time.perf_counter() - t0
     ts, m = jax.block_until_ready(compiled(ts))  # warm-up
     times = []
-    for _ in range(epochs):
+    for _ in range(repeats):
         t0 = time.perf_counter()
         ts, m = jax.block_until_ready(compiled(ts))
         times.append(time.perf_counter() - t0)
     steps = cfg.env_steps_per_update * updates
     best = min(times)
-    return {"batch": batch, "minibatches": minibatches, "updates_per_epoch": updates,
-            "compute_dtype": compute_dtype, "env_steps_per_epoch": steps, "compile_s": compile_s, "epoch_s": times,
+    return {"batch": batch, "minibatches": minibatches, "updates_per_iteration": updates,
+            "compute_dtype": compute_dtype, "env_steps_per_iteration": steps, "compile_s": compile_s,
+            "iteration_s": times,
             "env_steps_per_s_best": steps / best, "env_steps_per_s_median": steps / sorted(times)[len(times) // 2],
             "ppo": dataclasses.asdict(cfg)}
 
@@ -152,7 +153,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     gpu = jax.devices()[0].platform != "cpu"
     p.add_argument("--batches", default="4096,16384,65536" if gpu else "256,512")
-    p.add_argument("--epochs", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=3, help="timed iterations")
     p.add_argument("--updates", type=int, default=5)
     p.add_argument("--minibatches", type=int, default=4)
     p.add_argument("--physics", default="mjx", choices=["mjx", "pass_through"])
@@ -191,7 +192,7 @@ def main():
     rows = []
     for b in [int(x) for x in args.batches.split(",")]:
         try:
-            row = measure(env, b, args.epochs, args.updates, args.minibatches, args.compute_dtype)
+            row = measure(env, b, args.repeats, args.updates, args.minibatches, args.compute_dtype)
         except jax.errors.JaxRuntimeError as e:  # out of memory at large batches
             row = {"batch": b, "error": str(e)[:300]}
         rows.append(row)

@@ -122,9 +122,9 @@ def _check_args(batch: int, steps: int, repeats: int, policy: str) -> None:
 
 def physics_fields(env: PursuitEnv) -> dict:
     """How `env` steps its physics, for a benchmark record."""
-    m = env.physics_model.opt
-    return {"physics": env.config.physics, "constant_stages": env.constant_stages,
-            "mjx_substep": env.config.mjx_substep, "substeps": env.n_substeps,
+    m = env.physics.model.opt
+    return {"physics": env.config.physics, "constant_stages": env.physics.constant_stages,
+            "mjx_substep": env.config.mjx_substep, "substeps": env.physics.n_substeps,
             "solver": mujoco.mjtSolver(m.solver).name, "iterations": int(m.iterations),
             "ls_iterations": int(m.ls_iterations)}
 

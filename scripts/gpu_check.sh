@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU measurements of docs/performance.md, for a machine with JAX and CUDA but no
-# MuJoCo (carry the MuJoCo/MJX wheels in .whl/, see README "GPU"). Each step has its own
+# MuJoCo (carry the MuJoCo/MJX wheels in .whl/, see README "GPU use"). Each step has its own
 # deadline, so one slow step leaves the others' results; logs and JSON go to OUT.
 #   bash scripts/gpu_check.sh OUT PARTS
 # PARTS, any of:
@@ -10,8 +10,8 @@
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), every method plus chase
 #   D  the obstacle-density sweep: MAPPO and BCTD+MAPPO, SEEDS seeds, half/default/double
-#   S  swarms: env and MAPPO-epoch throughput at SWARM_N pursuers (default 32,16,64) on
-#      SWARM_BATCH envs (default 8192; the epoch on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
+#   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
+#      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
 #      networks, 8,8,2 sensed) into SWARM8_RUN (default /tmp/swarm8) for SWARM8_S seconds at
 #      most: the start of R's curriculum; the run ends in OUT/swarm8_run.tgz
@@ -42,7 +42,7 @@ if [[ $parts == *E* ]]; then
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
 fi
 if [[ $parts == *T* ]]; then
-  timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches 65536 --epochs 2 --updates 5 \
+  timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches 65536 --repeats 2 --updates 5 \
     --out "$out/bench_train.json" > "$out/bench_train.log" 2>&1; quiet "$out/bench_train.log" 4
 fi
 if [[ $parts == *W* ]]; then

@@ -2,7 +2,7 @@
 
 Times one physics substep (vmapped over --batch envs, one compiled `lax.scan` of --steps
 substeps) and its pieces on JAX's default device: `mjx.step` in full; the substep the env
-runs (`PursuitEnv._substep`: the stages that can change only); and, apart, kinematics,
+runs (`Physics.substep`: the stages that can change only); and, apart, kinematics,
 collision detection, constraint assembly and the constraint solver. Then the env's substep
 under other settings of the scene: solver iterations, line-search iterations, CG instead of
 Newton, and pyramidal friction (condim 3) instead of frictionless contacts. States are
@@ -28,7 +28,8 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
-from mjx_pursuit.env.pursuit import PursuitEnv, collision_driver, constraint, mjx, smooth, solver  # noqa: E402
+from mjx_pursuit.env.physics import mjx  # noqa: E402  (imported there with its chatter hidden)
+from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 
 def states(env: PursuitEnv, batch: int):
@@ -37,7 +38,7 @@ def states(env: PursuitEnv, batch: int):
     start = jax.vmap(env.reset)(jax.random.split(k1, batch))
     pos = start.pos.at[:, 0].set(start.obstacles[:, 0, :2] + 0.13 * jnp.array([1.0, 0.0]))  # pursuer 0 on obstacle 0
     vel = jax.random.uniform(k2, pos.shape, minval=-1, maxval=1)
-    d = jax.vmap(env._data)(pos, vel, start.obstacles)
+    d = jax.vmap(env.physics.data)(pos, vel, start.obstacles)
     ctrl = jax.random.uniform(k3, d.ctrl.shape, minval=-2, maxval=2)
     return d.replace(ctrl=ctrl)
 
@@ -57,23 +58,6 @@ def time_fn(fn, d, steps: int, repeats: int = 3) -> dict:
     return {"compile_s": compile_s, "best_s": min(times), "per_substep_s": min(times) / steps}
 
 
-def variant_env(base: PursuitEnv, **opt) -> PursuitEnv:
-    """A copy of `base` whose physics model has other solver or contact settings."""
-    import copy
-
-    env = copy.copy(base)
-    model = copy.copy(base.physics_model)
-    for name, value in opt.items():
-        if name == "condim":
-            model.geom_condim[model.geom_contype + model.geom_conaffinity > 0] = value
-        else:
-            setattr(model.opt, name, value)
-    env.physics_model = model
-    env.mjx_model = mjx.put_model(model)
-    env._mjx_data = env._stages_once()
-    return env
-
-
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batch", type=int, default=65536 if jax.default_backend() == "gpu" else 1024)
@@ -82,19 +66,21 @@ def main():
     p.add_argument("--out", default="outputs/profile_contacts.json")
     args = p.parse_args()
     env = PursuitEnv(EnvConfig(scene=args.scene), check_placement=False)
-    m = env.mjx_model
+    physics = env.physics
+    m, stage = physics.mjx_model, physics.stages()
+    kinematics, collision = stage["smooth.kinematics"], stage["collision_driver.collision"]
     d = jax.block_until_ready(states(env, args.batch))
-    after_collision = jax.jit(jax.vmap(lambda d: collision_driver.collision(m, smooth.kinematics(m, d))))(d)
-    after_constraint = jax.jit(jax.vmap(lambda d: constraint.make_constraint(m, d)))(after_collision)
+    after_collision = jax.jit(jax.vmap(lambda d: collision(m, kinematics(m, d))))(d)
+    after_constraint = jax.jit(jax.vmap(lambda d: stage["constraint.make_constraint"](m, d)))(after_collision)
     pieces = {
         "mjx.step": lambda d: mjx.step(m, d),
-        "env substep": env._substep,
-        "kinematics": lambda d: smooth.kinematics(m, d),
-        "kinematics + collision": lambda d: collision_driver.collision(m, smooth.kinematics(m, d)),
+        "env substep": physics.substep,
+        "kinematics": lambda d: kinematics(m, d),
+        "kinematics + collision": lambda d: collision(m, kinematics(m, d)),
     }
     report = {"device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(), "jax": jax.__version__,
-              "batch": args.batch, "steps": args.steps, "contacts": int(env._mjx_data._impl.contact.dist.shape[0]),
-              "substeps_per_env_step": env.n_substeps, "pieces": {}, "variants": {}}
+              "batch": args.batch, "steps": args.steps, "contacts": physics.contact_pairs,
+              "substeps_per_env_step": physics.n_substeps, "pieces": {}, "variants": {}}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
 
@@ -106,9 +92,9 @@ def main():
 
     for name, fn in pieces.items():
         record("pieces", name, time_fn(fn, d, args.steps))
-    record("pieces", "constraint assembly", time_fn(lambda d: constraint.make_constraint(m, d), after_collision,
-                                                    args.steps))
-    record("pieces", "solver", time_fn(lambda d: solver.solve(m, d), after_constraint, args.steps))
+    record("pieces", "constraint assembly", time_fn(lambda d: stage["constraint.make_constraint"](m, d),
+                                                    after_collision, args.steps))
+    record("pieces", "solver", time_fn(lambda d: stage["solver.solve"](m, d), after_constraint, args.steps))
     variants = {
         "newton 1 iteration, 1 line search": dict(iterations=1, ls_iterations=1),
         "newton 3, 3 (the scene's)": {},
@@ -117,8 +103,7 @@ def main():
         "condim 3 (friction)": dict(condim=3),
     }
     for name, opt in variants.items():
-        env_v = variant_env(env, **opt)
-        record("variants", name, time_fn(env_v._substep, d, args.steps))
+        record("variants", name, time_fn(physics.with_options(**opt).substep, d, args.steps))
     print(f"wrote {out}")
 
 

@@ -4,6 +4,6 @@
 # skipped; run them with `python -m pytest -m slow`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh test jaxmarl pettingzoo  # the adapters' extras are tested too
+bash scripts/setup.sh test jaxmarl pettingzoo study  # the adapters' and the study's extras are tested too
 . .venv/bin/activate
 python -m pytest -q -n 2 --dist loadgroup "$@"

@@ -26,20 +26,20 @@ def smoke_config():
 
 
 def c_mujoco_control_step(env, data, accel):
-    """One control step of C MuJoCo's `mj_step` on `env.physics_model` with the env's own
+    """One control step of C MuJoCo's `mj_step` on `env.physics.model` with the env's own
     control law (the commanded accelerations [N + K, 2], the speed capped per substep):
     the reference the env's MJX physics is checked against. Steps `data` in place."""
     import mujoco
     import numpy as np
 
     lay, h, max_speed = env.layout, env.layout.physics_dt, np.asarray(env.max_speed)
-    for _ in range(env.n_substeps):
+    for _ in range(env.physics.n_substeps):
         vel = data.qvel[lay.qvel_adr]
         target = vel + accel * h
         norm = np.linalg.norm(target, axis=1, keepdims=True)
         target = target * np.minimum(1.0, max_speed[:, None] / np.maximum(norm, 1e-9))
         data.ctrl[lay.ctrl_adr] = (target - vel) / h * lay.ctrl_per_accel
-        mujoco.mj_step(env.physics_model, data)
+        mujoco.mj_step(env.physics.model, data)
 
 
 @pytest.fixture(scope="session", autouse=True)

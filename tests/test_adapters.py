@@ -21,6 +21,44 @@ def test_make_returns_the_env_with_overrides_and_refuses_unknown_names():
         mjx_pursuit.make("pursuit", no_such_field=1)
 
 
+def test_jaxmarl_env_takes_actions_as_jaxmarl_baselines_send_them():
+    """JaxMARL's IPPO baseline batchifies the agents' observations into [N * B, ...],
+    samples actions [N * B] and unbatchifies them into per-agent [B, 1]; under vmap over
+    the envs each agent's action then has shape (1,). The env steps on those exactly as
+    on scalars, and refuses an action of two values by name."""
+    pytest.importorskip("jaxmarl")
+    from mjx_pursuit.adapters.jaxmarl import make_env
+
+    env = make_env(**PASS)
+    batch, agents = 4, env.agents
+
+    def batchify(x: dict):  # as JaxMARL's baselines/IPPO/ippo_ff_mpe.py writes it
+        return jnp.stack([x[a] for a in agents]).reshape((len(agents) * batch, -1))
+
+    def unbatchify(x):
+        x = x.reshape((len(agents), batch, -1))
+        return {a: x[i] for i, a in enumerate(agents)}
+
+    def run(key):
+        obs, state = jax.vmap(env.reset)(jax.random.split(key, batch))
+        flat = batchify(obs)
+        assert flat.shape == (len(agents) * batch, env.env.obs_size)
+        sampled = jax.random.randint(key, (flat.shape[0],), 0, 9)
+        shaped = unbatchify(sampled)
+        assert shaped[agents[0]].shape == (batch, 1)
+        keys = jax.random.split(key, batch)
+        via_baseline = jax.vmap(env.step)(keys, state, shaped)
+        via_scalars = jax.vmap(env.step)(keys, state, {a: v[:, 0] for a, v in shaped.items()})
+        return via_baseline[1].pos, via_scalars[1].pos, via_baseline[2][agents[0]]
+
+    pos_a, pos_b, reward = jax.device_get(jax.jit(run)(jax.random.PRNGKey(3)))
+    np.testing.assert_array_equal(pos_a, pos_b)
+    assert reward.shape == (batch,)
+    _, state = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="agent_0 must be one discrete action"):
+        env.step_env(jax.random.PRNGKey(0), state, {a: jnp.zeros(2, jnp.int32) for a in agents})
+
+
 def test_jaxmarl_env_jits_vmaps_and_logs_returns_matching_the_env():
     """64 envs under jit and vmap, wrapped in JaxMARL's LogWrapper, 200 steps with
     auto-reset: the returns LogWrapper records are those the env itself totals, and the

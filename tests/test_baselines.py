@@ -12,7 +12,7 @@ from mjx_pursuit.algorithms import maddpg, qmix
 from mjx_pursuit.learning import replay
 
 TINY = dict(num_envs=8, rollout_steps=4, buffer_capacity=256, batch_size=32, updates_per_rollout=2,
-            learning_starts=32, hidden=(32,), updates_per_epoch=3)
+            learning_starts=32, hidden=(32,), updates_per_iteration=3)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))  # jit: eager dispatch of many small ops is slower
@@ -88,7 +88,7 @@ def test_from_rollout_next_observation(pass_env):
     obs = jnp.arange(t * b * n * o, dtype=jnp.float32).reshape(t, b, n, o)
     gs = -jnp.arange(t * b * s, dtype=jnp.float32).reshape(t, b, s)
     z = jnp.zeros((t, b))
-    tr = Transition(obs=obs, global_state=gs, action=jnp.zeros((t, b, n), jnp.int32), log_prob=z, value=z,
+    tr = Transition(obs=obs, global_state=gs, action=jnp.zeros((t, b, n), jnp.int32),
                     reward=z, done=z.astype(bool), success=z.astype(bool), episode_return=z,
                     episode_length=z.astype(jnp.int32))
     last = SimpleNamespace(obs=obs[0] + 1e6, global_state=gs[0] - 1e6)  # only these two are read

@@ -58,7 +58,7 @@ def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, m
         main(["train", "--sense", "8,2", "--out", str(tmp_path / "s2")])
     assert "three counts P,O,E" in capsys.readouterr().err
     assert main(["train", "--method", "qmix", "--network", "entity", "--out", str(tmp_path / "q")]) == 2
-    assert "MAPPO's networks" in capsys.readouterr().err
+    assert "qmix has its own networks" in capsys.readouterr().err
     for item, message in [("env.capture_radius=0.3", "frozen"), ("ppo.compute_dtype=float16", "compute_dtype"),
                           ("ppo.combiner=sum", "combiner")]:
         assert main(["train", "--out", str(tmp_path / "b"), "--set", item]) == 2

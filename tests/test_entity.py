@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_pursuit.env.pursuit import ObsLayout
+from mjx_pursuit.env.observation import ObsLayout, StateLayout
 from mjx_pursuit.learning.entity import Combine, EntityActor, EntityCritic, masked_pool
 from mjx_pursuit.learning.networks import make_actor_critic
 
@@ -91,8 +91,9 @@ def test_entity_parameters_fit_scenes_of_any_counts():
 
     def env(n, m, k=1):  # what the networks read of an env
         layout = ObsLayout(n_agents=n, k_obstacles=min(m, 3), arena_half=1.0, n_evaders=k)
+        state = StateLayout(n, k, m)
         return SimpleNamespace(n_actions=9, obs_layout=layout, obs_size=layout.obs_size, n_agents=n,
-                               n_obstacles=m, n_evaders=k, state_size=5 * (n + k) + 3 * m + 1)
+                               n_obstacles=m, n_evaders=k, state_layout=state, state_size=state.size)
 
     def shapes(network, e):
         nets = make_actor_critic(e, (16,), network=network)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_pursuit.env.pursuit import ObsLayout
+from mjx_pursuit.env.observation import ObsLayout
 from mjx_pursuit.learning import losses
 from mjx_pursuit.learning.features import feature_size, inverse_distance_features
 from mjx_pursuit.learning.networks import make_actor_critic

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from mjx_pursuit.algorithms import maddpg, mappo, qmix
-from mjx_pursuit.algorithms.registry import ALGORITHMS, METHODS
+from mjx_pursuit.algorithms.registry import LEARNERS
+from mjx_pursuit.catalog import METHODS
 from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.rollout import policy_act, rollout, unroll
@@ -15,13 +16,13 @@ from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, chase_policy, episode_stats, evaluate, evaluation_keys
 
 OFF = dict(num_envs=8, rollout_steps=4, buffer_capacity=256, batch_size=16, updates_per_rollout=1,
-           learning_starts=16, hidden=(16,), updates_per_epoch=1)
+           learning_starts=16, hidden=(16,), updates_per_iteration=1)
 # The pass-through physics on a scene of two pursuers and no obstacles traces and compiles
 # in a fraction of the default env's time; the loop is the same.
 TINY = TrainConfig(
     pretrain="none", total_env_steps=32, eval_episodes=16, final_eval_episodes=16,
     env=EnvConfig(physics="pass_through", max_steps=20),
-    ppo=mappo.PPOConfig(num_envs=8, rollout_steps=4, epochs=1, minibatches=1, updates_per_epoch=1, hidden=(16,),
+    ppo=mappo.PPOConfig(num_envs=8, rollout_steps=4, epochs=1, minibatches=1, updates_per_iteration=1, hidden=(16,),
                         network="mlp"),  # the smoke run trains the entity networks
     qmix=qmix.QMIXConfig(**OFF, mixer_embed=4), maddpg=maddpg.MADDPGConfig(**OFF, logit_reg=0.0))
 
@@ -33,9 +34,9 @@ def tiny_scene(tmp_path_factory):
     return str(write_scene(tmp_path_factory.mktemp("scene") / "tiny.xml", 2, 0))
 
 
-@pytest.mark.parametrize("name", list(ALGORITHMS))
-def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tiny_scene, tmp_path):
-    """Train, checkpoint, load and evaluate through the one code path: the epoch learned
+@pytest.mark.parametrize("name", list(LEARNERS))
+def test_every_learner_trains_an_iteration_and_loads_back_for_evaluation(name, tiny_scene, tmp_path):
+    """Train, checkpoint, load and evaluate through the one code path: the iteration learned
     (finite metrics, gradient steps taken, the actor changed), and the loaded greedy
     policy replays the run's own final evaluation exactly."""
     from mjx_pursuit.runs.checkpoint import Checkpointer, CheckpointError
@@ -49,14 +50,14 @@ def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tin
     summary = train(cfg, tmp_path / "run", progress=False)
     assert summary["method"] == name and summary["env_steps"] == 32
     row = read_jsonl(tmp_path / "run" / "metrics.jsonl")[-1]
-    assert {"train_success_rate", "train_episode_return", "epoch_episodes", "success_rate"} <= set(row)
+    assert {"train_success_rate", "train_episode_return", "iteration_episodes", "success_rate"} <= set(row)
     assert all(np.isfinite(v) for v in row.values() if isinstance(v, float)), row
     assert row.get("learning", 1.0) == 1.0  # off-policy: past learning_starts, gradient steps were taken
     for grad in ("grad_norm", "actor_grad_norm", "critic_grad_norm"):  # MADDPG's actor gradient comes
         assert row.get(grad, 1.0) > 0.0, grad                       # through Gumbel-softmax relaxations
     tr = get_trainer(cfg)  # the run's own compiled pieces, cached
     keys = jax.random.split(jax.random.PRNGKey(0), 1)
-    template = jax.eval_shape(jax.vmap(lambda k: tr.algorithm.init_actor(tr.env, tr.nets, k)), keys)
+    template = jax.eval_shape(jax.vmap(lambda k: tr.learner.init_actor(tr.env, tr.nets, k)), keys)
     ckpt = Checkpointer(tmp_path / "run" / "checkpoints")
     first, last = (jax.tree.leaves(ckpt.restore_actor(template, step).params) for step in (0, 1))
     assert max(float(np.abs(a - b).max()) for a, b in zip(first, last, strict=True)) > 0
@@ -71,31 +72,49 @@ def test_every_algorithm_trains_an_epoch_and_loads_back_for_evaluation(name, tin
 
 
 def test_method_names_are_an_algorithm_and_its_pretraining():
-    for name, (algorithm, pretrain) in METHODS.items():
+    for name, m in METHODS.items():
         cfg = TINY.with_method(name)
-        assert (cfg.algorithm, cfg.pretrain, cfg.method) == (algorithm, pretrain, name)
-        assert cfg.algo is getattr(cfg, ALGORITHMS[algorithm].config_field)
+        assert (cfg.algorithm, cfg.pretrain, cfg.method) == (m.algorithm, m.pretrain, name)
+        assert type(cfg.algo) is type(getattr(cfg, LEARNERS[m.algorithm].config_field))
     assert TINY.replace(algorithm="mappo", pretrain="bc").method == "apf_mappo"
     with pytest.raises(ValueError, match="cannot start from a pretrained"):
         TINY.replace(algorithm="qmix", pretrain="bctd")
     with pytest.raises(ValueError, match="pretrain"):
         TINY.replace(pretrain="dagger")
-    # A run's config.json written with a method name reads as its pair.
-    d = TINY.to_dict()
-    del d["algorithm"], d["pretrain"]
-    assert TrainConfig.from_dict(d | {"method": "bctd_mappo"}).method == "bctd_mappo"
+    with pytest.raises(ValueError, match="fine-tunes"):
+        TINY.replace(algorithm="qmix", pretrain="none", init_from="/some/run")
+    with pytest.raises(ValueError, match="scene family"):
+        TINY.replace(algorithm="maddpg", pretrain="none", env=TINY.env.replace(pursuer_counts=(1, 2)))
     assert TrainConfig.from_dict(TINY.to_dict()) == TINY
-    # The networks a method gets by default: entity from scratch, MLP after pretraining.
+    # The networks a method gets by default: the learner's (entity) from scratch, the
+    # pretraining's (MLP) after it, the config's when it names one.
     assert TINY.replace(ppo=mappo.PPOConfig()).algo.network == "entity"
     assert TINY.replace(ppo=mappo.PPOConfig()).with_method("bctd_mappo").algo.network == "mlp"
     assert TINY.replace(ppo=mappo.PPOConfig()).with_method("bctd_mappo").with_network("entity").algo.network == "entity"
-    # One written before networks could be chosen trained the MLPs.
-    old = TINY.with_network("entity").to_dict()
-    del old["ppo"]["network"]
-    assert TrainConfig.from_dict(old).ppo.network == "mlp"
-    assert TrainConfig.from_dict(TINY.with_network("entity").to_dict()).ppo.network == "entity"
-    with pytest.raises(ValueError, match="MAPPO's networks"):
+    with pytest.raises(ValueError, match="has its own networks"):
         TINY.replace(algorithm="qmix").with_network("entity")
+
+
+def test_nothing_above_the_algorithms_names_a_learner_or_a_pretraining():
+    """runs/ and the CLI read the records' capabilities: no string in them is a learner's,
+    a method's or a pretraining's name (the no-op pretraining's "none" is a common word,
+    and `registry.PRETRAININGS_NONE` names it). The check finds a name where one is."""
+    import ast
+    from pathlib import Path
+
+    from mjx_pursuit.algorithms.registry import PRETRAININGS
+
+    names = (set(LEARNERS) | set(METHODS) | set(PRETRAININGS)) - {"none"}
+
+    def named(source: str) -> list[str]:
+        return [n.value for n in ast.walk(ast.parse(source))
+                if isinstance(n, ast.Constant) and isinstance(n.value, str) and n.value in names]
+
+    assert named('if cfg.algorithm == "mappo":\n    pass') == ["mappo"]  # the check can fail
+    root = Path(__file__).resolve().parents[1] / "mjx_pursuit"
+    found = {str(p.relative_to(root)): named(p.read_text())
+             for p in [*sorted((root / "runs").glob("*.py")), root / "cli.py"]}
+    assert not {k: v for k, v in found.items() if v}, found
 
 
 def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():

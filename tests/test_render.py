@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.env.pursuit import PursuitEnv, surrounded
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.env.rules import surrounded
 from mjx_pursuit.render import figures, gl, job, record, video
 from mjx_pursuit.runs.evaluate import EVAL_SEED_OFFSET, apf_policy, episode_stats
 from mjx_pursuit.scene.builder import BODY_HEIGHT

@@ -104,7 +104,7 @@ def test_eval_checkpoint_works_from_another_working_directory(smoke_run, tmp_pat
     shutil.copyfile(smoke_run[0] / "scene.xml", home / "scenes" / "x.xml")
     monkeypatch.chdir(home)
     cfg = dataclasses.replace(SMOKE, env=SMOKE.env.replace(scene="scenes/x.xml"))
-    train_mod.prepare_out_dir(cfg, Path("run"), resume=False)
+    train_mod.start_out_dir(cfg, Path("run"), train_mod.check_out_dir(cfg, Path("run"), resume=False))
     shutil.copytree(smoke_run[0] / "checkpoints", home / "run" / "checkpoints")
     (home / "scenes" / "x.xml").unlink()  # gone, or only reachable from `home`
     elsewhere = tmp_path / "elsewhere"
@@ -113,7 +113,7 @@ def test_eval_checkpoint_works_from_another_working_directory(smoke_run, tmp_pat
     assert main(["eval", "--checkpoint", "../home/run", "--episodes", "20"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["scene"] == str((home / "run" / "scene.xml").resolve())
-    assert out["step"] == SMOKE.epochs and out["episodes"] == 20
+    assert out["step"] == SMOKE.iterations and out["episodes"] == 20
 
 
 # ---------------------------------------------------------------------- no silent fallback
@@ -255,7 +255,7 @@ def test_train_says_what_it_does_from_the_start_and_where_its_outputs_are(smoke_
 
 def test_every_option_has_help_and_its_default_shown():
     commands = build_parser()._subparsers._group_actions[0].choices
-    assert set(commands) == {"eval", "train", "table2", "render", "view"}
+    assert set(commands) == {"eval", "train", "table2", "study", "render", "view"}
     for name, sub in commands.items():
         text = "".join(sub.format_help().split())  # wrapping may break a long default anywhere
         for action in sub._actions:

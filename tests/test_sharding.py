@@ -16,7 +16,7 @@ def test_two_devices_match_one():
         from mjx_pursuit.runs.trainer import Trainer
         assert len(jax.devices()) == 2, jax.devices()
         from mjx_pursuit.algorithms.mappo import PPOConfig
-        ppo = PPOConfig(num_envs=16, rollout_steps=8, epochs=1, minibatches=2, updates_per_epoch=1, hidden=(32,),
+        ppo = PPOConfig(num_envs=16, rollout_steps=8, epochs=1, minibatches=2, updates_per_iteration=1, hidden=(32,),
                         network="mlp")
         import tempfile
         from mjx_pursuit.scene.builder import write_scene
@@ -26,13 +26,13 @@ def test_two_devices_match_one():
         out = {}
         for n in (1, 2):
             tr = Trainer(dataclasses.replace(base, devices=n))
-            ts, _ = tr.pretrain()
+            ts, _, _ = tr.pretrain()
             ts = tr.place(ts)
             if n == 2:
                 assert len(ts.env_states.pos.sharding.device_set) == 2
             for _ in range(2):
-                ts, m = tr.epoch_fn(ts)
-            assert len(tr.epoch_fn.compiled) == 1  # the epoch's output is laid out as its input
+                ts, m = tr.iteration_fn(ts)
+            assert len(tr.iteration_fn.compiled) == 1  # the epoch's output is laid out as its input
             out[n] = (jax.device_get(m), jax.device_get(ts.actor_params))
         (m1, p1), (m2, p2) = out[1], out[2]
         for k in ("policy_loss", "value_loss", "entropy", "train_episode_return"):

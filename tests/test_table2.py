@@ -8,11 +8,11 @@ import pytest
 
 @pytest.mark.slow
 def test_table2_smoke_produces_every_row(tmp_path):
-    from mjx_pursuit.runs.table2 import ROWS, run_table2
+    from mjx_pursuit.runs.table2 import rows, run_table2
 
     doc = run_table2("smoke", 1, tmp_path / "t2", progress=False)
-    assert list(doc["rows"]) == ROWS
-    for method in ROWS:
+    assert list(doc["rows"]) == rows()
+    for method in rows():
         row = doc["rows"][method]
         assert 0.0 <= row["success_rate"][0] <= 1.0
         assert (tmp_path / "t2" / method / "summary.json").exists()

@@ -25,12 +25,12 @@ def test_smoke_training_beats_random_and_writes_outputs(smoke_run):
     for name in ["config.json", "scene.xml", "metrics.jsonl", "pretrain.jsonl", "summary.json", "curves.png"]:
         assert (out / name).exists(), name
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == list(range(SMOKE.epochs + 1))
+    assert [r["iteration"] for r in rows] == list(range(SMOKE.iterations + 1))
     for key in ["env_steps", "episodes", "wall_s", "success_rate", "episode_length", "reward", "policy_loss"]:
         assert key in rows[-1]
     # "episodes" is the running total of training episodes, the sum of each epoch's count.
     np.testing.assert_allclose([r["episodes"] for r in rows[1:]],
-                               np.cumsum([r["epoch_episodes"] for r in rows[1:]]))
+                               np.cumsum([r["iteration_episodes"] for r in rows[1:]]))
     assert rows[-1]["episodes"] > rows[1]["episodes"] > 0
     env = train_mod.get_trainer(SMOKE).env
     random = evaluate(env, random_policy(env), episodes=SMOKE.final_eval_episodes)
@@ -66,7 +66,7 @@ def test_checkpoint_round_trip_gives_identical_actions(smoke_run, pass_env):
     direct = mappo.greedy_policy(tr.nets, actor_params)(states, None)
     np.testing.assert_array_equal(np.asarray(restored), np.asarray(direct))
     # and they are the parameters the run ended with: the last epoch's checkpoint
-    assert Checkpointer(out / "checkpoints").steps()[-1] == SMOKE.epochs
+    assert Checkpointer(out / "checkpoints").steps()[-1] == SMOKE.iterations
 
 
 def test_resume_after_a_kill(tmp_path, monkeypatch):
@@ -78,11 +78,11 @@ def test_resume_after_a_kill(tmp_path, monkeypatch):
     scene = write_scene(tmp_path / "two.xml", 2, 1)
     cfg = SMOKE.replace(pretrain="none", total_env_steps=3 * 8 * 4, eval_episodes=16, final_eval_episodes=16,
                         env=EnvConfig(scene=str(scene), physics="pass_through", max_steps=20),
-                        ppo=SMOKE.ppo.replace(num_envs=8, rollout_steps=4, minibatches=1, updates_per_epoch=1,
+                        ppo=SMOKE.ppo.replace(num_envs=8, rollout_steps=4, minibatches=1, updates_per_iteration=1,
                                               hidden=(16,), network="mlp"))
     out = tmp_path / "killed"
     tr = train_mod.get_trainer(cfg)
-    real_epoch = tr.epoch_fn
+    real_epoch = tr.iteration_fn
     calls = {"n": 0}
 
     def dies_on_second_epoch(ts):
@@ -91,17 +91,17 @@ def test_resume_after_a_kill(tmp_path, monkeypatch):
             raise KeyboardInterrupt("simulated kill")
         return real_epoch(ts)
 
-    monkeypatch.setattr(tr, "epoch_fn", dies_on_second_epoch)
+    monkeypatch.setattr(tr, "iteration_fn", dies_on_second_epoch)
     with pytest.raises(KeyboardInterrupt):
         train_mod.train(cfg, out, progress=False)
-    monkeypatch.setattr(tr, "epoch_fn", real_epoch)
+    monkeypatch.setattr(tr, "iteration_fn", real_epoch)
     assert Checkpointer(out / "checkpoints").steps() == [0, 1]
     # A half-written step (orbax's temporary directory) must not be taken for the latest.
     (out / "checkpoints" / "2.orbax-checkpoint-tmp-123").mkdir()
     summary = train_mod.train(cfg, out, resume=True, progress=False)
     rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == list(range(cfg.epochs + 1))
-    assert rows[-1]["env_steps"] == cfg.epochs * cfg.ppo.env_steps_per_update * cfg.ppo.updates_per_epoch
+    assert [r["iteration"] for r in rows] == list(range(cfg.iterations + 1))
+    assert rows[-1]["env_steps"] == cfg.iterations * cfg.ppo.env_steps_per_update * cfg.ppo.updates_per_iteration
     assert summary["final_eval"]["episodes"] == cfg.final_eval_episodes
 
 
@@ -120,15 +120,15 @@ def test_resume_reads_a_config_from_before_newer_fields(tmp_path):
     import json
 
     out = tmp_path / "old"
-    train_mod.prepare_out_dir(SMOKE, out, resume=False)
+    train_mod.start_out_dir(SMOKE, out, train_mod.check_out_dir(SMOKE, out, resume=False))
     saved = json.loads((out / "config.json").read_text())
     del saved["ppo"]["compute_dtype"], saved["env"]["mjx_substep"]
     (out / "config.json").write_text(json.dumps(saved))
-    train_mod.prepare_out_dir(SMOKE, out, resume=True)  # no error
+    train_mod.check_out_dir(SMOKE, out, resume=True)  # no error
     saved["ppo"]["no_such_field"] = 1
     (out / "config.json").write_text(json.dumps(saved))
     with pytest.raises(ValueError, match="not a config this version can read"):
-        train_mod.prepare_out_dir(SMOKE, out, resume=True)
+        train_mod.check_out_dir(SMOKE, out, resume=True)
 
 
 def test_an_entity_policy_plays_scenes_of_other_counts_and_missing_checkpoints_are_refused(smoke_run, tmp_path,
@@ -168,13 +168,14 @@ def test_a_run_starts_from_another_runs_networks_on_another_scene(smoke_run, tmp
     scene = write_scene(tmp_path / "five.xml", 5, 8, n_evaders=2)
     cfg = SMOKE.replace(pretrain="none", init_from=str(out),
                         env=SMOKE.env.replace(scene=str(scene), physics="pass_through"))
-    ts, rows = Trainer(cfg).pretrain()
+    ts, rows, demos = Trainer(cfg).pretrain()
     source, _ = Checkpointer(out / "checkpoints").restore_latest(train_mod.get_trainer(SMOKE).template)
-    assert rows == [[]] and ts.env_states.pos.shape[2:] == (5 + 2, 2)  # [K, B, N + K, 2]
-    for name in ("actor_params", "critic_params", "value_norm"):
-        for a, b in zip(jax.tree.leaves(getattr(ts, name)), jax.tree.leaves(getattr(source, name)), strict=True):
+    assert rows == [[]] and demos[0]["demo_env_steps"] == 0 and ts.env_states.pos.shape[2:] == (5 + 2, 2)
+    for name in ("actor.params", "critic.params", "value_norm"):
+        get = lambda ts, name=name: ts.value_norm if name == "value_norm" else getattr(ts, name.split(".")[0]).params
+        for a, b in zip(jax.tree.leaves(get(ts)), jax.tree.leaves(get(source)), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
-    with pytest.raises(ValueError, match="needs method mappo without pretraining"):
+    with pytest.raises(ValueError, match="one that fine-tunes .* without pretraining"):
         cfg.replace(pretrain="bctd")
     mlp = SMOKE.with_network("mlp").replace(pretrain="none", init_from=str(out))
     source_cfg = json.loads((out / "config.json").read_text())
@@ -182,7 +183,7 @@ def test_a_run_starts_from_another_runs_networks_on_another_scene(smoke_run, tmp
     fake.mkdir()
     (fake / "config.json").write_text(json.dumps({**source_cfg, "ppo": {**source_cfg["ppo"], "network": "mlp"}}))
     (fake / "scene.xml").write_bytes((out / "scene.xml").read_bytes())
-    with pytest.raises(ValueError, match="a warm start takes MAPPO's entity networks"):
+    with pytest.raises(ValueError, match="a warm start takes networks that run on any"):
         Trainer(mlp.replace(init_from=str(fake)))
     assert main(["train", "--init-from", str(tmp_path / "nothing"), "--out", str(tmp_path / "new")]) == 2
     assert "not a training run directory" in capsys.readouterr().err and not (tmp_path / "new").exists()

@@ -6,7 +6,8 @@
     obs, state, rewards, dones, infos = env.step(key, state, {a: action for a in env.agents})
 
 One env, jit-able and vmap-able like JaxMARL's own. Agents are `agent_0 ... agent_{N-1}`
-(the pursuers in order), each with a `Discrete(9)` action space. The team reward goes to
+(the pursuers in order), each with a `Discrete(9)` action space; an agent's action may be
+a scalar or of shape (1,), as JaxMARL's baselines send it. The team reward goes to
 every agent; `dones["__all__"]` ends the episode for all, and JaxMARL's `step` resets it.
 `obs["world_state"]` is the centralised critic's input, the global state repeated per
 agent ([N, S]), in the place JaxMARL's MAPPO world-state wrappers put theirs. `infos`
@@ -24,6 +25,15 @@ from jaxmarl.environments.spaces import Box, Discrete
 
 from mjx_pursuit.api import make
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+
+
+def _one_action(action, agent: str) -> jax.Array:
+    """One agent's discrete action as a scalar: JaxMARL's baselines send each agent's
+    action with shape (1,) (their unbatchify), others a scalar; the MPE envs take both."""
+    a = jnp.asarray(action)
+    if a.size != 1:
+        raise ValueError(f"the action of {agent} must be one discrete action (shape () or (1,)), got shape {a.shape}")
+    return a.reshape(())
 
 
 class PursuitMAE(MultiAgentEnv):
@@ -49,7 +59,7 @@ class PursuitMAE(MultiAgentEnv):
 
     def step_env(self, key: jax.Array, state: EnvState, actions: dict[str, jax.Array]):
         """The env's own `step` (no reset): its randomness comes from the state's key."""
-        a = jnp.stack([jnp.asarray(actions[agent]) for agent in self.agents]).astype(jnp.int32)
+        a = jnp.stack([_one_action(actions[agent], agent) for agent in self.agents]).astype(jnp.int32)
         nxt = self.env.step(state, a)
         rewards = {agent: nxt.reward for agent in self.agents}
         dones = {agent: nxt.done for agent in self.agents} | {"__all__": nxt.done}

@@ -13,11 +13,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from mjx_pursuit import checks
-from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
-from mjx_pursuit.learning import losses
+from mjx_pursuit.env.observation import ObsLayout
+from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.learning import losses, optim
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, rollout
 
@@ -67,17 +67,13 @@ class BCTDResult(NamedTuple):
     value_norm: losses.ValueNorm
     history: dict  # per sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss  [sweeps]
     expert_episodes: jax.Array  # [] episodes the expert finished in the training data
+    demo_env_steps: jax.Array  # [] env steps of the expert rollout (the held-out envs' included)
 
 
 def expert_act(env: PursuitEnv):
+    """The APF expert as a behaviour policy (it keeps nothing of its choices)."""
     expert = jax.vmap(env.expert_action)
-
-    def act(states, key) -> Act:
-        a = expert(states)
-        zeros = jnp.zeros(a.shape, jnp.float32)
-        return Act(a, zeros, zeros[:, 0])
-
-    return act
+    return lambda states, key: Act(expert(states))
 
 
 def collect_expert_data(env: PursuitEnv, num_envs: int, steps: int, key: jax.Array) -> ExpertData:
@@ -108,6 +104,11 @@ def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[Exp
     return data, held
 
 
+def demo_env_steps(env: PursuitEnv, cfg: BCTDConfig) -> int:
+    """Env steps of `split_heldout`'s one expert rollout: what the demonstrations cost."""
+    return (cfg.num_envs + cfg.heldout_envs) * max(cfg.rollout_steps, env.config.max_steps)
+
+
 def heldout_accuracy(actor: Actor, params, actor_in: jax.Array, expert_action: jax.Array,
                      mask: jax.Array | None = None) -> jax.Array:
     """How often the greedy actor, on `actor_in` (`actor.input` of the observations), picks
@@ -120,32 +121,29 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
     """Collect expert data and run BC (+ TD when td) for cfg.sweeps sweeps; jit-able."""
     k_data, k_train = jax.random.split(key)
     data, held = split_heldout(env, cfg, k_data)
-    lr = optax.cosine_decay_schedule(cfg.lr, cfg.sweeps * cfg.minibatches)
-    opt = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(lr))
+    opt = optim.adam(cfg.lr, cfg.max_grad_norm, decay_steps=cfg.sweeps * cfg.minibatches)
     n = cfg.num_envs * cfg.rollout_steps
     mb = n // cfg.minibatches
     tr = data.tr
 
     # The actor's inputs are built once, not in every minibatch of every sweep.
     actor_in, held_in = actor.input(tr.obs), actor.input(held.tr.obs)
-    # In a scene family, pursuers sitting out (all-zero observations) are no expert data.
-    mask = ObsLayout.playing(tr.obs) if env.is_family else jnp.ones(tr.action.shape, bool)
-    held_mask = ObsLayout.playing(held.tr.obs) if env.is_family else None
+    # Pursuers sitting an episode out (all-zero observations) are no expert data.
+    mask, held_mask = ObsLayout.playing(tr.obs), ObsLayout.playing(held.tr.obs)
 
     def loss_fn(params, actor_in, expert_action, gstate, target, mask):
         ap, cp = params
-        bc, acc = losses.bc_loss(actor.apply(ap, actor_in, built=True), expert_action, cfg.label_smoothing,
-                                 mask if env.is_family else None)
+        bc, acc = losses.bc_loss(actor.apply(ap, actor_in, built=True), expert_action, cfg.label_smoothing, mask)
         vl = losses.value_loss(critic.apply(cp, gstate), None, target, None) if td else jnp.zeros(())
         return bc + vl, (bc, acc, vl)
 
     grad_fn = jax.grad(loss_fn, has_aux=True)
 
     def sweep(carry, k):
-        params, opt_state, vn = carry
+        state, vn = carry
         if td:  # TD(lambda) targets from the critic's own values, denormalised
-            v = vn.denormalize(critic.apply(params[1], tr.global_state))
-            last_v = vn.denormalize(critic.apply(params[1], data.last_global_state))
+            v = vn.denormalize(critic.apply(state.params[1], tr.global_state))
+            last_v = vn.denormalize(critic.apply(state.params[1], data.last_global_state))
             _, target = losses.compute_gae(tr.reward, v, tr.done, last_v, cfg.gamma, cfg.gae_lambda)
             vn = vn.update(target)
             target = vn.normalize(target)
@@ -154,20 +152,17 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
         flat = jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]),
                             (actor_in, tr.action, tr.global_state, target, mask))
 
-        def step(carry, idx):
-            params, opt_state = carry
-            batch = jax.tree.map(lambda x: x[idx], flat)
-            grads, aux = grad_fn(params, *batch)
-            updates, opt_state = opt.update(grads, opt_state, params)
-            return (optax.apply_updates(params, updates), opt_state), aux
+        def step(state, idx):
+            grads, aux = grad_fn(state.params, *jax.tree.map(lambda x: x[idx], flat))
+            return state.apply_gradients(grads=grads), aux
 
         perm = jax.random.permutation(k, n).reshape(cfg.minibatches, mb)
-        (params, opt_state), (bc, acc, vl) = jax.lax.scan(step, (params, opt_state), perm)
+        state, (bc, acc, vl) = jax.lax.scan(step, state, perm)
         out = {"bc_loss": bc.mean(), "bc_accuracy": acc.mean(), "value_loss": vl.mean(),
-               "heldout_accuracy": heldout_accuracy(actor, params[0], held_in, held.tr.action, held_mask)}
-        return (params, opt_state, vn), out
+               "heldout_accuracy": heldout_accuracy(actor, state.params[0], held_in, held.tr.action, held_mask)}
+        return (state, vn), out
 
-    params = (actor_params, critic_params)
-    init = (params, opt.init(params), losses.ValueNorm.create())
-    ((ap, cp), _, vn), history = jax.lax.scan(sweep, init, jax.random.split(k_train, cfg.sweeps))
-    return BCTDResult(ap, cp, vn, history, tr.done.sum())
+    init = (optim.train_state((actor_params, critic_params), opt), losses.ValueNorm.create())
+    (state, vn), history = jax.lax.scan(sweep, init, jax.random.split(k_train, cfg.sweeps))
+    (ap, cp) = state.params
+    return BCTDResult(ap, cp, vn, history, tr.done.sum(), jnp.float32(demo_env_steps(env, cfg)))

@@ -7,7 +7,7 @@ would all learn the same function. The critic is `networks.Critic` on the global
 concatenated with every agent's one-hot (or relaxed) action. Each agent's policy gradient
 is taken as in MADDPG: its own action relaxed from the actor, the others' from the buffer.
 Target networks follow by soft updates (tau); exploration samples from the actor, mixed
-with uniform actions with probability explore_eps. `make_train_epoch` compiles collection
+with uniform actions with probability explore_eps. `make_train_iteration` compiles collection
 and gradient steps together as a scan (the off-policy loop of `learning.offpolicy`).
 """
 
@@ -19,10 +19,11 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from flax.training.train_state import TrainState as Optimised
 
 from mjx_pursuit import checks
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import losses, offpolicy, replay
+from mjx_pursuit.learning import losses, offpolicy, optim, replay
 from mjx_pursuit.learning.networks import ActorCritic, greedy, make_actor_critic
 from mjx_pursuit.learning.offpolicy import td_target
 from mjx_pursuit.learning.rollout import Act
@@ -63,12 +64,15 @@ Networks = ActorCritic  # the shared Actor and a Critic, which here reads `criti
 
 @struct.dataclass
 class Learner:
-    actor_params: dict
-    critic_params: dict
+    actor: Optimised  # the shared actor's parameters and optimiser
+    critic: Optimised
     target_actor_params: dict
     target_critic_params: dict
-    actor_opt: optax.OptState
-    critic_opt: optax.OptState
+
+    @property
+    def actor_params(self) -> dict:
+        """What `greedy_policy` acts with."""
+        return self.actor.params
 
 
 TrainState = offpolicy.OffPolicyState  # with a `Learner`
@@ -84,8 +88,7 @@ def greedy_policy(nets: Networks, actor_params):
 
 
 def make_optimizers(cfg: MADDPGConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
-    clip = optax.clip_by_global_norm(cfg.max_grad_norm)
-    return optax.chain(clip, optax.adam(cfg.actor_lr)), optax.chain(clip, optax.adam(cfg.critic_lr))
+    return optim.adam(cfg.actor_lr, cfg.max_grad_norm), optim.adam(cfg.critic_lr, cfg.max_grad_norm)
 
 
 def critic_input(global_state: jax.Array, actions: jax.Array) -> jax.Array:
@@ -108,9 +111,9 @@ def init_train_state(env: PursuitEnv, cfg: MADDPGConfig, key: jax.Array) -> Trai
     k_init, key = jax.random.split(key)
     actor_params, critic_params = init_params(env, make_networks(env, cfg), k_init)
     opt_a, opt_c = make_optimizers(cfg)
-    copy = lambda p: jax.tree.map(jnp.copy, p)  # targets get their own buffers: the epoch donates its input
-    learner = Learner(actor_params, critic_params, copy(actor_params), copy(critic_params),
-                      opt_a.init(actor_params), opt_c.init(critic_params))
+    copy = lambda p: jax.tree.map(jnp.copy, p)  # targets get their own buffers: the iteration donates its input
+    learner = Learner(optim.train_state(actor_params, opt_a), optim.train_state(critic_params, opt_c),
+                      copy(actor_params), copy(critic_params))
     return offpolicy.init_state(env, cfg, learner, key)
 
 
@@ -155,24 +158,22 @@ def actor_loss(nets: Networks, cfg: MADDPGConfig, actor_params, critic_params, b
 
 def sample_act(nets: Networks, actor_params, explore_eps: float, n_actions: int):
     """The behaviour policy: a sample from the actor, or with probability explore_eps a
-    uniform action, per agent. log_prob and value are not used off-policy (zeros)."""
+    uniform action, per agent."""
     def act(states: EnvState, key: jax.Array) -> Act:
         logits = nets.actor.apply(actor_params, states.obs)  # [B, N, A]
         k_pi, k_coin, k_rand = jax.random.split(key, 3)
         action = jax.random.categorical(k_pi, logits).astype(jnp.int32)
         rand = jax.random.randint(k_rand, action.shape, 0, n_actions, dtype=jnp.int32)
         action = jnp.where(jax.random.uniform(k_coin, action.shape) < explore_eps, rand, action)
-        zeros = jnp.zeros(action.shape)
-        return Act(action, zeros, zeros[:, 0])
+        return Act(action)
 
     return act
 
 
-def make_train_epoch(env: PursuitEnv, cfg: MADDPGConfig):
-    """jit of `updates_per_epoch` MADDPG iterations (collect, then `updates_per_rollout`
+def make_train_iteration(env: PursuitEnv, cfg: MADDPGConfig):
+    """jit of `updates_per_iteration` MADDPG updates (collect, then `updates_per_rollout`
     critic-then-actor steps, soft target updates after each): TrainState -> (TrainState, metrics)."""
     nets = make_networks(env, cfg)
-    opt_a, opt_c = make_optimizers(cfg)
     critic_grad = jax.value_and_grad(lambda c, ta, tc, b, k: critic_loss(nets, cfg, c, ta, tc, b, k), has_aux=True)
     actor_grad = jax.value_and_grad(lambda a, c, b, k: actor_loss(nets, cfg, a, c, b, k), has_aux=True)
 
@@ -182,15 +183,13 @@ def make_train_epoch(env: PursuitEnv, cfg: MADDPGConfig):
     def grad_step(ln: Learner, batch: replay.Sample, key, step):
         del step
         k_c, k_a = jax.random.split(key)
-        (lc, mc), gc = critic_grad(ln.critic_params, ln.target_actor_params, ln.target_critic_params, batch, k_c)
-        uc, critic_opt = opt_c.update(gc, ln.critic_opt, ln.critic_params)
-        critic_params = optax.apply_updates(ln.critic_params, uc)
-        (la, ma), ga = actor_grad(ln.actor_params, critic_params, batch, k_a)
-        ua, actor_opt = opt_a.update(ga, ln.actor_opt, ln.actor_params)
-        actor_params = optax.apply_updates(ln.actor_params, ua)
-        ln = Learner(actor_params, critic_params, offpolicy.soft_update(ln.target_actor_params, actor_params, cfg.tau),
-                     offpolicy.soft_update(ln.target_critic_params, critic_params, cfg.tau), actor_opt, critic_opt)
+        (lc, mc), gc = critic_grad(ln.critic.params, ln.target_actor_params, ln.target_critic_params, batch, k_c)
+        critic = ln.critic.apply_gradients(grads=gc)
+        (la, ma), ga = actor_grad(ln.actor.params, critic.params, batch, k_a)
+        actor = ln.actor.apply_gradients(grads=ga)
+        ln = Learner(actor, critic, offpolicy.soft_update(ln.target_actor_params, actor.params, cfg.tau),
+                     offpolicy.soft_update(ln.target_critic_params, critic.params, cfg.tau))
         return ln, dict(mc, **ma, critic_loss=lc, actor_loss=la, critic_grad_norm=optax.tree.norm(gc),
                         actor_grad_norm=optax.tree.norm(ga))
 
-    return offpolicy.make_train_epoch(env, cfg, behaviour, grad_step)
+    return offpolicy.make_train_iteration(env, cfg, behaviour, grad_step)

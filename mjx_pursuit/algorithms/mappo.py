@@ -1,20 +1,22 @@
 """MAPPO: one shared actor, a centralised critic, PPO clipping, GAE and value
-normalisation. `make_train_epoch` compiles rollout and update together as a scan.
+normalisation. `make_train_iteration` compiles rollout and update together as a scan.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
+from flax.training.train_state import TrainState as Optimised
 
 from mjx_pursuit import catalog, checks
-from mjx_pursuit.env.pursuit import EnvState, ObsLayout, PursuitEnv
-from mjx_pursuit.learning import losses
+from mjx_pursuit.env.observation import ObsLayout
+from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
+from mjx_pursuit.learning import losses, optim
 from mjx_pursuit.learning.networks import COMPUTE_DTYPES, ActorCritic, greedy, make_actor_critic
 from mjx_pursuit.learning.rollout import Act, Transition, episode_summary, rollout
 
@@ -54,11 +56,12 @@ class PPOConfig(checks.Config):
     compute_dtype: str = "float32"
     """What the networks compute in ('float32' or 'bfloat16'; parameters, losses and
     optimiser stay float32), in BC / BCTD pretraining, the rollout and the update alike."""
-    updates_per_epoch: int = 10
-    """Rollout+update iterations compiled into one scanned call between logs."""
+    updates_per_iteration: int = 10
+    """PPO updates (rollout, then `epochs` passes) compiled into one call of the training
+    loop's iteration, between its evaluations and checkpoints."""
 
     def __post_init__(self):
-        checks.require_int(self, ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_epoch"])
+        checks.require_int(self, ["num_envs", "rollout_steps", "epochs", "minibatches", "updates_per_iteration"])
         checks.require_positive(self, ["actor_lr", "critic_lr", "clip", "max_grad_norm"])
         checks.require_in(self, "gamma", 0.0, 1.0)
         checks.require_in(self, "gae_lambda", 0.0, 1.0)
@@ -84,17 +87,27 @@ class PPOConfig(checks.Config):
 Networks = ActorCritic
 
 
+class Extras(NamedTuple):
+    """What MAPPO's behaviour policy keeps of each choice (`Act.extras`)."""
+
+    log_prob: jax.Array  # [B, N] of the action under the behaviour policy
+    value: jax.Array  # [B] the critic's value (denormalised) of the global state
+
+
 @struct.dataclass
 class TrainState:
-    actor_params: dict
-    critic_params: dict
-    actor_opt: optax.OptState
-    critic_opt: optax.OptState
+    actor: Optimised  # the shared actor's parameters and optimiser
+    critic: Optimised
     value_norm: losses.ValueNorm
     env_states: EnvState  # [B]
     key: jax.Array
     env_steps: jax.Array  # [] float32: env steps so far (float, so long runs cannot overflow int32)
     episodes: jax.Array  # [] float32, training episodes finished
+
+    @property
+    def actor_params(self):
+        """What `greedy_policy` acts with (the name every learner's TrainState has)."""
+        return self.actor.params
 
 
 def make_networks(env: PursuitEnv, cfg: PPOConfig) -> Networks:
@@ -102,10 +115,9 @@ def make_networks(env: PursuitEnv, cfg: PPOConfig) -> Networks:
                              cfg.combiner)
 
 
-def make_optimizers(cfg: PPOConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
-    clip = optax.clip_by_global_norm(cfg.max_grad_norm)
-    return (optax.chain(clip, optax.adam(cfg.actor_lr, eps=1e-5)),
-            optax.chain(clip, optax.adam(cfg.critic_lr, eps=1e-5)))
+def make_optimizers(cfg: PPOConfig):
+    """The actor's and the critic's optimisers (the same objects for the same config)."""
+    return optim.adam(cfg.actor_lr, cfg.max_grad_norm, 1e-5), optim.adam(cfg.critic_lr, cfg.max_grad_norm, 1e-5)
 
 
 def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> tuple[dict, dict]:
@@ -120,14 +132,10 @@ def init_train_state(env: PursuitEnv, cfg: PPOConfig, key: jax.Array, actor_para
     nets = make_networks(env, cfg)
     k_init, k_env, key = jax.random.split(key, 3)
     a0, c0 = init_params(env, nets, k_init)
-    actor_params = a0 if actor_params is None else actor_params
-    critic_params = c0 if critic_params is None else critic_params
     opt_a, opt_c = make_optimizers(cfg)
     return TrainState(
-        actor_params=actor_params,
-        critic_params=critic_params,
-        actor_opt=opt_a.init(actor_params),
-        critic_opt=opt_c.init(critic_params),
+        actor=optim.train_state(a0 if actor_params is None else actor_params, opt_a),
+        critic=optim.train_state(c0 if critic_params is None else critic_params, opt_c),
         value_norm=value_norm if value_norm is not None else losses.ValueNorm.create(),
         env_states=jax.vmap(env.reset)(jax.random.split(k_env, cfg.num_envs)),
         key=key,
@@ -143,7 +151,7 @@ def sample_act(nets: Networks, actor_params, critic_params, value_norm, value_no
         action = jax.random.categorical(key, logits).astype(jnp.int32)
         v = nets.critic.apply(critic_params, states.global_state)
         v = value_norm.denormalize(v) if value_norm_on else v
-        return Act(action, losses.categorical_log_prob(logits, action), v)
+        return Act(action, Extras(losses.categorical_log_prob(logits, action), v))
 
     return act
 
@@ -154,13 +162,12 @@ def greedy_policy(nets: Networks, actor_params):
 
 
 def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
-    """The two halves of a PPO iteration, for `make_update` and for timing each alone:
+    """The two halves of a PPO update, for `make_update` and for timing each alone:
     collect(ts) -> (ts, tr, last_v, k_perm), the rollout under the current policy (the
     TrainState gets the new env states and key; k_perm is the key that shuffles the
     minibatches), and learn(ts, tr, last_v, k_perm) -> (ts, metrics): GAE, value
     normalisation and `epochs` x `minibatches` gradient steps."""
     nets = make_networks(env, cfg)
-    opt_a, opt_c = make_optimizers(cfg)
     n_samples = cfg.num_envs * cfg.rollout_steps
     mb_size = n_samples // cfg.minibatches
 
@@ -168,8 +175,8 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
         actor_params, critic_params = params
         logits = nets.actor.apply(actor_params, actor_in, built=True)  # [M, N, A]
         adv_agents = jnp.broadcast_to(adv[:, None], batch.action.shape)
-        mask = ObsLayout.playing(batch.obs) if env.is_family else None  # pursuers sitting out: no loss
-        pl, metrics = losses.ppo_policy_loss(logits, batch.action, batch.log_prob, adv_agents,
+        mask = ObsLayout.playing(batch.obs)  # pursuers sitting out an episode get no loss
+        pl, metrics = losses.ppo_policy_loss(logits, batch.action, batch.extras.log_prob, adv_agents,
                                              cfg.clip, cfg.ent_coef, mask)
         v = nets.critic.apply(critic_params, batch.global_state)
         vl = losses.value_loss(v, old_v_norm, target, cfg.value_clip)
@@ -179,16 +186,16 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
 
     def collect(ts: TrainState):
         key, k_roll, k_perm = jax.random.split(ts.key, 3)
-        act = sample_act(nets, ts.actor_params, ts.critic_params, ts.value_norm, cfg.value_norm)
+        act = sample_act(nets, ts.actor.params, ts.critic.params, ts.value_norm, cfg.value_norm)
         env_states, tr = rollout(env, act, ts.env_states, k_roll, cfg.rollout_steps)
-        last_v = act(env_states, k_roll).value
+        last_v = act(env_states, k_roll).extras.value
         return ts.replace(env_states=env_states, key=key), tr, last_v, k_perm
 
     def learn(ts: TrainState, tr: Transition, last_v: jax.Array, k_perm: jax.Array):
-        adv, target = losses.compute_gae(tr.reward, tr.value, tr.done, last_v, cfg.gamma, cfg.gae_lambda)
+        adv, target = losses.compute_gae(tr.reward, tr.extras.value, tr.done, last_v, cfg.gamma, cfg.gae_lambda)
         vn = ts.value_norm.update(target) if cfg.value_norm else ts.value_norm
         norm = vn.normalize if cfg.value_norm else (lambda x: x)
-        target_n, old_v_n = norm(target), norm(tr.value)
+        target_n, old_v_n = norm(target), norm(tr.extras.value)
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
 
         # The actor's input is built once here, not in each of the epochs x minibatches steps.
@@ -198,22 +205,17 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
 
         def epoch(carry, k):
             def minibatch(carry, idx):
-                params, opts = carry
-                grads, m = grad_fn(params, *jax.tree.map(lambda x: x[idx], flat))
-                ua, oa = opt_a.update(grads[0], opts[0], params[0])
-                uc, oc = opt_c.update(grads[1], opts[1], params[1])
-                params = (optax.apply_updates(params[0], ua), optax.apply_updates(params[1], uc))
-                return (params, (oa, oc)), m
+                actor, critic = carry
+                grads, m = grad_fn((actor.params, critic.params), *jax.tree.map(lambda x: x[idx], flat))
+                return (actor.apply_gradients(grads=grads[0]), critic.apply_gradients(grads=grads[1])), m
 
             perm = jax.random.permutation(k, n_samples).reshape(cfg.minibatches, mb_size)
             return jax.lax.scan(minibatch, carry, perm)
 
-        carry = ((ts.actor_params, ts.critic_params), (ts.actor_opt, ts.critic_opt))
-        ((ap, cp), (oa, oc)), m = jax.lax.scan(epoch, carry, jax.random.split(k_perm, cfg.epochs))
+        (actor, critic), m = jax.lax.scan(epoch, (ts.actor, ts.critic), jax.random.split(k_perm, cfg.epochs))
         metrics = jax.tree.map(jnp.mean, m)
         metrics.update(episode_summary(tr))
-        ts = ts.replace(actor_params=ap, critic_params=cp, actor_opt=oa, critic_opt=oc, value_norm=vn,
-                        env_steps=ts.env_steps + n_samples,
+        ts = ts.replace(actor=actor, critic=critic, value_norm=vn, env_steps=ts.env_steps + n_samples,
                         episodes=ts.episodes + tr.done.sum())
         return ts, metrics
 
@@ -221,7 +223,7 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
 
 
 def make_update(env: PursuitEnv, cfg: PPOConfig):
-    """One PPO iteration: rollout, GAE, `epochs` x `minibatches` gradient steps.
+    """One PPO update: rollout, GAE, `epochs` x `minibatches` gradient steps.
     TrainState -> (TrainState, metrics)."""
     collect, learn = make_update_parts(env, cfg)
 
@@ -231,13 +233,13 @@ def make_update(env: PursuitEnv, cfg: PPOConfig):
     return update
 
 
-def make_train_epoch(env: PursuitEnv, cfg: PPOConfig):
-    """jit of `updates_per_epoch` PPO iterations: TrainState -> (TrainState, metrics),
-    metrics averaged over the iterations that finished episodes where relevant."""
+def make_train_iteration(env: PursuitEnv, cfg: PPOConfig):
+    """jit of `updates_per_iteration` PPO updates: TrainState -> (TrainState, metrics),
+    metrics averaged over the updates that finished episodes where relevant."""
     update = make_update(env, cfg)
 
-    def epoch(ts: TrainState):
-        ts, m = jax.lax.scan(update, ts, None, length=cfg.updates_per_epoch)
+    def iteration(ts: TrainState):
+        ts, m = jax.lax.scan(update, ts, None, length=cfg.updates_per_iteration)
         w = m["episodes"]
         out = {k: v.mean() for k, v in m.items() if not k.startswith("train_") and k != "episodes"}
         for k in ("train_success_rate", "train_episode_return", "train_episode_length"):
@@ -245,4 +247,4 @@ def make_train_epoch(env: PursuitEnv, cfg: PPOConfig):
         out["episodes"] = w.sum()
         return ts, out
 
-    return jax.jit(epoch, donate_argnums=0)
+    return jax.jit(iteration, donate_argnums=0)

@@ -5,7 +5,7 @@ One agent Q-network is shared by all pursuers (agent id in its input). It is fee
 not the paper's GRU: the env's observations are complete per step (positions and
 velocities), so there is no history to remember. Double-Q targets, a hard-updated target
 network, epsilon-greedy exploration with a linear schedule and a replay buffer on the
-device. `make_train_epoch` compiles collection and gradient steps together as a scan
+device. `make_train_iteration` compiles collection and gradient steps together as a scan
 (the off-policy loop of `learning.offpolicy`).
 """
 
@@ -18,10 +18,11 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from flax.training.train_state import TrainState as Optimised
 
 from mjx_pursuit import checks
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
-from mjx_pursuit.learning import losses, offpolicy, replay
+from mjx_pursuit.learning import losses, offpolicy, optim, replay
 from mjx_pursuit.learning.networks import MLP, QNetwork, greedy
 from mjx_pursuit.learning.offpolicy import td_target
 from mjx_pursuit.learning.rollout import Act
@@ -81,14 +82,13 @@ class Networks:
 
 @struct.dataclass
 class Learner:
-    params: dict  # {"agent": ..., "mixer": ...}
-    target_params: dict  # same structure
-    opt: optax.OptState
+    online: Optimised  # {"agent": ..., "mixer": ...} and their optimiser
+    target_params: dict  # the same structure
 
     @property
     def actor_params(self) -> dict:
         """What `greedy_policy` acts with."""
-        return self.params["agent"]
+        return self.online.params["agent"]
 
 
 TrainState = offpolicy.OffPolicyState  # with a `Learner`
@@ -100,7 +100,7 @@ def make_networks(env: PursuitEnv, cfg: QMIXConfig) -> Networks:
 
 
 def make_optimizer(cfg: QMIXConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(cfg.lr))
+    return optim.adam(cfg.lr, cfg.max_grad_norm)
 
 
 def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> dict:
@@ -112,8 +112,8 @@ def init_params(env: PursuitEnv, nets: Networks, key: jax.Array) -> dict:
 def init_train_state(env: PursuitEnv, cfg: QMIXConfig, key: jax.Array) -> TrainState:
     k_init, key = jax.random.split(key)
     params = init_params(env, make_networks(env, cfg), k_init)
-    # The target gets its own buffers: the compiled epoch donates its input.
-    learner = Learner(params, jax.tree.map(jnp.copy, params), make_optimizer(cfg).init(params))
+    # The target gets its own buffers: the compiled iteration donates its input.
+    learner = Learner(optim.train_state(params, make_optimizer(cfg)), jax.tree.map(jnp.copy, params))
     return offpolicy.init_state(env, cfg, learner, key)
 
 
@@ -135,15 +135,14 @@ def epsilon(cfg: QMIXConfig, env_steps: jax.Array) -> jax.Array:
 
 def epsilon_greedy_act(nets: Networks, agent_params, eps: jax.Array, n_actions: int):
     """The behaviour policy: per agent, a uniform action with probability eps, else the
-    argmax of its Q. log_prob and value are not used off-policy (zeros)."""
+    argmax of its Q."""
     def act(states: EnvState, key: jax.Array) -> Act:
         q = nets.agent.apply(agent_params, states.obs)  # [B, N, A]
         k_coin, k_rand = jax.random.split(key)
         rand = jax.random.randint(k_rand, q.shape[:-1], 0, n_actions, dtype=jnp.int32)
         explore = jax.random.uniform(k_coin, q.shape[:-1]) < eps
         action = jnp.where(explore, rand, jnp.argmax(q, -1).astype(jnp.int32))
-        zeros = jnp.zeros(q.shape[:-1])
-        return Act(action, zeros, zeros[:, 0])
+        return Act(action)
 
     return act
 
@@ -166,12 +165,11 @@ def loss_fn(nets: Networks, cfg: QMIXConfig, params: dict, target_params: dict, 
     return loss, {"q_tot": q_tot.mean(), "td_abs": jnp.abs(q_tot - target).mean()}
 
 
-def make_train_epoch(env: PursuitEnv, cfg: QMIXConfig):
-    """jit of `updates_per_epoch` QMIX iterations (collect, then `updates_per_rollout`
+def make_train_iteration(env: PursuitEnv, cfg: QMIXConfig):
+    """jit of `updates_per_iteration` QMIX updates (collect, then `updates_per_rollout`
     gradient steps with a hard target copy every `target_update_period`):
     TrainState -> (TrainState, metrics)."""
     nets = make_networks(env, cfg)
-    tx = make_optimizer(cfg)
     grad_fn = jax.value_and_grad(lambda p, t, b: loss_fn(nets, cfg, p, t, b), has_aux=True)
 
     def behaviour(learner: Learner, env_steps):
@@ -180,10 +178,9 @@ def make_train_epoch(env: PursuitEnv, cfg: QMIXConfig):
 
     def grad_step(learner: Learner, batch: replay.Sample, key, step):
         del key  # the loss is deterministic
-        (loss, m), g = grad_fn(learner.params, learner.target_params, batch)
-        u, opt = tx.update(g, learner.opt, learner.params)
-        params = optax.apply_updates(learner.params, u)
-        target = offpolicy.tree_where(step % cfg.target_update_period == 0, params, learner.target_params)
-        return Learner(params, target, opt), dict(m, loss=loss, grad_norm=optax.tree.norm(g))
+        (loss, m), g = grad_fn(learner.online.params, learner.target_params, batch)
+        online = learner.online.apply_gradients(grads=g)
+        target = offpolicy.tree_where(step % cfg.target_update_period == 0, online.params, learner.target_params)
+        return Learner(online, target), dict(m, loss=loss, grad_norm=optax.tree.norm(g))
 
-    return offpolicy.make_train_epoch(env, cfg, behaviour, grad_step)
+    return offpolicy.make_train_iteration(env, cfg, behaviour, grad_step)

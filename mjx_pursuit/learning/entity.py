@@ -31,8 +31,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_pursuit.catalog import COMBINERS
-from mjx_pursuit.env.pursuit import ObsLayout
+from mjx_pursuit.env.observation import ObsLayout, StateLayout
 from mjx_pursuit.learning.features import POWERS, entity_offsets, inverse_distance_features
+from mjx_pursuit.learning.layers import MLP, Embed
 from mjx_pursuit.learning.losses import masked_mean
 
 KINDS = ("pursuers", "obstacles", "evader", "walls")
@@ -101,23 +102,6 @@ class Combine(nn.Module):
         return nn.tanh(nn.Dense(width, dtype=self.dtype, name="out")(out)) * mask.any(-1, keepdims=True)
 
 
-class _Embed(nn.Module):
-    width: int
-    dtype: Any = jnp.float32
-
-    @nn.compact
-    def __call__(self, x):
-        init = nn.initializers.orthogonal(np.sqrt(2))
-        x = nn.tanh(nn.Dense(self.width, kernel_init=init, dtype=self.dtype)(x))
-        return nn.tanh(nn.Dense(self.width, kernel_init=init, dtype=self.dtype)(x))
-
-
-def _head(x, hidden: Sequence[int], out: int, out_scale: float, dtype):
-    from mjx_pursuit.learning.networks import MLP
-
-    return MLP(tuple(hidden), out, out_scale=out_scale, dtype=dtype)(x)
-
-
 class EntityActor(nn.Module):
     """One policy shared by all pursuers over the entities each observes:
     obs [..., N, O] -> logits [..., N, A]. `input(obs)` builds the rows (flattened, with
@@ -143,22 +127,21 @@ class EntityActor(nn.Module):
         own = x[..., :own_n]
         rows = x[..., own_n:own_n + e * ROW].reshape(lead + (e, ROW))
         present = x[..., own_n + e * ROW:] > 0.5
-        me = _Embed(self.embed, self.dtype, name="own")(own)
+        me = Embed(self.embed, self.dtype, name="own")(own)
         parts = [me]
         for kind, sl in kind_slices(self.layout).items():
-            h = _Embed(self.embed, self.dtype, name=kind)(rows[..., sl, :])
+            h = Embed(self.embed, self.dtype, name=kind)(rows[..., sl, :])
             parts.append(Combine(self.combiner, dtype=self.dtype, name=f"{kind}_combine")(h, present[..., sl], me))
-        return _head(jnp.concatenate(parts, -1), self.hidden, self.n_actions, 0.01, self.dtype)
+        return MLP(tuple(self.hidden), self.n_actions, out_scale=0.01, dtype=self.dtype)(jnp.concatenate(parts, -1))
 
 
 class EntityCritic(nn.Module):
     """Centralised value over the global state's entities: [..., S] -> [...]. The state is
-    `PursuitEnv.global_state`: positions, velocities and radii of the N pursuers and the
-    K evaders (radius 0 once captured), the M obstacles (x, y, r), the time fraction."""
+    laid out by the env's `layout` (`StateLayout`): positions, velocities and radii of the
+    N pursuers and the K evaders (radius 0 once captured), the M obstacles (x, y, r), the
+    time fraction."""
 
-    n_agents: int
-    n_obstacles: int
-    n_evaders: int = 1
+    layout: StateLayout
     hidden: Sequence[int] = (100, 100)
     embed: int = 64
     combiner: str = "pool"
@@ -166,14 +149,9 @@ class EntityCritic(nn.Module):
 
     @nn.compact
     def __call__(self, state: jax.Array) -> jax.Array:
-        n, m, k = self.n_agents, self.n_obstacles, self.n_evaders
+        n, k = self.layout.n_agents, self.layout.n_evaders
         lead = state.shape[:-1]
-        b = n + k
-        pos = state[..., :2 * b].reshape(lead + (b, 2))
-        vel = state[..., 2 * b:4 * b].reshape(lead + (b, 2))
-        radius = state[..., 4 * b:5 * b]
-        obst = state[..., 5 * b:5 * b + 3 * m].reshape(lead + (m, 3))
-        t = state[..., -1:]
+        pos, vel, radius, obst, t = self.layout.split(state)
         free = radius[..., n:] > 0  # [..., K] the evaders not yet captured
 
         def from_nearest_free(xy):  # [..., R, 2] -> offsets from each row's nearest free evader
@@ -183,11 +161,11 @@ class EntityCritic(nn.Module):
 
         bodies = jnp.concatenate([pos, from_nearest_free(pos), vel, radius[..., None]], -1)  # [..., N + K, 7]
         obstacles = jnp.concatenate([obst[..., :2], from_nearest_free(obst[..., :2]), obst[..., 2:]], -1)
-        pursuers = _Embed(self.embed, self.dtype, name="pursuers")(bodies[..., :n, :])
+        pursuers = Embed(self.embed, self.dtype, name="pursuers")(bodies[..., :n, :])
         evaders = jnp.concatenate([bodies[..., n:, :], jnp.broadcast_to(t[..., None, :], lead + (k, 1))], -1)
         combine = lambda name: Combine(self.combiner, dtype=self.dtype, name=name)  # noqa: E731
-        parts = [masked_mean(_Embed(self.embed, self.dtype, name="evader")(evaders), free, axis=-2),
+        parts = [masked_mean(Embed(self.embed, self.dtype, name="evader")(evaders), free, axis=-2),
                  combine("pursuers_combine")(pursuers, radius[..., :n] > 0),  # radius 0: sitting out (a family)
-                 combine("obstacles_combine")(_Embed(self.embed, self.dtype, name="obstacles")(obstacles),
+                 combine("obstacles_combine")(Embed(self.embed, self.dtype, name="obstacles")(obstacles),
                                               obst[..., 2] > 0)]
-        return _head(jnp.concatenate(parts, -1), self.hidden, 1, 1.0, self.dtype)[..., 0]
+        return MLP(tuple(self.hidden), 1, dtype=self.dtype)(jnp.concatenate(parts, -1))[..., 0]

@@ -2,7 +2,7 @@
 
 The APF expert's action is the direction of a sum of terms that grow like 1/d^3 near an
 obstacle, a wall or another pursuer, which a tanh MLP learns slowly from raw relative
-positions (docs/performance.md). These features restate what the observation already
+positions. These features restate what the observation already
 holds in the form such terms are sums of: for every observed entity (the other pursuers,
 the obstacles, the evader and the four walls, whose offsets follow from the pursuer's own
 position) the unit vector to it times the inverse first, second and third powers of its
@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjx_pursuit.env.pursuit import ObsLayout
+from mjx_pursuit.env.observation import ObsLayout
 
 POWERS = (1, 2, 3)
 MIN_DISTANCE = 0.01  # surface distances are clipped here, as the expert's are

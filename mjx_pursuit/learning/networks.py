@@ -20,31 +20,17 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 from jax.tree_util import Partial
 
 from mjx_pursuit import catalog
-from mjx_pursuit.env.pursuit import ObsLayout, PursuitEnv
+from mjx_pursuit.env.observation import ObsLayout
+from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.entity import EntityActor, EntityCritic
 from mjx_pursuit.learning.features import inverse_distance_features
+from mjx_pursuit.learning.layers import MLP
 
 COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
-
-
-class MLP(nn.Module):
-    hidden: Sequence[int]
-    out: int
-    out_scale: float = 1.0  # orthogonal gain of the last layer
-    dtype: Any = jnp.float32  # hidden layers' computation and activations; parameters are float32
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        for h in self.hidden:
-            x = nn.tanh(nn.Dense(h, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), dtype=self.dtype)(x))
-        # The head computes in float32: logits and values keep their precision (PPO ratios,
-        # greedy ties, value targets), at the cost of one small layer.
-        return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale), dtype=jnp.float32)(x)
 
 
 def with_agent_id(obs: jax.Array) -> jax.Array:
@@ -136,8 +122,7 @@ def make_actor_critic(env: PursuitEnv, hidden: Sequence[int], obs_features: bool
     dtype = COMPUTE_DTYPES[compute_dtype]
     if network == "entity":
         return ActorCritic(EntityActor(env.n_actions, env.obs_layout, tuple(hidden), combiner=combiner, dtype=dtype),
-                           EntityCritic(env.n_agents, env.n_obstacles, env.n_evaders, tuple(hidden),
-                                        combiner=combiner, dtype=dtype))
+                           EntityCritic(env.state_layout, tuple(hidden), combiner=combiner, dtype=dtype))
     if network != "mlp":
         raise ValueError(f"network must be one of {NETWORKS}, got {network!r}")
     layout = env.obs_layout if obs_features else None

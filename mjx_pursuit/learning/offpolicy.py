@@ -1,6 +1,6 @@
-"""The off-policy loop that QMIX and MADDPG share, the counterpart of MAPPO's epoch:
+"""The off-policy loop that QMIX and MADDPG share, the counterpart of MAPPO's iteration:
 collect with the one `rollout`, insert into the replay buffer (`learning.replay`), take
-gradient steps on uniform samples, all scanned into one compiled epoch. An algorithm
+gradient steps on uniform samples, all scanned into one compiled iteration. An algorithm
 supplies its config (an `OffPolicyConfig`), a behaviour policy and one gradient step.
 """
 
@@ -45,12 +45,13 @@ class OffPolicyConfig(checks.Config):
     """Hidden layers of every network but QMIX's mixer (paper Table 1)."""
     obs_features: bool = True
     """Per-agent networks also see the observation's inverse-distance features."""
-    updates_per_epoch: int = 10
-    """Collection+gradient iterations compiled into one scanned call between logs."""
+    updates_per_iteration: int = 10
+    """Updates (collection, then gradient steps) compiled into one call of the training
+    loop's iteration, between its evaluations and checkpoints."""
 
     def __post_init__(self):
         checks.require_int(self, ["num_envs", "rollout_steps", "buffer_capacity", "batch_size",
-                                  "updates_per_rollout", "updates_per_epoch"])
+                                  "updates_per_rollout", "updates_per_iteration"])
         checks.require_int(self, ["learning_starts"], low=0)
         checks.require_in(self, "gamma", 0.0, 1.0)
         checks.require_positive(self, ["max_grad_norm"])
@@ -152,17 +153,17 @@ def make_update(env: PursuitEnv, cfg: OffPolicyConfig, behaviour: Behaviour, gra
     return update
 
 
-def make_train_epoch(env: PursuitEnv, cfg: OffPolicyConfig, behaviour: Behaviour, grad_step: GradStep):
-    """jit of cfg.updates_per_epoch iterations of `make_update`: OffPolicyState ->
+def make_train_iteration(env: PursuitEnv, cfg: OffPolicyConfig, behaviour: Behaviour, grad_step: GradStep):
+    """jit of cfg.updates_per_iteration updates of `make_update`: OffPolicyState ->
     (OffPolicyState, metrics). Episode metrics are weighted by the episodes each iteration
     finished (`episodes` is their sum); the others are averaged."""
     update = make_update(env, cfg, behaviour, grad_step)
 
-    def epoch(ts):
-        ts, m = jax.lax.scan(update, ts, None, length=cfg.updates_per_epoch)
+    def iteration(ts):
+        ts, m = jax.lax.scan(update, ts, None, length=cfg.updates_per_iteration)
         w = m.pop("episodes")
         total = jnp.maximum(w.sum(), 1)
         out = {k: (v * w).sum() / total if k in EPISODE_METRICS else v.mean() for k, v in m.items()}
         return ts, out | {"episodes": w.sum()}
 
-    return jax.jit(epoch, donate_argnums=0)
+    return jax.jit(iteration, donate_argnums=0)

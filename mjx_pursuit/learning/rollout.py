@@ -8,7 +8,7 @@ Axis order everywhere in learning: [T, B, N, ...] (time, env batch, agent).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -20,19 +20,20 @@ class Transition(NamedTuple):
     obs: jax.Array  # [T, B, N, O] observation the action was chosen on
     global_state: jax.Array  # [T, B, S]
     action: jax.Array  # [T, B, N] int32
-    log_prob: jax.Array  # [T, B, N] of the action under the behaviour policy
-    value: jax.Array  # [T, B] critic value (denormalised) of global_state
     reward: jax.Array  # [T, B] team reward of the step
     done: jax.Array  # [T, B] bool, the step ended its episode
     success: jax.Array  # [T, B] bool, the step captured
     episode_return: jax.Array  # [T, B] the finished episode's return where done
     episode_length: jax.Array  # [T, B] int32, the finished episode's length where done
+    extras: Any = ()  # [T, B, ...] what the behaviour policy kept of each choice (`Act.extras`)
 
 
 class Act(NamedTuple):
+    """A behaviour policy's choice for a batch: the actions and whatever its learner keeps
+    of them (MAPPO: the log-probability and the critic's value; most keep nothing)."""
+
     action: jax.Array  # [B, N] int32
-    log_prob: jax.Array  # [B, N]
-    value: jax.Array  # [B]
+    extras: Any = ()  # a pytree of [B, ...] arrays
 
 
 ActFn = Callable[[EnvState, jax.Array], Act]
@@ -43,10 +44,9 @@ RecordFn = Callable[[EnvState, Act, EnvState], object]  # (before, act, after) -
 def transition(before: EnvState, a: Act, after: EnvState) -> Transition:
     """A training step's record (`after` is past the auto-reset where the step was done)."""
     return Transition(
-        obs=before.obs, global_state=before.global_state, action=a.action,
-        log_prob=a.log_prob, value=a.value, reward=after.reward, done=after.done,
-        success=after.info.captured & after.done,
-        episode_return=after.info.episode_return, episode_length=after.info.episode_length)
+        obs=before.obs, global_state=before.global_state, action=a.action, reward=after.reward,
+        done=after.done, success=after.info.captured & after.done,
+        episode_return=after.info.episode_return, episode_length=after.info.episode_length, extras=a.extras)
 
 
 def unroll(step: StepFn, act: ActFn, states: EnvState, keys: jax.Array,
@@ -66,12 +66,7 @@ def unroll(step: StepFn, act: ActFn, states: EnvState, keys: jax.Array,
 def policy_act(policy: Callable[[EnvState, jax.Array], jax.Array]) -> ActFn:
     """An `ActFn` of a policy that gives actions only ((states, key) -> [B, N] int32)."""
 
-    def act(states, key):
-        action = policy(states, key)
-        zeros = jnp.zeros(action.shape[:1], jnp.float32)
-        return Act(action, jnp.zeros(action.shape, jnp.float32), zeros)
-
-    return act
+    return lambda states, key: Act(policy(states, key))
 
 
 def rollout(env: PursuitEnv, act: ActFn, states: EnvState, key: jax.Array, n_steps: int,

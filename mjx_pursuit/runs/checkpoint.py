@@ -71,7 +71,7 @@ class Checkpointer:
     def restore_latest(self, template: Callable[[], object]):
         """(train_state, meta) of the newest step, or None if there is no step. A newest
         step that does not restore raises CheckpointError and nothing is changed: resuming
-        from an older one would silently drop the epochs after it. `template` builds a
+        from an older one would silently drop the iterations after it. `template` builds a
         TrainState of the right structure (only shapes are used)."""
         steps = self.steps()
         if not steps:

@@ -1,15 +1,17 @@
-"""The training run: pretraining (BC / BCTD), the learner's epochs, evaluation,
+"""The training run: pretraining (BC / BCTD), the learner's iterations, evaluation,
 checkpoints, resume, metrics, summary and curves. A thin Python loop around the compiled
-epochs of `runs.trainer`.
+iterations of `runs.trainer`: each iteration runs `updates_per_iteration` learner updates,
+then the loop evaluates, logs and checkpoints.
 
 Output directory layout:
   config.json      the resolved TrainConfig (env config included), the task version and
                    the scene's sha256
   scene.xml        a copy of the scene the run trains on (evaluation and rendering use it)
   pretrain.jsonl   per BC/BCTD sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss
-  metrics.jsonl    one line per evaluation: env_steps, episodes, wall_s, compile_s (compile
-                   time within wall_s so far), success_rate, ...
-  checkpoints/     orbax checkpoints (the last few epochs)
+  metrics.jsonl    one line per evaluation (after each iteration of the loop): iteration,
+                   env_steps, episodes, wall_s, compile_s (compile time within wall_s so
+                   far), success_rate, ...; the first line also the demonstrations' cost
+  checkpoints/     orbax checkpoints (the last few iterations)
   summary.json     final evaluation and the episodes to converge
   curves.png       the curves of both files above
 """
@@ -50,14 +52,14 @@ def check_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> Path:
     a run of this task version with the same config and the same scene (by content).
     Returns the scene file the run trains on."""
     scene = rundir.scene_file(cfg.env.scene)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} is a file; name a directory (new or empty, or a run with --resume)")
     config_path = out / "config.json"
     if not resume:
-        if out.exists() and any(out.iterdir()):
-            raise FileExistsError(f"{out} exists and is not empty; pass --resume to continue that run, "
-                                  "or choose another --out (nothing was changed)")
+        try:
+            rundir.check_out(out)
+        except FileExistsError as err:
+            raise FileExistsError(f"{err}; or pass --resume to continue the run there") from None
         return scene
+    rundir.check_out(out, empty=False)
     if not config_path.exists():
         raise FileNotFoundError(f"--resume: {out} holds no run (no config.json); start it without --resume")
     raw = rundir.read_run_config(out)
@@ -82,13 +84,6 @@ def check_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> Path:
                          f"{rundir.first_difference(copy, scene)}; resume with --scene {copy}, or train the "
                          "changed scene into another --out (nothing was changed)")
     return scene
-
-
-def prepare_out_dir(cfg: TrainConfig, out: Path, resume: bool) -> None:
-    """Create `out` or check it for --resume; never overwrite a finished or foreign run."""
-    scene = check_out_dir(cfg, out, resume)
-    if not resume:
-        start_out_dir(cfg, out, scene)
 
 
 def start_out_dir(cfg: TrainConfig, out: Path, scene: Path) -> None:
@@ -133,32 +128,31 @@ def _say(on: bool, text: str) -> None:
         print(text, file=sys.stderr, flush=True)
 
 
-def _pretrain_phase(cfg: TrainConfig) -> str:
-    if cfg.pretrain != "none":
-        b = cfg.bctd
-        kind = cfg.pretrain.upper()
-        return (f"pretraining: {kind}, {b.sweeps} sweeps over {b.num_envs} x {b.rollout_steps} expert steps "
-                "(compiled first)")
-    return "initialising the networks"
+def _pretrain_phase(tr) -> str:
+    pre, cfg = tr.pretraining, tr.cfg.pretrain_config
+    if pre.run is None:
+        return "initialising the networks"
+    sizes = f", {cfg.sweeps} sweeps over {cfg.num_envs} x {cfg.rollout_steps} expert steps" if hasattr(
+        cfg, "sweeps") else ""
+    return f"pretraining: {pre.label}{sizes} (compiled first)"
 
 
 def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> dict:
     """Train `cfg.seeds` seeds together, evaluate and write everything listed in the
-    module docstring. Returns the summary dict (with per-seed summaries for K > 1).
+    module docstring. Returns the summary dict (with per-seed summaries for several seeds).
 
-    Everything that can be checked is checked before anything is written: the devices,
-    the output directory (for --resume: the run's task version, config and scene), the
-    scene. A resume whose newest checkpoint does not restore is refused and changes
-    nothing. With `progress`, each phase is a line on stderr and the epochs a bar."""
+    Everything that can be checked is checked before anything is written: the output
+    directory (for --resume: the run's task version, config and scene), the scene, the
+    devices. A resume whose newest checkpoint does not restore is refused and changes
+    nothing. With `progress`, each phase is a line on stderr and the iterations a bar."""
     from tqdm.auto import tqdm
 
     out = Path(out)
-    check_devices(cfg)
     scene = check_out_dir(cfg, out, resume)
-    per_epoch = cfg.algo.env_steps_per_update * cfg.algo.updates_per_epoch
+    check_devices(cfg)
     seeds = f"seed{'s' if cfg.seeds > 1 else ''} {', '.join(str(cfg.seed + i) for i in range(cfg.seeds))}"
-    _say(progress, f"train: {cfg.method}, {seeds}, {cfg.epochs} epochs of {per_epoch:,} env steps, "
-                   f"{'resuming the run in' if resume else 'writing to'} {out}")
+    _say(progress, f"train: {cfg.method}, {seeds}, {cfg.iterations} iterations of {cfg.env_steps_per_iteration:,} "
+                   f"env steps, {'resuming the run in' if resume else 'writing to'} {out}")
     t_start = time.perf_counter()
     with _phase(progress, "building the env"):
         tr = get_trainer(cfg)
@@ -181,11 +175,11 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
     if restored is not None:
         ts, meta = restored
         ts = tr.place(ts)
-        epoch0, wall0, compile0 = meta["epoch"], meta["wall_s"], meta.get("compile_s", 0.0)
-        _say(progress, f"resumed at epoch {epoch0} of {cfg.epochs}")
+        it0, wall0, compile0 = meta["iteration"], meta["wall_s"], meta.get("compile_s", 0.0)
+        _say(progress, f"resumed at iteration {it0} of {cfg.iterations}")
         rows = []
         for path in metrics_paths:
-            rows.append([r for r in read_jsonl(path) if r["epoch"] <= epoch0])
+            rows.append([r for r in read_jsonl(path) if r["iteration"] <= it0])
             write_jsonl(path, rows[-1])  # drop lines written after the last complete checkpoint
     else:
         # A fresh run, or a resume of a run killed before its first checkpoint was complete
@@ -195,37 +189,37 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         if ckpt.directory.exists():
             shutil.rmtree(ckpt.directory)
         ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
-        with _phase(progress, _pretrain_phase(cfg)):
-            ts, pre_rows = tr.pretrain()
+        with _phase(progress, _pretrain_phase(tr)):
+            ts, pre_rows, demos = tr.pretrain()
             jax.block_until_ready(ts)
         ts = tr.place(ts)
-        epoch0, wall0, compile0 = 0, 0.0, 0.0
+        it0, wall0, compile0 = 0, 0.0, 0.0
         with _phase(progress, f"first evaluation: {cfg.eval_episodes} episodes (compiled first)"):
             first = tr.evaluate(ts.actor_params, cfg.eval_episodes)
         wall, comp = time.perf_counter() - t_start, tr.compile_s - compile_start
         rows = []
         for i in range(cfg.seeds):
             write_jsonl(pre_paths[i], pre_rows[i])
-            rows.append([records.metrics_row(0, _counters(ts, i), first[i], {}, wall, comp, pre_rows[i])])
+            rows.append([records.metrics_row(0, _counters(ts, i), first[i], {}, wall, comp, pre_rows[i], demos[i])])
             write_jsonl(metrics_paths[i], rows[i])
-        ckpt.save(0, ts, {"epoch": 0, "wall_s": wall, "compile_s": comp})
-    if epoch0 < cfg.epochs:
-        _say(progress, "training (the first epoch compiles the epoch program)")
+        ckpt.save(0, ts, {"iteration": 0, "wall_s": wall, "compile_s": comp})
+    if it0 < cfg.iterations:
+        _say(progress, "training (the first iteration compiles the iteration program)")
 
-    bar = tqdm(total=cfg.epochs, initial=epoch0, unit="epoch", disable=not progress,
+    bar = tqdm(total=cfg.iterations, initial=it0, unit="it", disable=not progress,
                desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
-    for epoch in range(epoch0 + 1, cfg.epochs + 1):
-        ts, m = tr.epoch_fn(ts)
+    for it in range(it0 + 1, cfg.iterations + 1):
+        ts, m = tr.iteration_fn(ts)
         res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
         m = jax.device_get(m)
         wall = wall0 + time.perf_counter() - t_start
         comp = compile0 + tr.compile_s - compile_start
         for i in range(cfg.seeds):
-            row = records.metrics_row(epoch, _counters(ts, i), res[i], _select(m, i), wall, comp, None)
+            row = records.metrics_row(it, _counters(ts, i), res[i], _select(m, i), wall, comp)
             rows[i].append(row)
             with metrics_paths[i].open("a") as f:
                 f.write(to_json(row) + "\n")
-        ckpt.save(epoch, ts, {"epoch": epoch, "wall_s": wall, "compile_s": comp})
+        ckpt.save(it, ts, {"iteration": it, "wall_s": wall, "compile_s": comp})
         success = [r[-1]["success_rate"] for r in rows]
         bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
                         steps=f"{rows[0][-1]['env_steps']:.2e}")
@@ -237,7 +231,8 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         finals = tr.evaluate(ts.actor_params, cfg.final_eval_episodes, seed_offset=FINAL_EVAL_OFFSET)
     wall = wall0 + time.perf_counter() - t_start
     comp = compile0 + tr.compile_s - compile_start
-    summaries = [records.summary(cfg, cfg.seed + i, rows[i], finals[i], wall, comp) for i in range(cfg.seeds)]
+    summaries = [records.summary(cfg.method, s, rows[i], finals[i], wall, comp, cfg.seeds)
+                 for i, s in enumerate(tr.seeds)]
     for d, summ in zip(dirs, summaries, strict=True):
         (d / "summary.json").write_text(to_json(summ, indent=2))
         plot_curves(d)
@@ -245,9 +240,6 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
                    f"curves.png, checkpoints/{' (per seed in seed_<s>/)' if cfg.seeds > 1 else ''}")
     if cfg.seeds == 1:
         return summaries[0]
-    group = {"method": cfg.method, "seeds": tr.seeds, "per_seed": summaries, "wall_s": wall,
-             **{f"{name}_mean_std": records.mean_std([s["final_eval"][name]["mean"] for s in summaries])
-                for name in ("success_rate", "episode_length", "reward", "collisions_per_episode")},
-             "episodes_to_converge_mean_std": records.mean_std([s["episodes_to_converge"] for s in summaries])}
+    group = records.group_summary(cfg.method, tr.seeds, summaries, wall)
     (out / "summary.json").write_text(to_json(group, indent=2))
     return group

@@ -1,5 +1,5 @@
 """Overrides of a TrainConfig written as dotted paths, for comparing learning configs
-(`scripts/sweep.py`): `bctd.label_smoothing=0.5`, `ppo.num_envs=1024`, `method=mappo`.
+(`train --set`, studies): `bctd.label_smoothing=0.5`, `ppo.num_envs=1024`.
 
 The task itself (`env.*`) cannot be overridden: it is frozen (docs/task.md), and a sweep
 exists to compare ways of learning it. Values are read as the type the field has now: ints

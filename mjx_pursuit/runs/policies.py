@@ -63,7 +63,7 @@ def load_policy(run_dir: str | Path, scene: str | None = None, step: int | None 
             f"scene {env.layout.path} has {_counts(env)}. Evaluate it on a scene with the same counts, or train "
             "with --network entity for a policy that runs on any")
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
-    # Shapes only (nothing initialised or compiled): the checkpoint's structure [K, ...].
+    # Shapes only (nothing initialised or compiled): the checkpoint's structure [S, ...] (S seeds).
     template = jax.eval_shape(jax.vmap(lambda k: algo.init_actor(trained_env, nets, k)), keys)
     got = Checkpointer(run_dir / "checkpoints").restore_actor(template, step)
     params = jax.tree.map(lambda x: x[index], got.params)

@@ -1,5 +1,6 @@
-"""A run's records: strict JSON and JSONL, the metrics rows, the summary, and episodes
-to converge (docs/task.md: the first evaluation after which success stays >= 0.95).
+"""A run's records: strict JSON and JSONL, the metrics rows, the summary, episodes to
+converge (docs/task.md: the first evaluation after which success stays >= 0.95) and env
+steps to a success threshold, the demonstrations' steps included.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import jax
 import numpy as np
 
 CONVERGED = 0.95
+THRESHOLDS = (0.5, 0.8, 0.9)
+"""Success rates whose first reach a summary records in total env steps."""
 
 
 def json_safe(obj):
@@ -66,30 +69,32 @@ def mean_std(values) -> list[float] | None:
     return [float(np.mean(values)), float(np.std(values))]
 
 
-def pretrain_expert_episodes(first_row: dict, bctd_num_envs: int, rollout_steps: int, max_steps: int) -> int:
-    """The expert's finished episodes as the run's first metrics row counts them; for runs
-    written before they were counted, the estimate those runs used (every expert episode
-    run to T_max)."""
-    counted = first_row.get("pretrain_expert_episodes")
-    return int(counted) if counted is not None else int(bctd_num_envs * rollout_steps / max_steps)
+def steps_to(rows: list[dict], threshold: float) -> float | None:
+    """Total env steps (the demonstrations' included) at the first evaluation whose
+    success reaches `threshold`, or None."""
+    demo = rows[0].get("demo_env_steps", 0.0) if rows else 0.0
+    return next((r["env_steps"] + demo for r in rows if r["success_rate"] >= threshold), None)
 
 
-def summary(cfg, seed: int, rows: list[dict], final: dict, wall: float, compile_s: float) -> dict:
-    """One seed's summary.json: the final evaluation, episodes to converge (pretraining's
-    expert episodes included), time to 0.95 / 0.99 and throughput."""
-    pretrain_episodes = 0
-    if cfg.pretrain != "none":
-        pretrain_episodes = pretrain_expert_episodes(rows[0], cfg.bctd.num_envs, cfg.bctd.rollout_steps,
-                                                     cfg.env.max_steps)
+def summary(method: str, seed: int, rows: list[dict], final: dict, wall: float, compile_s: float,
+            seeds_together: int) -> dict:
+    """One seed's summary.json: the final evaluation, episodes to converge and env steps
+    to success thresholds (the demonstrations' included), time to 0.95 / 0.99 and
+    throughput. `rows` are the seed's metrics rows, the first holding what the
+    demonstrations cost."""
+    demo_episodes, demo_steps = rows[0].get("demo_episodes", 0.0), rows[0].get("demo_env_steps", 0.0)
     conv = episodes_to_converge(rows)
     return {
-        "method": cfg.method,
+        "method": method,
         "seed": seed,
         "final_eval": final,
         "rl_episodes_to_converge": conv,
-        "pretrain_expert_episodes": pretrain_episodes,
-        "episodes_to_converge": None if conv is None else conv + pretrain_episodes,
+        "demo_episodes": demo_episodes,
+        "demo_env_steps": demo_steps,
+        "episodes_to_converge": None if conv is None else conv + demo_episodes,
         "env_steps": rows[-1]["env_steps"],
+        "total_env_steps": rows[-1]["env_steps"] + demo_steps,
+        **{f"total_env_steps_to_{t}": steps_to(rows, t) for t in THRESHOLDS},
         "wall_s": wall,
         "compile_s": compile_s,
         "wall_s_to_0.95": first_wall(rows, 0.95),
@@ -98,8 +103,16 @@ def summary(cfg, seed: int, rows: list[dict], final: dict, wall: float, compile_
         "wall_s_to_0.99_excl_compile": first_wall(rows, 0.99, exclude_compile=True),
         "train_env_steps_per_s": throughput(rows),
         "device": str(jax.devices()[0].device_kind),
-        "seeds_trained_together": cfg.seeds,
+        "seeds_trained_together": seeds_together,
     }
+
+
+def group_summary(method: str, seeds: list[int], summaries: list[dict], wall: float) -> dict:
+    """summary.json of several seeds trained together: each seed's and mean ± std."""
+    return {"method": method, "seeds": seeds, "per_seed": summaries, "wall_s": wall,
+            **{f"{name}_mean_std": mean_std([s["final_eval"][name]["mean"] for s in summaries])
+               for name in ("success_rate", "episode_length", "reward", "collisions_per_episode")},
+            "episodes_to_converge_mean_std": mean_std([s["episodes_to_converge"] for s in summaries])}
 
 
 def first_wall(rows, threshold, exclude_compile=False):
@@ -114,19 +127,19 @@ def first_wall(rows, threshold, exclude_compile=False):
 def throughput(rows):
     if len(rows) < 3:
         return None
-    # Skip the first epoch, which includes compilation.
+    # Skip the first iteration, which includes compilation.
     steps = rows[-1]["env_steps"] - rows[1]["env_steps"]
     wall = rows[-1]["wall_s"] - rows[1]["wall_s"]
     return steps / wall if wall > 0 else None
 
 
-def metrics_row(epoch, counters, res, m, wall, compile_s, pre_rows) -> dict:
+def metrics_row(iteration, counters, res, m, wall, compile_s, pre_rows=None, demo=None) -> dict:
     """One metrics.jsonl line: the TrainState's counters (env_steps, episodes), the
-    evaluation `res`, the epoch's training metrics `m` and, on the first line, the end of
-    pretraining."""
+    evaluation `res`, the iteration's training metrics `m` and, on the first line, the
+    end of pretraining and what the demonstrations cost (`demo`)."""
     env_steps, episodes = counters
     row = {
-        "epoch": epoch,
+        "iteration": iteration,
         "env_steps": float(env_steps),
         "episodes": float(episodes),
         "wall_s": wall,
@@ -136,10 +149,11 @@ def metrics_row(epoch, counters, res, m, wall, compile_s, pre_rows) -> dict:
         "reward": res["reward"]["mean"],
         "collisions_per_episode": res["collisions_per_episode"]["mean"],
     }
-    # The epoch's own episode count is "epoch_episodes"; "episodes" stays the running total.
-    row.update({("epoch_episodes" if k == "episodes" else k): float(v) for k, v in m.items()})
+    # The iteration's own episode count is "iteration_episodes"; "episodes" stays the running total.
+    row.update({("iteration_episodes" if k == "episodes" else k): float(v) for k, v in m.items()})
+    if demo is not None:
+        row.update(demo)
     if pre_rows:
-        row["pretrain_expert_episodes"] = pre_rows[-1]["expert_episodes"]
         row["pretrain_bc_loss"] = pre_rows[-1]["bc_loss"]
         row["pretrain_heldout_accuracy"] = pre_rows[-1]["heldout_accuracy"]
     return row

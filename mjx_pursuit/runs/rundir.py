@@ -33,6 +33,16 @@ class RunError(ValueError):
     """A run directory that cannot be used as asked; the message names it and what to do."""
 
 
+def check_out(out: Path, empty: bool = True) -> None:
+    """Refuse, writing nothing, an output path that is a file, or (when `empty`) a
+    directory that holds anything: a run never writes over what is there."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file; name a directory" + (" (new or empty)" if empty else ""))
+    if empty and out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out} exists and is not empty; choose another --out (nothing was changed)")
+
+
 # ---------------------------------------------------------------------- scene
 def scene_file(scene: str | None) -> Path:
     """The MJCF file an EnvConfig.scene names (the default scene for None), checked to be

@@ -1,13 +1,14 @@
 """The paper's Table 2 by one command: every method trained and evaluated here, by the
 same code, on the same env, budget and evaluation.
 
-    mjx-pursuit table2 --preset P --seeds K --out DIR [--methods bctd_mappo,mappo,...]
+    mjx-pursuit table2 --preset P --seeds S --out DIR [--methods M,M,...]
 
-writes DIR/<method>/ (each a `train` run directory of K seeds; chase and APF are evaluated only),
+writes DIR/<method>/ (each a `train` run directory of S seeds; chase and APF are evaluated only),
 DIR/table2.json, DIR/table2.md (mean ± std over seeds beside the paper's numbers) and
 DIR/curves.png (every method's success and reward against env steps and wall-clock,
 like the paper's Fig. 4). Evaluation uses 1000 episodes from seeds no run trained on.
-The MAPPO rows train the paper's MLP networks unless `--network entity` is given.
+The rows whose learner chooses its networks train the paper's MLPs unless `--network
+entity` is given.
 Methods run in the order given (default: the table's) and the table is rewritten after
 each, so a run stopped part way keeps the rows it finished.
 """
@@ -18,54 +19,50 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_pursuit.catalog import METHODS
+from mjx_pursuit.catalog import METHODS, TABLE_RULES
 from mjx_pursuit.env.pursuit import PursuitEnv
-from mjx_pursuit.runs.config import PRESETS
+from mjx_pursuit.runs import rundir
+from mjx_pursuit.runs.config import PRESETS, TrainConfig
 from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, RULES, evaluate
 from mjx_pursuit.runs.loop import seed_dirs, train
 from mjx_pursuit.runs.records import mean_std, read_jsonl, to_json
 
-# The paper's numbers (success / episode length / reward / training episodes) from its
-# Table 2, in its order, None where it gives none (the rules chase and APF are ours).
-NAMES = {"chase": "chase (straight at the evader)", "apf": "APF", "maddpg": "MADDPG", "qmix": "QMIX",
-         "mappo": "MAPPO", "apf_mappo": "APF + MAPPO",
-         "bctd_mappo": "BCTD + MAPPO"}
-PAPER = {
-    "chase": None,
-    "apf": None,
-    "maddpg": ("0.00 ± 0.0", "50 ± 0", "−2.7 ± 1", "1000k"),
-    "qmix": ("0.72 ± 0.15", "36.2 ± 2.1", "14.6 ± 3.2", "300k"),
-    "mappo": ("1.00 ± 0.12", "25.2 ± 1.6", "31.3 ± 3.8", "500k"),
-    "apf_mappo": ("1.00 ± 0.08", "20.2 ± 0.8", "31.3 ± 3.5", "150k"),
-    "bctd_mappo": ("1.00 ± 0.0", "19.6 ± 0.2", "32.4 ± 1.2", "65k"),
-}
-ROWS = list(PAPER)
-"""The rows: the scripted rules (evaluated without training), then the trained methods."""
-assert set(ROWS) == {"chase", "apf"} | set(METHODS), "every method has a row"
 METRICS = ("success_rate", "episode_length", "reward", "collisions_per_episode")
+
+
+def rows() -> list[str]:
+    """The table's rows: the scripted rules (evaluated without training), then every
+    method `catalog.METHODS` knows, a registered one included."""
+    return list(TABLE_RULES) + list(METHODS)
+
+
+def label(row: str) -> str:
+    return TABLE_RULES.get(row) or METHODS[row].label
 
 
 def _fmt(ms, digits=2):
     return "—" if ms is None else f"{ms[0]:.{digits}f} ± {ms[1]:.{digits}f}"
 
 
-def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, methods=ROWS,
+def run_table2(preset: str | TrainConfig, seeds: int, out: str | Path, *, seed: int = 0, methods=None,
                total_env_steps: int | None = None, network: str = "mlp", progress: bool = True) -> dict:
-    unknown = [m for m in methods if m not in ROWS]
+    """Train and evaluate each of `methods` (default: every row) from `preset` (a preset's
+    name, or a TrainConfig whose learner and pretraining each method replaces) with
+    `seeds` seeds, into `out`; returns the table2.json document."""
+    methods = rows() if methods is None else list(methods)
+    unknown = [m for m in methods if m not in rows()]
     if unknown or not methods:
-        raise ValueError(f"table2 methods must be some of {', '.join(ROWS)}; got {', '.join(unknown) or 'none'}")
+        raise ValueError(f"table2 methods must be some of {', '.join(rows())}; got {', '.join(unknown) or 'none'}")
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} is a file; name a new or empty directory")
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out} exists and is not empty; choose another --out (nothing was changed)")
+    rundir.check_out(out)
     out.mkdir(parents=True, exist_ok=True)
-    base = PRESETS[preset].replace(seed=seed, seeds=seeds)
+    base = (PRESETS[preset] if isinstance(preset, str) else preset).replace(seed=seed, seeds=seeds)
+    preset = preset if isinstance(preset, str) else "custom"
     if total_env_steps:
         base = base.replace(total_env_steps=total_env_steps)
     results = {}
     for method in methods:  # the table is rewritten after each row, so a stopped run keeps its rows
-        if method in RULES:  # evaluated only
+        if method in TABLE_RULES:  # evaluated only
             env = PursuitEnv(base.env)
             finals = [evaluate(env, RULES[method](env), episodes=base.final_eval_episodes,
                                seed=seed + i + FINAL_EVAL_OFFSET) for i in range(seeds)]
@@ -74,7 +71,7 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
         else:
             cfg = base.with_method(method)
-            if cfg.algorithm == "mappo":  # the paper's MLP unless asked otherwise
+            if network in cfg.learner.networks:  # the paper's MLP unless asked otherwise
                 cfg = cfg.with_network(network)
             summary = train(cfg, out / method, progress=progress)
             per_seed = [summary] if seeds == 1 else summary["per_seed"]
@@ -82,14 +79,14 @@ def run_table2(preset: str, seeds: int, out: str | Path, *, seed: int = 0, metho
                                "episodes_to_converge": [s["episodes_to_converge"] for s in per_seed],
                                "env_steps": per_seed[0]["env_steps"], "wall_s": summary["wall_s"]}
         doc = _write_table(out, preset, base, seed, seeds, results)
-    plot_all(out, [m for m in methods if m not in RULES], base)
+    plot_all(out, [m for m in methods if m not in TABLE_RULES], base)
     return doc
 
 
 def _write_table(out: Path, preset: str, base, seed: int, seeds: int, results: dict) -> dict:
     """table2.json and table2.md of the rows in `results`, in the table's order."""
     table = {}
-    for method in (m for m in ROWS if m in results):
+    for method in (m for m in rows() if m in results):
         r = results[method]
         row = {name: mean_std([f[name]["mean"] for f in r["finals"]]) for name in METRICS}
         row["episodes_to_converge"] = mean_std(r["episodes_to_converge"])
@@ -97,7 +94,7 @@ def _write_table(out: Path, preset: str, base, seed: int, seeds: int, results: d
         row["wall_s"] = r.get("wall_s")
         table[method] = row
     doc = {"preset": preset, "total_env_steps": base.total_env_steps, "seeds": list(range(seed, seed + seeds)),
-           "rows": table, "paper": {m: PAPER[m] for m in table}}
+           "rows": table, "paper": {m: None if m in TABLE_RULES else METHODS[m].paper for m in table}}
     (out / "table2.json").write_text(to_json(doc, indent=2))
     (out / "table2.md").write_text(to_markdown(doc) + "\n")
     return doc
@@ -113,9 +110,9 @@ def to_markdown(doc: dict) -> str:
     for m, row in doc["rows"].items():
         paper = doc["paper"][m] or ("—",) * 4
         conv = row["episodes_to_converge"]
-        conv_s = "not converged" if conv is None and m not in RULES else ("—" if conv is None else
+        conv_s = "not converged" if conv is None and m not in TABLE_RULES else ("—" if conv is None else
                                                                          f"{conv[0]:,.0f} ± {conv[1]:,.0f}")
-        lines.append(f"| {NAMES[m]} | {_fmt(row['success_rate'])} | {_fmt(row['episode_length'], 1)} | "
+        lines.append(f"| {label(m)} | {_fmt(row['success_rate'])} | {_fmt(row['episode_length'], 1)} | "
                      f"{_fmt(row['reward'], 1)} | {_fmt(row['collisions_per_episode'], 1)} | {conv_s} | "
                      + " | ".join(paper) + " |")
     return "\n".join(lines)
@@ -140,7 +137,7 @@ def plot_all(out: Path, methods: list[str], base) -> Path:
         for j, key in enumerate(("success_rate", "reward")):
             y = np.array([[r[key] for r in c[:n]] for c in curves])
             for ax, x in ((axes[j, 0], steps), (axes[j, 1], wall)):
-                ax.plot(x, y.mean(0), label=NAMES[m])
+                ax.plot(x, y.mean(0), label=label(m))
                 ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
     for j, key in enumerate(("eval success rate", "eval episode reward")):
         axes[j, 0].set(xlabel="env steps", ylabel=key)

@@ -1,5 +1,5 @@
-"""The compiled pieces of a run: the env, the learner's epoch, evaluation and pretraining,
-each mapped over a leading seed axis [K] (`over_seeds`) and compiled ahead of their first
+"""The compiled pieces of a run: the env, the learner's iteration, evaluation and pretraining,
+each mapped over a leading seed axis [S] (`over_seeds`) and compiled ahead of their first
 call so that compile time is measured apart from run time.
 """
 
@@ -16,7 +16,6 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from mjx_pursuit.algorithms import bctd
 from mjx_pursuit.algorithms.registry import Start
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.losses import ValueNorm
@@ -43,7 +42,7 @@ class AheadOfTime:
 
 
 def over_seeds(f, seeds: int):
-    """`jax.vmap(f)` over the leading seed axis [K]. For one seed, `f` itself on the inputs'
+    """`jax.vmap(f)` over the leading seed axis [S]. For one seed, `f` itself on the inputs'
     only row: the same computation, traced without vmap's second pass over every operation
     of the body (about half the tracing time of a run's programs)."""
     if seeds > 1:
@@ -55,45 +54,45 @@ def over_seeds(f, seeds: int):
 
 
 class Trainer:
-    """The compiled pieces of a run of `cfg`, through the learner's registry record
-    (`cfg.learner`). `get_trainer` caches them per config, so runs of one config in one
+    """The compiled pieces of a run of `cfg`, through its learner's and its pretraining's
+    registry records. `get_trainer` caches them per config, so runs of one config in one
     process compile once; `compile_s` is the compile time spent so far."""
 
     def __init__(self, cfg: TrainConfig):
         self.cfg = cfg
         self.env = env = PursuitEnv(cfg.env)
-        algo = self.algorithm = cfg.learner
-        self.nets = nets = algo.make_networks(env, cfg.algo)
-        self.epoch_fn = AheadOfTime(jax.jit(over_seeds(algo.make_train_epoch(env, cfg.algo), cfg.seeds),
-                                            donate_argnums=0))
+        learner, pretraining = self.learner, self.pretraining = cfg.learner, cfg.pretraining
+        self.nets = nets = learner.make_networks(env, cfg.algo)
+        self.iteration_fn = AheadOfTime(jax.jit(over_seeds(learner.make_train_iteration(env, cfg.algo), cfg.seeds),
+                                                donate_argnums=0))
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
         self.eval_fn = AheadOfTime(jax.jit(over_seeds(
-            lambda params, keys: episode_stats(env, algo.greedy_policy(nets, params), keys), cfg.seeds)))
+            lambda params, keys: episode_stats(env, learner.greedy_policy(nets, params), keys), cfg.seeds)))
         self.mesh = None
-        if cfg.devices > 1:
-            check_devices(cfg)
+        if cfg.devices > 1:  # `train` has checked that they are there (`check_devices`)
+            assert len(jax.devices()) >= cfg.devices, "check_devices(cfg) first"
             self.mesh = Mesh(np.array(jax.devices()[:cfg.devices]), ("data",))
-        self._state_fn = jax.jit(over_seeds(lambda k, start: algo.init_train_state(env, cfg.algo, k, start),
+        self._state_fn = jax.jit(over_seeds(lambda k, start: learner.init_train_state(env, cfg.algo, k, start),
                                              cfg.seeds))
         self._start_fn = self._pretrain_fn = None
-        if algo.init_pretrain is not None:
-            self._start_fn = jax.jit(over_seeds(lambda k: Start(*algo.init_pretrain(env, nets, k)), cfg.seeds))
+        if learner.starts_pretrained:
+            self._start_fn = jax.jit(over_seeds(
+                lambda k: Start(*learner.init_start(env, nets, k), ValueNorm.create()), cfg.seeds))
         # Read now, before the run writes anything: a run that cannot start leaves no trace.
         self._warm = warm_start(cfg, jax.eval_shape(self._start, self._keys())) if cfg.init_from else None
-        if cfg.pretrain != "none":
-            td = cfg.pretrain == "bctd"
-            self._pretrain_fn = AheadOfTime(jax.jit(over_seeds(lambda a, c, k: bctd.pretrain(
-                env, cfg.bctd, nets.actor, nets.critic, a, c, k, td=td), cfg.seeds)))
+        if pretraining.run is not None:
+            self._pretrain_fn = AheadOfTime(jax.jit(over_seeds(
+                lambda start, k: pretraining.run(env, cfg.pretrain_config, nets, start, k), cfg.seeds)))
 
     def place(self, ts):
         """Shard the env batch (axis 1, after the seed axis) over the mesh and replicate
-        everything else, empty env-state arrays included; the jitted epoch then runs
+        everything else, empty env-state arrays included; the jitted iteration then runs
         data-parallel (GSPMD)."""
         if self.mesh is None:
             return ts
         data, replicated = NamedSharding(self.mesh, P(None, "data")), NamedSharding(self.mesh, P())
-        # An empty array (a scene without obstacles) comes out of the epoch replicated;
-        # placed so from the start, the second epoch reuses the first one's program.
+        # An empty array (a scene without obstacles) comes out of the iteration replicated;
+        # placed so from the start, the second iteration reuses the first one's program.
         shardings = ts.replace(**{f.name: jax.tree.map(lambda _: replicated, getattr(ts, f.name))
                                   for f in dataclasses.fields(ts) if f.name != "env_states"},
                                env_states=jax.tree.map(lambda x: data if x.size else replicated, ts.env_states))
@@ -101,8 +100,8 @@ class Trainer:
 
     @property
     def compile_s(self) -> float:
-        """Seconds spent compiling the epoch, evaluation and pretraining programs."""
-        fns = [self.epoch_fn, self.eval_fn, self._pretrain_fn]
+        """Seconds spent compiling the iteration, evaluation and pretraining programs."""
+        fns = [self.iteration_fn, self.eval_fn, self._pretrain_fn]
         return sum(getattr(f, "seconds", 0.0) for f in fns)  # tests may swap in plain functions
 
     @property
@@ -111,17 +110,14 @@ class Trainer:
 
     def _keys(self) -> jax.Array:
         """Per seed: the keys of the initial parameters, of pretraining and of the
-        TrainState (its envs and its own stream). [K, 3, 2]"""
+        TrainState (its envs and its own stream). [S, 3, 2]"""
         return jnp.stack([jax.random.split(jax.random.PRNGKey(s), 3) for s in self.seeds])
 
     def _start(self, keys: jax.Array) -> Start | None:
-        if self._start_fn is None:
-            return None
-        start = self._start_fn(keys[:, 0])
-        return start._replace(value_norm=jax.vmap(lambda _: ValueNorm.create())(keys[:, 0]))
+        return None if self._start_fn is None else self._start_fn(keys[:, 0])
 
     def template(self):
-        """A TrainState [K] of the right structure, for restoring checkpoints."""
+        """A TrainState [S] of the right structure, for restoring checkpoints."""
         keys = jax.random.split(jax.random.PRNGKey(0), self.cfg.seeds)
         return self._state_fn(keys, self._start(jnp.stack([keys] * 3, axis=1)))
 
@@ -131,26 +127,28 @@ class Trainer:
         stats = jax.device_get(self.eval_fn(actor_params, keys))
         return [summarize({k: v[i] for k, v in stats.items()}) for i in range(self.cfg.seeds)]
 
-    def pretrain(self) -> tuple[object, list[list[dict]]]:
-        """Fresh TrainStates [K], after BC / BCTD where the config asks for it, and each
-        seed's pretraining history (empty without pretraining)."""
-        cfg, keys = self.cfg, self._keys()
+    def pretrain(self) -> tuple[object, list[list[dict]], list[dict]]:
+        """Fresh TrainStates [S] (after pretraining, or from `init_from`), each seed's
+        pretraining history (empty without pretraining) and what its demonstrations cost
+        (`demo_episodes`, `demo_env_steps`; zeros without)."""
+        keys = self._keys()
+        none = [{"demo_episodes": 0.0, "demo_env_steps": 0.0} for _ in self.seeds]
         if self._warm is not None:
-            return self._state_fn(keys[:, 2], self._warm), [[] for _ in self.seeds]
+            return self._state_fn(keys[:, 2], self._warm), [[] for _ in self.seeds], none
         start = self._start(keys)
         if self._pretrain_fn is None:
-            return self._state_fn(keys[:, 2], start), [[] for _ in self.seeds]
-        res = self._pretrain_fn(start.actor_params, start.critic_params, keys[:, 1])
-        hist, expert_episodes = jax.device_get((res.history, res.expert_episodes))
-        rows = [[{k: float(v[i, j]) for k, v in hist.items()}
-                 | {"sweep": j + 1, "expert_episodes": float(expert_episodes[i])} for j in range(cfg.bctd.sweeps)]
-                for i in range(cfg.seeds)]
-        value_norm = res.value_norm if cfg.pretrain == "bctd" else start.value_norm
-        return self._state_fn(keys[:, 2], Start(res.actor_params, res.critic_params, value_norm)), rows
+            return self._state_fn(keys[:, 2], start), [[] for _ in self.seeds], none
+        res = self._pretrain_fn(start, keys[:, 1])
+        hist, episodes, steps = jax.device_get((res.history, res.demo_episodes, res.demo_env_steps))
+        sweeps = len(next(iter(hist.values()))[0]) if hist else 0
+        rows = [[{k: float(v[i, j]) for k, v in hist.items()} | {"sweep": j + 1} for j in range(sweeps)]
+                for i in range(self.cfg.seeds)]
+        demo = [{"demo_episodes": float(episodes[i]), "demo_env_steps": float(steps[i])} for i in range(self.cfg.seeds)]
+        return self._state_fn(keys[:, 2], res.start), rows, demo
 
 
 def warm_start(cfg: TrainConfig, expected: Start) -> Start:
-    """The Start [K] of `cfg.init_from`: the actor, critic and value normalisation of that
+    """The Start [S] of `cfg.init_from`: the actor, critic and value normalisation of that
     run's newest checkpoint, one seed's for every seed (or seed by seed when both runs
     train as many). `expected` is the Start this run would make (shapes only): an entity
     network's parameters do not depend on the counts, so a run on another scene fits."""
@@ -160,36 +158,37 @@ def warm_start(cfg: TrainConfig, expected: Start) -> Start:
     run = Path(cfg.init_from)
     raw = read_run_config(run)
     src = TrainConfig.from_dict(raw)
-    if src.algorithm != "mappo" or src.algo.network != "entity":
-        raise ValueError(f"--init-from {run}: that run trained {src.method} with {src.algo.network or 'its own'} "
-                         "networks; a warm start takes MAPPO's entity networks (train it with --network entity)")
+    if not src.learner.fine_tunes:
+        raise ValueError(f"--init-from {run}: that run trained {src.method}, whose networks do not start another run")
     if src.seeds not in (1, cfg.seeds):
         raise ValueError(f"--init-from {run}: that run trained {src.seeds} seeds together; pass one of its "
                          f"seed_<s>/ directories, or train {src.seeds} seeds")
     src = src.replace(env=src.env.replace(scene=str(run_scene(run, raw))), devices=1, init_from=None)
     source = Trainer(src)
+    if not source.nets.any_counts:
+        raise ValueError(f"--init-from {run}: that run trained {src.method} with {src.algo.network} networks, "
+                         "which fit one scene's counts; a warm start takes networks that run on any (train it with "
+                         "--network entity)")
     got = checkpoint.Checkpointer(run / "checkpoints").restore_latest(source.template)
     if got is None:
         raise checkpoint.CheckpointError(f"--init-from {run}: no checkpoint found in {run / 'checkpoints'}")
-    ts = got[0]
-    start = Start(ts.actor_params, ts.critic_params, ts.value_norm)
+    start = src.learner.start_of(got[0])
     start = jax.tree.map(lambda x: jnp.broadcast_to(x, (cfg.seeds,) + x.shape[1:]), start)
     shapes = lambda tree: jax.tree.map(lambda x: (x.shape, x.dtype), tree)  # noqa: E731
     if jax.tree.structure(start) != jax.tree.structure(expected) or shapes(start) != shapes(expected):
         raise ValueError(f"--init-from {run}: its networks do not fit this run's (another network size, "
-                         "combiner, compute dtype or observation features); train with the same ppo.hidden, "
-                         "ppo.combiner and ppo.obs_features, or without --init-from")
+                         "combiner, compute dtype or observation features); train with the same network fields, "
+                         "or without --init-from")
     return start
 
 
 def check_devices(cfg: TrainConfig) -> None:
-    """Raise ValueError unless `cfg.devices` devices are visible and divide the env batch."""
+    """Raise ValueError unless `cfg.devices` devices are visible (the config checks that
+    they divide the env batch)."""
     available = jax.devices()
     if cfg.devices > len(available):
         raise ValueError(f"--devices {cfg.devices}: only {len(available)} {available[0].platform} "
                          "device(s) are visible")
-    if cfg.algo.num_envs % cfg.devices:
-        raise ValueError(f"--devices {cfg.devices} must divide num_envs = {cfg.algo.num_envs}")
 
 
 @functools.lru_cache(maxsize=4)
