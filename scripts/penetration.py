@@ -1,4 +1,5 @@
-"""How deep bodies go into what blocks them, through the env's MJX physics.
+"""How deep bodies go into what blocks them, through the env's MJX physics
+(`mjx_pursuit.studies.penetration`).
 
 Pursuer 0 drives at full acceleration (already at full speed) straight into obstacle0 from
 64 starting distances spread over one substep of travel, so every phase of the contact's
@@ -8,6 +9,8 @@ deepest penetration over 20 control steps and the gap they come to rest at, for 
 default scene and for that scene with obstacle0 a box.
 
     python scripts/penetration.py [--out outputs/penetration.json]
+
+writes that JSON and prints it.
 """
 
 from __future__ import annotations
@@ -15,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,62 +25,15 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 
-def measure(env, box: bool, batch: int = 64, steps: int = 20) -> dict:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    r = float(env.radius[0])
-    face = 0.1  # the default obstacle's radius, and the box's half side along x
-    obst = jnp.asarray([[0.5, 0.0, face], [-0.8, 0.8, face], [0.8, 0.8, face]][:env.n_obstacles], jnp.float32)
-    travel = float(env.max_speed[0]) * env.layout.physics_dt
-    x0 = jnp.linspace(0.0, travel, batch, endpoint=False)
-    pos = jnp.zeros((batch, 4, 2)).at[:, 0, 0].set(x0 - 0.1)
-    pos = pos.at[:, 1].set(jnp.asarray([-0.6, -0.6])).at[:, 2].set(jnp.asarray([0.6, -0.6]))
-    pos = pos.at[:, 2, 0].add(-x0).at[:, 3].set(jnp.asarray([0.0, 0.85]))
-    vel = jnp.zeros_like(pos).at[:, 0, 0].set(1.0).at[:, 1, 0].set(1.0).at[:, 2, 0].set(-1.0)
-    acc = jnp.zeros_like(pos).at[:, 0, 0].set(2.0).at[:, 1, 0].set(2.0).at[:, 2, 0].set(-2.0)
-    wall_pos = pos.at[:, 0].set(jnp.stack([0.7 + x0, jnp.full(batch, 0.3)], axis=1))
-    move = jax.jit(jax.vmap(lambda p, v, a: env.move(p, v, a, obst)))
-    out = {}
-    for name, p in (("obstacle and pursuers", pos), ("wall", wall_pos)):
-        v, deepest = vel, {"obstacle": 0.0, "pursuer pair": 0.0, "wall": 0.0}
-        for _ in range(steps):
-            p, v = move(p, v, acc)
-            q = np.asarray(p)
-            gap = {"obstacle": (0.5 - face) - (q[:, 0, 0] + r), "pursuer pair": q[:, 2, 0] - q[:, 1, 0] - 2 * r,
-                   "wall": env.half - q[:, 0, 0] - r}
-            keys = ("wall",) if name == "wall" else ("obstacle", "pursuer pair")
-            for k in keys:
-                deepest[k] = max(deepest[k], float(-gap[k].min()))
-        for k in keys:
-            out[k] = {"max_penetration": deepest[k], "rest_gap_mean": float(gap[k].mean())}
-    if box:
-        out.pop("pursuer pair"), out.pop("wall")
-    return out
-
-
-def main():
+def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", default="outputs/penetration.json")
-    args = p.parse_args()
-    from mjx_pursuit.env.config import EnvConfig
-    from mjx_pursuit.env.pursuit import PursuitEnv
-    from mjx_pursuit.scene.builder import build_xml
+    args = p.parse_args(argv)
+    from mjx_pursuit.studies.penetration import run_penetration
 
-    env = PursuitEnv(check_placement=False)
-    xml = build_xml().replace('<geom name="obstacle0" size="0.1 0.1" type="cylinder"',
-                              '<geom name="obstacle0" size="0.1 0.05 0.1" type="box"')
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "box.xml"
-        path.write_text(xml)
-        box_env = PursuitEnv(EnvConfig(scene=str(path)), check_placement=False)
-        report = {"physics_dt": env.layout.physics_dt, "substeps": env.n_substeps,
-                  "pursuer_radius": float(env.radius[0]), "cylinder scene": measure(env, False),
-                  "box obstacle": measure(box_env, True)}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2))
+    report = run_penetration(args.out)
     print(json.dumps(report, indent=2))
+    return report
 
 
 if __name__ == "__main__":
