@@ -40,10 +40,12 @@ run on any number of pursuers and obstacles (learning/entity.py)."""
 COMBINERS = ("pool", "attention")
 """How an entity network combines the rows of one kind: a masked mean and max, or attention."""
 
-RULES = ("apf", "random", "chase")
-"""The scripted policies (runs/evaluate.py)."""
+RULES = ("apf", "apf_slots", "random", "chase")
+"""The scripted policies (runs/evaluate.py): the paper's APF, the improved APF (slots about
+the evader, a vortex round obstacles), uniform random, and chase."""
 
-TABLE_RULES = {"chase": "chase (straight at the evader)", "apf": "APF"}
+TABLE_RULES = {"chase": "chase (straight at the evader)", "apf": "APF",
+               "apf_slots": "improved APF (slots, vortex)"}
 """The scripted policies that are rows of Table 2, first, with their names there."""
 
 PRESETS = ("smoke", "default", "paper")

@@ -522,3 +522,28 @@ def test_a_used_env_copies_and_pickles_without_its_jitted_functions(pass_env):
     for other in (copy.copy(pass_env), pickle.loads(pickle.dumps(pass_env))):
         assert not any(k.startswith("_jitted_") or k.startswith("batch_") for k in vars(other))
         assert other.n_agents == pass_env.n_agents and other.obs_size == pass_env.obs_size
+
+
+def test_improved_apf_beats_the_papers_apf(env):
+    """On the same 64 held-out episodes of the default scene, the slot expert captures far
+    more often than the paper's APF (1000 episodes at seed 11: 0.99 against 0.17)."""
+    from mjx_pursuit.runs.evaluate import apf_policy, apf_slots_policy, evaluate
+
+    paper = evaluate(env, apf_policy(env), episodes=64, seed=5)["success_rate"]["mean"]
+    slots = evaluate(env, apf_slots_policy(env), episodes=64, seed=5)["success_rate"]["mean"]
+    assert slots >= 0.8 and slots > paper + 0.4, (slots, paper)
+
+
+def test_slot_expert_spreads_pursuers_round_the_evader():
+    """Four pursuers bunched on one side of an evader in the open get slots a quarter turn
+    apart, and each is sent toward its own slot."""
+    from mjx_pursuit.env import apf
+
+    bearing = jnp.array([0.1, 0.2, -0.1, 0.0])
+    target = jnp.zeros((4, 2))
+    slots = np.asarray(apf.encircle_slots(bearing, target, 1.0, wall_reach=0.24, wall_min_angle=0.3))
+    gaps = np.sort(np.mod(slots - slots.min(), 2 * np.pi))
+    np.testing.assert_allclose(np.diff(gaps), np.pi / 2, atol=1e-5)
+    # Each pursuer keeps its place in the cyclic order: the ranks of bearings and slots agree.
+    order = lambda a: np.argsort(np.mod(np.asarray(a) - np.asarray(a)[3], 2 * np.pi))
+    np.testing.assert_array_equal(order(bearing), order(slots))

@@ -197,6 +197,22 @@ class PursuitEnv:
             agent_range=cfg.agent_repulsion_range, half=self.half if cfg.apf_walls else None)
         return apf.force_to_action(force, cfg.apf_static_force)
 
+    @traced_once
+    def slot_expert_action(self, state: EnvState) -> jax.Array:
+        """The improved APF expert's action for each pursuer (`apf.slot_expert_force`): each
+        goes to its own slot about its target, sliding round obstacles. Pursuers that sit
+        out an episode get a target of their own, so they take no slot. -> [N] int32."""
+        n = self.n_agents
+        target = self.targets(state.pos, state.captured)
+        on = state.body_on[:n, None]
+        target = jnp.where(on, target, state.pos[:n] + 1.0)
+        # The target's velocity: each pursuer's nearest uncaptured evader, as `targets` picks it.
+        nearest = jnp.argmin(jnp.linalg.norm(target[:, None] - state.pos[None, n:], axis=-1), axis=1)
+        target_vel = jnp.where(on, state.vel[n:][nearest], 0.0)
+        force = apf.slot_expert_force(state.pos[:n], state.vel[:n], target, target_vel, state.obstacles,
+                                      half=self.half)
+        return apf.force_to_action(force, self.config.apf_static_force)
+
     def evader_accel(self, state: EnvState, heading: jax.Array) -> jax.Array:
         """Each evader's acceleration [K, 2] for its wandering heading [K]: its own flee
         force plus wandering, capped."""

@@ -40,6 +40,13 @@ def apf_policy(env: PursuitEnv) -> Policy:
     return lambda states, key: expert(states)
 
 
+def apf_slots_policy(env: PursuitEnv) -> Policy:
+    """The improved APF: angular slots about the evader and a vortex round obstacles
+    (`PursuitEnv.slot_expert_action`)."""
+    expert = jax.vmap(env.slot_expert_action)
+    return lambda states, key: expert(states)
+
+
 def chase_policy(env: PursuitEnv) -> Policy:
     """Each pursuer accelerates straight at its target (the nearest uncaptured evader),
     blind to obstacles and the other pursuers: a yardstick for how much of the task is
@@ -69,7 +76,7 @@ def _outcome(before: EnvState, a, after: EnvState) -> dict[str, jax.Array]:
             "captures": info.evaders_captured}
 
 
-RULES = {"apf": apf_policy, "random": random_policy, "chase": chase_policy}
+RULES = {"apf": apf_policy, "apf_slots": apf_slots_policy, "random": random_policy, "chase": chase_policy}
 """The scripted policies by name: (env) -> policy."""
 assert tuple(RULES) == catalog.RULES
 
