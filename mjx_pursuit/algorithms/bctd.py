@@ -1,14 +1,16 @@
-"""BCTD: behaviour cloning of the APF expert with TD value pretraining (paper §4).
+"""BCTD: behaviour cloning of an expert with TD value pretraining (paper §4).
 
-The expert is rolled out in the batched env (compiled). On those trajectories the actor
-learns the expert's actions by cross-entropy, and the critic regresses GAE(lambda)
-targets built from its own bootstrapped values, recomputed every sweep (gamma 0.95,
-lambda 0.9). With `td=False` only the actor is cloned (the APF + MAPPO row).
+The expert (the teacher: the paper's APF unless told, `BCTDConfig.teacher`) is rolled
+out in the batched env (compiled). On those trajectories the actor learns the expert's
+actions by cross-entropy, and the critic regresses GAE(lambda) targets built from its own
+bootstrapped values, recomputed every sweep (gamma 0.95, lambda 0.9). With `td=False`
+only the actor is cloned (the APF + MAPPO row).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -16,7 +18,7 @@ import jax.numpy as jnp
 
 from mjx_pursuit import checks
 from mjx_pursuit.env.observation import ObsLayout
-from mjx_pursuit.env.pursuit import PursuitEnv
+from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning import losses, optim
 from mjx_pursuit.learning.networks import Actor, Critic
 from mjx_pursuit.learning.rollout import Act, Transition, rollout
@@ -45,6 +47,19 @@ class BCTDConfig(checks.Config):
     nearly deterministic, and MAPPO, starting from the expert's local minima, barely
     explores; with it the greedy action is still the expert's and the policy keeps entropy
     to explore with (docs/performance.md)."""
+    teacher: str = "apf"
+    """Who demonstrates: a scripted policy ('apf', the paper's; 'apf_slots', the improved
+    APF) or a training run's directory, whose greedy policy demonstrates (`runs/policies`)."""
+    teacher_epsilon: float = 0.0
+    """The teacher's share of uniformly random actions (its demonstrations hold them): a
+    knob on the teacher's quality."""
+    filter_success: bool = False
+    """Clone only the steps of demonstrated episodes that ended in a capture (the critic
+    still fits every step)."""
+    bc_weight: float = 1.0
+    """Weight of the cloning loss beside the TD loss: 0 pretrains the critic alone and
+    leaves the actor as it was initialised, so the teacher's values are learnt but not its
+    local minima."""
 
     def __post_init__(self):
         checks.require_int(self, ["num_envs", "rollout_steps", "heldout_envs", "sweeps", "minibatches"])
@@ -52,6 +67,10 @@ class BCTDConfig(checks.Config):
         checks.require_in(self, "gamma", 0.0, 1.0)
         checks.require_in(self, "gae_lambda", 0.0, 1.0)
         checks.require_in(self, "label_smoothing", 0.0, 1.0, high_open=True)
+        checks.require_in(self, "teacher_epsilon", 0.0, 1.0)
+        checks.require_non_negative(self, ["bc_weight"])
+        if not isinstance(self.teacher, str) or not self.teacher:
+            raise ValueError("BCTDConfig: teacher must be a scripted policy's name or a run directory")
         if (self.num_envs * self.rollout_steps) % self.minibatches:
             raise ValueError("BCTDConfig: num_envs * rollout_steps must be divisible by minibatches")
 
@@ -67,24 +86,59 @@ class BCTDResult(NamedTuple):
     value_norm: losses.ValueNorm
     history: dict  # per sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss  [sweeps]
     expert_episodes: jax.Array  # [] episodes the expert finished in the training data
+    expert_successes: jax.Array  # [] of those, the ones that ended in a capture
     demo_env_steps: jax.Array  # [] env steps of the expert rollout (the held-out envs' included)
 
 
-def expert_act(env: PursuitEnv):
-    """The APF expert as a behaviour policy (it keeps nothing of its choices)."""
+Teacher = Callable[[EnvState, jax.Array], jax.Array]
+"""A demonstrating policy: (states [B], key) -> actions [B, N] int32."""
+
+
+def apf_teacher(env: PursuitEnv) -> Teacher:
+    """The paper's APF expert as a teacher."""
     expert = jax.vmap(env.expert_action)
-    return lambda states, key: Act(expert(states))
+    return lambda states, key: expert(states)
 
 
-def collect_expert_data(env: PursuitEnv, num_envs: int, steps: int, key: jax.Array) -> ExpertData:
-    """Roll the APF expert out: num_envs envs for `steps` steps each (compiled)."""
+def with_epsilon(teacher: Teacher, epsilon: float, n_actions: int) -> Teacher:
+    """`teacher` taking a uniformly random action at each agent-step with probability epsilon."""
+    if not epsilon:
+        return teacher
+
+    def act(states, key):
+        k_teach, k_coin, k_rand = jax.random.split(key, 3)
+        action = teacher(states, k_teach)
+        coin = jax.random.uniform(k_coin, action.shape) < epsilon
+        return jnp.where(coin, jax.random.randint(k_rand, action.shape, 0, n_actions, jnp.int32), action)
+
+    return act
+
+
+def collect_expert_data(env: PursuitEnv, num_envs: int, steps: int, key: jax.Array,
+                        teacher: Teacher | None = None) -> ExpertData:
+    """Roll the teacher (None: the paper's APF) out: num_envs envs for `steps` steps each
+    (compiled)."""
+    teacher = apf_teacher(env) if teacher is None else teacher
     k_reset, k_roll = jax.random.split(key)
     states = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
-    last, tr = rollout(env, expert_act(env), states, k_roll, steps)
+    last, tr = rollout(env, lambda states, key: Act(teacher(states, key)), states, k_roll, steps)
     return ExpertData(tr, last.global_state)
 
 
-def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[ExpertData, ExpertData]:
+def successful_episodes(tr: Transition) -> jax.Array:
+    """[T, B] bool: the step belongs to an episode that ended in a capture within the
+    rollout (an episode still running at the rollout's end counts as not)."""
+    def body(ends_well, x):
+        done, success = x
+        ends_well = jnp.where(done, success, ends_well)
+        return ends_well, ends_well
+
+    _, out = jax.lax.scan(body, jnp.zeros(tr.done.shape[1:], bool), (tr.done, tr.success), reverse=True)
+    return out
+
+
+def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array,
+                  teacher: Teacher | None = None) -> tuple[ExpertData, ExpertData]:
     """One expert rollout of num_envs + heldout_envs envs (one program to compile, not
     two): the first num_envs envs' first rollout_steps steps are the training data, the
     other envs' first max_steps steps (one episode's worth) the held-out data. The two
@@ -93,7 +147,7 @@ def split_heldout(env: PursuitEnv, cfg: BCTDConfig, key: jax.Array) -> tuple[Exp
     its first episode, most of the held-out states, is its own.)"""
     n, steps, held_steps = cfg.num_envs, cfg.rollout_steps, env.config.max_steps
     total = max(steps, held_steps)
-    both = collect_expert_data(env, n + cfg.heldout_envs, total, key)
+    both = collect_expert_data(env, n + cfg.heldout_envs, total, key, teacher)
     tr = both.tr
 
     def after(k):  # the global state after step k: the next step's input, or the last state
@@ -117,10 +171,12 @@ def heldout_accuracy(actor: Actor, params, actor_in: jax.Array, expert_action: j
 
 
 def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, actor_params, critic_params,
-             key: jax.Array, td: bool = True) -> BCTDResult:
-    """Collect expert data and run BC (+ TD when td) for cfg.sweeps sweeps; jit-able."""
+             key: jax.Array, td: bool = True, teacher: Teacher | None = None) -> BCTDResult:
+    """Collect the teacher's (None: the paper's APF) demonstrations and run BC (+ TD when
+    td) for cfg.sweeps sweeps; jit-able. The teacher acts with cfg.teacher_epsilon."""
     k_data, k_train = jax.random.split(key)
-    data, held = split_heldout(env, cfg, k_data)
+    teacher = with_epsilon(apf_teacher(env) if teacher is None else teacher, cfg.teacher_epsilon, env.n_actions)
+    data, held = split_heldout(env, cfg, k_data, teacher)
     opt = optim.adam(cfg.lr, cfg.max_grad_norm, decay_steps=cfg.sweeps * cfg.minibatches)
     n = cfg.num_envs * cfg.rollout_steps
     mb = n // cfg.minibatches
@@ -130,12 +186,14 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
     actor_in, held_in = actor.input(tr.obs), actor.input(held.tr.obs)
     # Pursuers sitting an episode out (all-zero observations) are no expert data.
     mask, held_mask = ObsLayout.playing(tr.obs), ObsLayout.playing(held.tr.obs)
+    if cfg.filter_success:
+        mask &= successful_episodes(tr)[..., None]
 
     def loss_fn(params, actor_in, expert_action, gstate, target, mask):
         ap, cp = params
         bc, acc = losses.bc_loss(actor.apply(ap, actor_in, built=True), expert_action, cfg.label_smoothing, mask)
         vl = losses.value_loss(critic.apply(cp, gstate), None, target, None) if td else jnp.zeros(())
-        return bc + vl, (bc, acc, vl)
+        return cfg.bc_weight * bc + vl, (bc, acc, vl)
 
     grad_fn = jax.grad(loss_fn, has_aux=True)
 
@@ -165,4 +223,4 @@ def pretrain(env: PursuitEnv, cfg: BCTDConfig, actor: Actor, critic: Critic, act
     init = (optim.train_state((actor_params, critic_params), opt), losses.ValueNorm.create())
     (state, vn), history = jax.lax.scan(sweep, init, jax.random.split(k_train, cfg.sweeps))
     (ap, cp) = state.params
-    return BCTDResult(ap, cp, vn, history, tr.done.sum(), jnp.float32(demo_env_steps(env, cfg)))
+    return BCTDResult(ap, cp, vn, history, tr.done.sum(), tr.success.sum(), jnp.float32(demo_env_steps(env, cfg)))

@@ -71,6 +71,7 @@ class Pretrained(NamedTuple):
     start: Start  # [S] per seed under the trainer's seed map
     history: dict  # per sweep: bc_loss, bc_accuracy, heldout_accuracy, value_loss  [sweeps]
     demo_episodes: Any  # [] expert episodes finished in the demonstrations
+    demo_successes: Any  # [] of those, the ones that ended in a capture
     demo_env_steps: Any  # [] env steps the demonstrations took (held-out envs included)
 
 
@@ -88,16 +89,21 @@ class Pretraining:
     network: str | None = None
     """The network it gives the learner where the config chooses none."""
     run: Callable | None = None
-    """(env, cfg, nets, start: Start, key) -> Pretrained: one seed's pretraining; None
-    leaves the start as it is."""
+    """(env, cfg, nets, start: Start, key, teacher) -> Pretrained: one seed's pretraining;
+    None leaves the start as it is."""
+    uses_teacher: bool = False
+    """Whether it learns from a teacher's demonstrations: its config then has `teacher` (a
+    scripted policy's name or a run directory) and `teacher_epsilon`, and the training loop
+    passes `run` that policy ((states [B], key) -> actions [B, N])."""
 
 
 def _bctd(td: bool):
-    def run(env, cfg, nets, start: Start, key) -> Pretrained:
-        res = bctd.pretrain(env, cfg, nets.actor, nets.critic, start.actor_params, start.critic_params, key, td=td)
+    def run(env, cfg, nets, start: Start, key, teacher) -> Pretrained:
+        res = bctd.pretrain(env, cfg, nets.actor, nets.critic, start.actor_params, start.critic_params, key, td=td,
+                            teacher=teacher)
         norm = res.value_norm if td else start.value_norm
         return Pretrained(Start(res.actor_params, res.critic_params, norm), res.history, res.expert_episodes,
-                          res.demo_env_steps)
+                          res.expert_successes, res.demo_env_steps)
     return run
 
 
@@ -149,9 +155,10 @@ register(Learner(
     greedy_policy=maddpg.greedy_policy))
 # The clones start from MLPs, where they learned better than entity networks (docs/performance.md).
 register(pretraining=Pretraining("none", "none"))
-register(pretraining=Pretraining("bc", "BC of the APF expert", "bctd", network="mlp", run=_bctd(td=False)))
-register(pretraining=Pretraining("bctd", "BCTD of the APF expert", "bctd", fits_critic=True, network="mlp",
-                                 run=_bctd(td=True)))
+register(pretraining=Pretraining("bc", "BC of the expert", "bctd", network="mlp", run=_bctd(td=False),
+                                 uses_teacher=True))
+register(pretraining=Pretraining("bctd", "BCTD of the expert", "bctd", fits_critic=True, network="mlp",
+                                 run=_bctd(td=True), uses_teacher=True))
 assert tuple(PRETRAININGS) == catalog.PRETRAINING
 assert all(m.algorithm in LEARNERS and m.pretrain in PRETRAININGS for m in catalog.METHODS.values())
 

@@ -82,6 +82,12 @@ def categorical_entropy(logits: jax.Array) -> jax.Array:
     return -(jnp.exp(logp) * logp).sum(-1)
 
 
+def categorical_kl(p_logits: jax.Array, q_logits: jax.Array) -> jax.Array:
+    """KL(p || q) of categoricals given by logits [..., A] -> [...]."""
+    logp, logq = jax.nn.log_softmax(p_logits), jax.nn.log_softmax(q_logits)
+    return (jnp.exp(logp) * (logp - logq)).sum(-1)
+
+
 def masked_mean(x: jax.Array, mask: jax.Array | None, axis: int | None = None) -> jax.Array:
     """The mean of x over `axis` (every axis for None), of the entries where mask holds
     (all of them for None); zero where none does. mask lines up with x's leading axes

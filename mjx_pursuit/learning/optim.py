@@ -17,14 +17,16 @@ from flax.training.train_state import TrainState
 
 @functools.cache
 def adam(lr: float, max_grad_norm: float, eps: float = 1e-8, decay_steps: int | None = None,
-         warmup_steps: int = 0) -> optax.GradientTransformation:
+         warmup_steps: int = 0, hold_steps: int = 0) -> optax.GradientTransformation:
     """Adam after clipping the gradients to `max_grad_norm` (global norm). The learning rate
-    is `lr`, ramped linearly from 0 over `warmup_steps` gradient steps, and, with
-    `decay_steps`, decayed to 0 by a cosine over that many steps."""
-    schedule = optax.cosine_decay_schedule(lr, decay_steps) if decay_steps else lr
+    is 0 for `hold_steps` gradient steps (the parameters stay exactly as they are), then
+    `lr`, ramped linearly from 0 over `warmup_steps` and, with `decay_steps`, decayed to 0
+    by a cosine over that many steps after the hold and the ramp."""
+    schedule = optax.cosine_decay_schedule(lr, decay_steps) if decay_steps else optax.constant_schedule(lr)
     if warmup_steps:
-        after = schedule if callable(schedule) else optax.constant_schedule(schedule)
-        schedule = optax.join_schedules([optax.linear_schedule(0.0, lr, warmup_steps), after], [warmup_steps])
+        schedule = optax.join_schedules([optax.linear_schedule(0.0, lr, warmup_steps), schedule], [warmup_steps])
+    if hold_steps:
+        schedule = optax.join_schedules([optax.constant_schedule(0.0), schedule], [hold_steps])
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(schedule, eps=eps))
 
 

@@ -20,7 +20,8 @@ from mjx_pursuit.algorithms.registry import Start
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.losses import ValueNorm
 from mjx_pursuit.runs.config import TrainConfig
-from mjx_pursuit.runs.evaluate import episode_stats, evaluation_keys, summarize
+from mjx_pursuit.runs.evaluate import RULES, episode_stats, evaluation_keys, summarize
+from mjx_pursuit.runs.policies import load_policy
 
 
 class AheadOfTime:
@@ -81,8 +82,10 @@ class Trainer:
         # Read now, before the run writes anything: a run that cannot start leaves no trace.
         self._warm = warm_start(cfg, jax.eval_shape(self._start, self._keys())) if cfg.init_from else None
         if pretraining.run is not None:
+            pcfg = cfg.pretrain_config
+            teacher = teacher_policy(env, pcfg.teacher) if pretraining.uses_teacher else None
             self._pretrain_fn = AheadOfTime(jax.jit(over_seeds(
-                lambda start, k: pretraining.run(env, cfg.pretrain_config, nets, start, k), cfg.seeds)))
+                lambda start, k: pretraining.run(env, pcfg, nets, start, k, teacher), cfg.seeds)))
 
     def place(self, ts):
         """Shard the env batch (axis 1, after the seed axis) over the mesh and replicate
@@ -132,19 +135,36 @@ class Trainer:
         pretraining history (empty without pretraining) and what its demonstrations cost
         (`demo_episodes`, `demo_env_steps`; zeros without)."""
         keys = self._keys()
-        none = [{"demo_episodes": 0.0, "demo_env_steps": 0.0} for _ in self.seeds]
+        none = [{"demo_episodes": 0.0, "demo_env_steps": 0.0} for _ in self.seeds]  # no demo_success_rate
         if self._warm is not None:
             return self._state_fn(keys[:, 2], self._warm), [[] for _ in self.seeds], none
         start = self._start(keys)
         if self._pretrain_fn is None:
             return self._state_fn(keys[:, 2], start), [[] for _ in self.seeds], none
         res = self._pretrain_fn(start, keys[:, 1])
-        hist, episodes, steps = jax.device_get((res.history, res.demo_episodes, res.demo_env_steps))
+        hist, episodes, wins, steps = jax.device_get((res.history, res.demo_episodes, res.demo_successes,
+                                                      res.demo_env_steps))
         sweeps = len(next(iter(hist.values()))[0]) if hist else 0
         rows = [[{k: float(v[i, j]) for k, v in hist.items()} | {"sweep": j + 1} for j in range(sweeps)]
                 for i in range(self.cfg.seeds)]
-        demo = [{"demo_episodes": float(episodes[i]), "demo_env_steps": float(steps[i])} for i in range(self.cfg.seeds)]
+        demo = [{"demo_episodes": float(episodes[i]), "demo_env_steps": float(steps[i]),
+                 "demo_success_rate": float(wins[i] / max(episodes[i], 1))} for i in range(self.cfg.seeds)]
         return self._state_fn(keys[:, 2], res.start), rows, demo
+
+
+def teacher_policy(env: PursuitEnv, teacher: str):
+    """The demonstrating policy named `teacher`: a scripted one (`evaluate.RULES`) or the
+    greedy policy of a training run's directory, on this env's scene."""
+    if teacher in RULES:
+        return RULES[teacher](env)
+    if not Path(teacher).is_dir():
+        raise ValueError(f"teacher {teacher!r} is neither a scripted policy ({', '.join(RULES)}) nor a run "
+                         "directory; pass bctd.teacher=<rule> or the --out of a finished training run")
+    loaded = load_policy(teacher, scene=env.config.scene)
+    if loaded.env.obs_size != env.obs_size or loaded.env.n_agents != env.n_agents:
+        raise ValueError(f"teacher {teacher}: its policy sees {loaded.env.n_agents} pursuers with "
+                         f"{loaded.env.obs_size} observations, this scene {env.n_agents} with {env.obs_size}")
+    return loaded.policy
 
 
 def warm_start(cfg: TrainConfig, expected: Start) -> Start:
