@@ -16,6 +16,9 @@ class Method(NamedTuple):
     """Its name in Table 2."""
     paper: tuple[str, str, str, str] | None = None
     """The paper's Table 2 for it (success, episode length, reward, training episodes)."""
+    overrides: tuple[str, ...] = ()
+    """TrainConfig fields it sets on top of the preset, as dotted overrides
+    (`runs/overrides`: `ppo.kl_coef=1.0`): a variant of a learner and pretraining pair."""
 
 
 METHODS: dict[str, Method] = {

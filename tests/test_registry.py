@@ -152,3 +152,20 @@ def test_one_unroll_gives_training_evaluation_and_rendering_the_same_states():
         np.testing.assert_allclose(ep.pos[1:], pos[:t + 1, b], rtol=0, atol=5e-3)
         assert ep.success == bool(stats["success"][b])
 
+
+
+def test_a_method_with_overrides_is_a_variant_of_its_pair():
+    """A method that sets config fields on top of its learner and pretraining: with_method
+    applies them, and a config that holds them is named for it, one without for the pair."""
+    from mjx_pursuit import catalog
+    from mjx_pursuit.runs.config import PRESETS
+
+    catalog.METHODS["kl_bctd_mappo"] = catalog.Method("mappo", "bctd", "BCTD (KL) + MAPPO",
+                                                      overrides=("ppo.kl_coef=0.5", "bctd.num_envs=256"))
+    try:
+        cfg = PRESETS["default"].with_method("kl_bctd_mappo")
+        assert (cfg.ppo.kl_coef, cfg.bctd.num_envs, cfg.method) == (0.5, 256, "kl_bctd_mappo")
+        assert cfg.replace(ppo=cfg.ppo.replace(kl_coef=0.0)).method == "bctd_mappo"
+        assert PRESETS["default"].with_method("bctd_mappo").method == "bctd_mappo"
+    finally:
+        catalog.METHODS.pop("kl_bctd_mappo")

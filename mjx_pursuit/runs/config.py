@@ -10,6 +10,7 @@ import math
 from mjx_pursuit import catalog, checks
 from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix, registry
 from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.runs.overrides import apply_overrides
 from mjx_pursuit.runs.rundir import RUN_KEYS
 
 
@@ -68,8 +69,13 @@ class TrainConfig(checks.Config):
 
     @property
     def method(self) -> str:
-        """The method's name (catalog.METHODS), or `<pretrain>_<algorithm>` for a pair without one."""
-        return registry.method_name(self.algorithm, self.pretrain)
+        """The method's name (catalog.METHODS): of the methods of this learner and pretraining
+        whose overrides this config holds, the one with the most; `<pretrain>_<algorithm>` for
+        a pair without one."""
+        held = [(len(m.overrides), name) for name, m in catalog.METHODS.items()
+                if (m.algorithm, m.pretrain) == (self.algorithm, self.pretrain)
+                and apply_overrides(self, list(m.overrides)) == self]
+        return max(held)[1] if held else registry.method_name(self.algorithm, self.pretrain)
 
     @property
     def learner(self) -> registry.Learner:
@@ -109,7 +115,7 @@ class TrainConfig(checks.Config):
         if name not in catalog.METHODS:
             raise ValueError(f"method must be one of {list(catalog.METHODS)}, got {name!r}")
         m = catalog.METHODS[name]
-        return self.replace(algorithm=m.algorithm, pretrain=m.pretrain)
+        return apply_overrides(self.replace(algorithm=m.algorithm, pretrain=m.pretrain), list(m.overrides))
 
     def with_network(self, name: str) -> TrainConfig:
         """This config with the learner's networks `name`; an error for a learner that has
