@@ -44,3 +44,33 @@ def test_two_devices_match_one():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900, check=False)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "ok" in proc.stdout
+
+
+def test_a_checkpoint_written_on_another_device_restores_here(tmp_path):
+    """A checkpoint whose arrays lay on a device this machine lacks (written on cpu:1,
+    read where only cpu:0 exists, as a CPU run read on a GPU machine) restores onto this
+    machine's device."""
+    save = textwrap.dedent(f"""
+        import os
+        os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+        import jax, jax.numpy as jnp
+        from mjx_pursuit.runs.checkpoint import Checkpointer
+        from typing import NamedTuple
+        class TS(NamedTuple):  # what save reads of a TrainState: a pytree with its actor parameters
+            actor_params: dict
+        far = jax.devices()[1]
+        ck = Checkpointer({str(tmp_path)!r})
+        ck.save(1, TS({{"w": jax.device_put(jnp.arange(6.0).reshape(2, 3), far)}}), {{}})
+        ck.wait()
+    """)
+    load = textwrap.dedent(f"""
+        import jax, numpy as np
+        from mjx_pursuit.runs.checkpoint import Checkpointer
+        assert len(jax.devices()) == 1
+        got = Checkpointer({str(tmp_path)!r}).restore_actor({{"w": jax.ShapeDtypeStruct((2, 3), np.float32)}})
+        np.testing.assert_array_equal(np.asarray(got.params["w"]), np.arange(6.0).reshape(2, 3))
+        assert got.params["w"].devices() == {{jax.devices()[0]}}
+    """)
+    for code in (save, load):
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-3000:]

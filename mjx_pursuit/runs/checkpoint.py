@@ -29,6 +29,14 @@ def _without_empty(tree):
     return jax.tree.map(lambda x: None if np.prod(np.shape(x)) == 0 else x, tree)
 
 
+def restore_target(abstract):
+    """`abstract`'s shapes and dtypes placed on this machine's first device: without a
+    sharding orbax restores onto the devices that wrote the checkpoint, so a run trained
+    on a CPU would not load on a GPU machine (and the reverse)."""
+    here = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=here), abstract)
+
+
 def _with_empty(restored, abstract):
     """Put back the zero-size arrays of `abstract` that `_without_empty` left out."""
     leaves, treedef = jax.tree.flatten(abstract)
@@ -79,7 +87,8 @@ class Checkpointer:
         abstract = jax.eval_shape(template)
         try:
             got = self.manager.restore(steps[-1], args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(_without_empty(abstract)), meta=ocp.args.JsonRestore()))
+                state=ocp.args.StandardRestore(restore_target(_without_empty(abstract))),
+                meta=ocp.args.JsonRestore()))
         except Exception as e:
             older = (f"; to resume from step {steps[-2]}, move {self.directory / str(steps[-1])} out of the way"
                      if len(steps) > 1 else "")
@@ -101,7 +110,7 @@ class Checkpointer:
         for s in reversed(steps if step is None else [step]):
             try:
                 got = self.manager.restore(s, args=ocp.args.Composite(
-                    actor=ocp.args.StandardRestore(_without_empty(abstract))))
+                    actor=ocp.args.StandardRestore(restore_target(_without_empty(abstract)))))
                 return ActorRestore(_with_empty(got["actor"], abstract), s, skipped)
             except Exception as e:
                 skipped.append((s, short_reason(e)))
