@@ -8,8 +8,13 @@
 #      the pass-through reference), and what the contacts cost, piece by piece
 #   T  training throughput (rollout + PPO update) at 65,536 envs
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
-#   2  Table 2 on the paper preset, SEEDS seeds (default 3), every method plus chase
+#   2  Table 2 on the paper preset, SEEDS seeds (default 3), METHODS' rows, NETWORK (default mlp)
+#      networks for the MAPPO rows
 #   D  the obstacle-density sweep: MAPPO and BCTD+MAPPO, SEEDS seeds, half/default/double
+#   P  the demonstrations study on the paper preset: ARMS (default scratch,bctd,kl) taught by
+#      TEACHERS (default apf,apf_slots), DEMO_SEEDS seeds (default 5), MLP networks; trained
+#      only (the comparison is made where the `study` extra is installed, from the runs in
+#      OUT/demos_runs.tgz, by the same command without --train-only)
 #   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
@@ -50,16 +55,25 @@ if [[ $parts == *W* ]]; then
     > "$out/bench_runs.log" 2>&1; quiet "$out/bench_runs.log" 6; cp /tmp/bench_runs/bench.json "$out/bench_runs.json"
 fi
 if [[ $parts == *2* ]]; then
+  t2=/tmp/table2_${NETWORK:-mlp}
   timeout ${TABLE_S:-560} python3 -m mjx_pursuit.cli table2 --preset paper --seeds ${SEEDS:-3} $budget --methods ${METHODS:-bctd_mappo,mappo,apf_mappo,chase,apf,qmix,maddpg} \
-    --out /tmp/table2 > "$out/table2.log" 2>&1; quiet "$out/table2.log" 20
-  cp /tmp/table2/table2.json /tmp/table2/table2.md /tmp/table2/curves.png "$out/" 2>/dev/null
-  (cd /tmp/table2 && find . -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl | tar czf "$out/table2_runs.tgz" -T -)
+    --network ${NETWORK:-mlp} --out $t2 > "$out/table2.log" 2>&1; quiet "$out/table2.log" 20
+  cp $t2/table2.json $t2/table2.md $t2/curves.png "$out/" 2>/dev/null
+  (cd $t2 && find . -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl | tar czf "$out/table2_runs.tgz" -T -)
 fi
 if [[ $parts == *D* ]]; then
   timeout ${DENSITY_S:-560} python3 scripts/density_sweep.py --preset paper --seeds ${SEEDS:-3} $budget \
     --out /tmp/density > "$out/density.log" 2>&1; quiet "$out/density.log" 8
   cp /tmp/density/density.json /tmp/density/density.png "$out/" 2>/dev/null
   (cd /tmp/density && find . -name summary.json -o -name metrics.jsonl | tar czf "$out/density_runs.tgz" -T -)
+fi
+if [[ $parts == *P* ]]; then
+  timeout ${DEMOS_S:-560} python3 scripts/demonstrations.py --preset paper --stage final --train-only \
+    --seeds ${DEMO_SEEDS:-5} --teachers ${TEACHERS:-apf,apf_slots} --arms ${ARMS:-scratch,bctd,kl} \
+    --total-env-steps ${STEPS:-2000000} ${DEMO_SET:-} --no-progress --out /tmp/demos > "$out/demos.log" 2>&1
+  quiet "$out/demos.log" 8
+  (cd /tmp/demos && find . \( -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl -o -name config.json \
+    -o -name scene.xml -o -type l \) -print | tar czf "$out/demos_runs.tgz" -T -)
 fi
 if [[ $parts == *S* ]]; then
   timeout ${SWARM_S:-300} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32,16,64} --batch ${SWARM_BATCH:-8192} \

@@ -13,7 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "mjx_pursuit"
 STUDY_SCRIPTS = ("density_sweep", "bc_ablation", "compare_runs", "zero_shot", "calibrate", "penetration",
-                 "slide_figure")
+                 "slide_figure", "demonstrations")
 
 
 def _script(name: str):
@@ -163,6 +163,7 @@ def test_speedup_is_none_or_a_bound_where_seeds_missed():
     assert speedup({"mappo": arm(300.0, 2), "bctd_mappo": arm(100.0, 1)}, 0.9) == (None, False)
 
 
+@pytest.mark.slow  # the demonstrations study's test takes the same path through the runner
 def test_density_study_trains_both_arms_through_the_runner(tmp_path):
     """One obstacle count, one seed, the smoke preset without contacts and small
     evaluations: both arms train through `run_study`, and density.json reads its results."""
@@ -182,3 +183,31 @@ def test_density_study_trains_both_arms_through_the_runner(tmp_path):
     assert set(study["arms"]) == {"m1_mappo", "m1_bctd_mappo"}
     for name in ("density.png", "curves.png", "study.md", "m1_mappo/summary.json", "m1_bctd_mappo/summary.json"):
         assert (tmp_path / name).exists(), name
+
+
+def test_demonstrations_study_runs_end_to_end_on_the_smoke_preset(tmp_path):
+    """Two teachers, scratch and a remedy, one seed, without contacts: each teacher's study
+    holds scratch's numbers beside its own arms, the remedy's overrides are in its config,
+    and the diagnosis splits the clone's failures against its teacher's."""
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.studies import demonstrations as demos
+
+    smoke = PRESETS["smoke"]
+    base = smoke.replace(env=smoke.env.replace(physics="pass_through"), total_env_steps=3200, eval_episodes=16,
+                         final_eval_episodes=16)
+    docs = demos.run_demonstrations(base, tmp_path, ["scratch", "kl"], ["apf", "apf_slots"], seeds=1,
+                                    extra=["bctd.num_envs=64"], progress=False)
+    assert set(docs) == {"apf", "apf_slots"}
+    for doc in docs.values():
+        assert set(doc["arms"]) == {"scratch", "kl"}
+        assert doc["arms"]["kl"]["demo_env_steps"][0] > 0 == doc["arms"]["scratch"]["demo_env_steps"][0]
+    taught = json.loads((tmp_path / "apf_slots" / "kl" / "config.json").read_text())
+    assert taught["bctd"]["teacher"] == "apf_slots" and taught["ppo"]["kl_coef"] == 1.0
+    assert (tmp_path / "apf_slots" / "scratch").is_symlink()  # trained once, with the first teacher
+    assert json.loads((tmp_path / "demonstrations.json").read_text()).keys() == docs.keys()
+    # The kl arm's own config: its pretraining program is compiled already.
+    diag = demos.diagnose(demos.arm_config(base, "kl", "apf_slots", extra=["bctd.num_envs=64"]), tmp_path,
+                          episodes=32)
+    (seed,) = diag["per_seed"]
+    assert seed["fails_with_teacher"] + seed["fails_alone"] == pytest.approx(1 - seed["greedy_success"])
+    assert 0 <= seed["sampled_success"] <= 1 and seed["entropy_at_starts"] > 0

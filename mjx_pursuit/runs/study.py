@@ -19,6 +19,7 @@ summary.json is read instead of trained, so a stopped study goes on where it sto
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -39,8 +40,10 @@ def iqm_interval(values: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0) 
     from rliable import metrics
 
     scores = {"arm": np.asarray(values, np.float64).reshape(-1, 1)}
-    point, interval = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-                                                 random_state=np.random.RandomState(seed))
+    with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch deprecates
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]),
+                                                     reps=reps, random_state=np.random.RandomState(seed))
     return float(point["arm"][0]), float(interval["arm"][0, 0]), float(interval["arm"][1, 0])
 
 
@@ -67,9 +70,11 @@ def arm_result(cfg: TrainConfig, out: Path, summary: dict) -> dict:
 
 
 def run_study(arms: Mapping[str, TrainConfig], out: str | Path, *, seeds: int = 5, seed: int = 0,
-              progress: bool = True, title: str = "") -> dict:
+              progress: bool = True, title: str = "", compare: bool = True) -> dict | None:
     """Train each arm's `seeds` seeds (from `seed`) into OUT/<arm>/ unless done already,
-    then write and return the comparison (module docstring)."""
+    then write and return the comparison (module docstring). compare=False trains only
+    and returns None: the comparison (which needs the `study` extra) can be made later, on
+    another machine, by the same call on the run directories."""
     import json
 
     out = Path(out)
@@ -85,9 +90,13 @@ def run_study(arms: Mapping[str, TrainConfig], out: str | Path, *, seeds: int = 
             summary = json.loads((run / "summary.json").read_text())
         else:
             summary = train(cfg, run, resume=(run / "config.json").exists(), progress=progress)
+        if not compare:
+            continue
         doc["arms"][name] = arm_result(cfg, run, summary) | {"config": _differences(arms, name)}
         (out / "study.json").write_text(to_json(doc, indent=2))
         (out / "study.md").write_text(to_markdown(doc) + "\n")
+    if not compare:
+        return None
     plot_study(out, {name: cfg.replace(seed=seed, seeds=seeds) for name, cfg in arms.items()})
     return doc
 

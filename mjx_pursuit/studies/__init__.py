@@ -7,6 +7,9 @@ compares them it goes through the one runner, `runs.study.run_study` (its arms, 
 study.json, study.md, curves.png); `mjx-pursuit study --arm NAME=METHOD[,FIELD=VALUE...]`
 is that runner on the command line, for config sweeps.
 
+- `demonstrations`: MAPPO from scratch against pretraining from a teacher (the paper's
+  APF, the improved APF, a trained policy) with the fine-tuning remedies, and why a clone
+  stalls (`run_demonstrations`, `diagnose`; scripts/demonstrations.py).
 - `density`: MAPPO against BCTD + MAPPO as obstacles get denser (`run_density`;
   scripts/density_sweep.py).
 - `bc_ablation`: behaviour cloning of the APF expert with and without the
