@@ -27,6 +27,12 @@ METHODS: dict[str, Method] = {
     "mappo": Method("mappo", "none", "MAPPO", ("1.00 ± 0.12", "25.2 ± 1.6", "31.3 ± 3.8", "500k")),
     "apf_mappo": Method("mappo", "bc", "APF + MAPPO", ("1.00 ± 0.08", "20.2 ± 0.8", "31.3 ± 3.5", "150k")),
     "bctd_mappo": Method("mappo", "bctd", "BCTD + MAPPO", ("1.00 ± 0.0", "19.6 ± 0.2", "32.4 ± 1.2", "65k")),
+    # Not in the paper (docs/demonstrations.md): from the paper's APF, the critic alone
+    # pretrained by TD on an eighth of the demonstrations; and BCTD from the improved APF.
+    "td_bctd_mappo": Method("mappo", "bctd", "TD critic (APF) + MAPPO",
+                            overrides=("bctd.bc_weight=0.0", "bctd.num_envs=256")),
+    "slots_bctd_mappo": Method("mappo", "bctd", "BCTD (improved APF) + MAPPO",
+                               overrides=("bctd.teacher=apf_slots", "bctd.num_envs=256")),
 }
 """The methods by name, in Table 2's order; algorithms/registry.py holds the learners."""
 

@@ -17,7 +17,8 @@ def test_table2_smoke_produces_every_row(tmp_path):
         assert 0.0 <= row["success_rate"][0] <= 1.0
         assert (tmp_path / "t2" / method / "summary.json").exists()
     text = (tmp_path / "t2" / "table2.md").read_text()
-    for name in ["APF", "MADDPG", "QMIX", "MAPPO", "APF + MAPPO", "BCTD + MAPPO"]:
+    for name in ["APF", "improved APF (slots, vortex)", "MADDPG", "QMIX", "MAPPO", "APF + MAPPO", "BCTD + MAPPO",
+                 "BCTD (improved APF) + MAPPO"]:
         assert f"| {name} |" in text
     assert json.loads((tmp_path / "t2" / "table2.json").read_text())["paper"]["qmix"][0] == "0.72 ± 0.15"
     assert (tmp_path / "t2" / "curves.png").stat().st_size > 10_000
