@@ -41,3 +41,16 @@ def test_variant_names_are_checked():
     for bad in ("no colon", "bad/name:ppo.epochs=8", "..:ppo.epochs=8", ":ppo.epochs=8"):
         with pytest.raises(ValueError, match="NAME"):
             parse_variant(bad)
+
+
+def test_overrides_valid_together_are_accepted_in_either_order():
+    """Each alone is refused (512 x 50 steps split into 4 minibatches needs num_envs * 50
+    divisible by 4; num_envs=1 breaks it), together they are valid: checked once, after all."""
+    base = PRESETS["default"]
+    with pytest.raises(ValueError, match="divisible"):
+        apply_overrides(base, ["ppo.num_envs=1"])
+    for order in (["ppo.num_envs=1", "ppo.minibatches=1"], ["ppo.minibatches=1", "ppo.num_envs=1"]):
+        cfg = apply_overrides(base, order)
+        assert (cfg.ppo.num_envs, cfg.ppo.minibatches) == (1, 1)
+    got = apply_overrides(base, ["ppo.guide_steps=20", "ppo.guide_updates=8"])
+    assert (got.ppo.guide_steps, got.ppo.guide_updates) == (20, 8)

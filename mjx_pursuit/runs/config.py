@@ -10,7 +10,7 @@ import math
 from mjx_pursuit import catalog, checks
 from mjx_pursuit.algorithms import bctd, maddpg, mappo, qmix, registry
 from mjx_pursuit.env.config import EnvConfig
-from mjx_pursuit.runs.overrides import apply_overrides
+from mjx_pursuit.runs.overrides import apply_overrides, holds
 from mjx_pursuit.runs.rundir import RUN_KEYS
 
 
@@ -74,7 +74,7 @@ class TrainConfig(checks.Config):
         a pair without one."""
         held = [(len(m.overrides), name) for name, m in catalog.METHODS.items()
                 if (m.algorithm, m.pretrain) == (self.algorithm, self.pretrain)
-                and apply_overrides(self, list(m.overrides)) == self]
+                and holds(self, list(m.overrides))]
         return max(held)[1] if held else registry.method_name(self.algorithm, self.pretrain)
 
     @property

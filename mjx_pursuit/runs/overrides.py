@@ -12,6 +12,8 @@ import dataclasses
 import types
 import typing
 
+from mjx_pursuit import checks
+
 
 def _accepts_none(obj, name: str) -> bool:
     hint = typing.get_type_hints(type(obj)).get(name)
@@ -51,7 +53,11 @@ def _parse_value(text: str, obj, name: str):
 
 
 def apply_overrides(cfg, overrides: list[str]):
-    """cfg with each 'a.b=value' override applied (nested `dataclasses.replace`)."""
+    """cfg with each 'a.b=value' override applied. The config is built, and so checked,
+    once after all of them: overrides that are valid together are accepted in any order."""
+    if not overrides:
+        return cfg
+    tree = dataclasses.asdict(cfg)
     for item in overrides:
         path, sep, text = item.partition("=")
         if not sep:
@@ -59,18 +65,28 @@ def apply_overrides(cfg, overrides: list[str]):
         names = path.strip().split(".")
         if names[0] == "env":
             raise ValueError(f"override {item!r}: the task (env.*) is frozen (docs/task.md); sweep the learning only")
-        chain = [cfg]  # cfg and the configs down to the one holding the last name
+        obj, node = cfg, tree  # the config holding the next name, and its dict
         for i, name in enumerate(names):
-            obj = chain[-1]
             if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
                 raise ValueError(f"override {item!r}: {type(obj).__name__} has no field {name!r}")
             if i < len(names) - 1:
-                chain.append(getattr(obj, name))
-        value = _parse_value(text.strip(), chain[-1], names[-1])
-        for obj, name in zip(reversed(chain), reversed(names), strict=True):
-            value = dataclasses.replace(obj, **{name: value})
-        cfg = value
-    return cfg
+                obj, node = getattr(obj, name), node[name]
+        node[names[-1]] = _parse_value(text.strip(), obj, names[-1])
+    return checks.from_dict(type(cfg), tree)
+
+
+def holds(cfg, overrides: list[str]) -> bool:
+    """Whether cfg already has every override's value (nothing is built, so this is safe
+    inside a config's own checks)."""
+    for item in overrides:
+        path, _, text = item.partition("=")
+        *parents, name = path.strip().split(".")
+        obj = cfg
+        for parent in parents:
+            obj = getattr(obj, parent)
+        if _parse_value(text.strip(), obj, name) != getattr(obj, name):
+            return False
+    return True
 
 
 def parse_variant(text: str) -> tuple[str, list[str]]:
