@@ -185,6 +185,42 @@ def test_density_study_trains_both_arms_through_the_runner(tmp_path):
         assert (tmp_path / name).exists(), name
 
 
+def test_the_runner_compares_finished_arms_with_iqm_intervals_and_censoring(tmp_path):
+    """Arms already trained (a summary.json each) are read, not trained: their IQMs, the
+    seeds that reached each threshold, a seed that never did counted at the budget, and
+    the demonstrations' steps added to every evaluation's env steps."""
+    from mjx_pursuit.runs.config import PRESETS
+    from mjx_pursuit.runs.records import to_json
+    from mjx_pursuit.runs.study import run_study
+
+    base = PRESETS["smoke"].replace(total_env_steps=400)
+    curves = {"fast": ([0.0, 0.6, 0.95, 0.95], [0.0, 0.5, 0.92, 0.96], 0.0),
+              "slow": ([0.0, 0.2, 0.55, 0.85], [0.0, 0.3, 0.6, 0.7], 50.0)}
+    for arm, (*seeds, demo) in curves.items():
+        per_seed = []
+        for s, ys in enumerate(seeds):
+            d = tmp_path / arm / f"seed_{s}"
+            d.mkdir(parents=True)
+            rows = [{"env_steps": 100.0 * k, "success_rate": y} | ({"demo_env_steps": demo} if k == 0 else {})
+                    for k, y in enumerate(ys)]
+            (d / "metrics.jsonl").write_text("".join(to_json(r) + "\n" for r in rows))
+            per_seed.append({"seed": s, "final_eval": {"success_rate": {"mean": ys[-1]}}, "demo_env_steps": demo,
+                             "total_env_steps": 300.0 + demo})
+        (tmp_path / arm / "summary.json").write_text(to_json({"per_seed": per_seed}))
+    arms = {"fast": base.with_method("mappo"), "slow": base.with_method("bctd_mappo")}
+    doc = run_study(arms, tmp_path, seeds=2, progress=False)
+    fast, slow = doc["arms"]["fast"], doc["arms"]["slow"]
+    assert fast["steps_to_0.5"] == [100.0, 100.0] and fast["steps_to_0.9"] == [200.0, 200.0]
+    assert slow["steps_to_0.5"] == [250.0, 250.0] and slow["steps_to_0.9"] == [None, None]
+    assert slow["reached_0.9"] == 0 and slow["steps_to_0.9_iqm"][0] == 350.0  # counted at the budget
+    low, point, high = slow["final_success_iqm"][1], slow["final_success_iqm"][0], slow["final_success_iqm"][2]
+    assert low <= point <= high and point == pytest.approx(0.775) and low < high
+    text = (tmp_path / "study.md").read_text()
+    assert "| slow | bctd_mappo |" in text and "≥ " in text
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow  # the runner's statistics are checked on finished arms above; this trains
 def test_demonstrations_study_runs_end_to_end_on_the_smoke_preset(tmp_path):
     """Two teachers, scratch and a remedy, one seed, without contacts: each teacher's study
     holds scratch's numbers beside its own arms, the remedy's overrides are in its config,
@@ -195,18 +231,20 @@ def test_demonstrations_study_runs_end_to_end_on_the_smoke_preset(tmp_path):
     smoke = PRESETS["smoke"]
     base = smoke.replace(env=smoke.env.replace(physics="pass_through"), total_env_steps=3200, eval_episodes=16,
                          final_eval_episodes=16)
-    docs = demos.run_demonstrations(base, tmp_path, ["scratch", "kl"], ["apf", "apf_slots"], seeds=1,
+    # A remedy arm whose MAPPO program is scratch's (the remedies' own effects are tested in
+    # test_remedies.py): the compiled programs are shared through the compilation cache.
+    docs = demos.run_demonstrations(base, tmp_path, ["scratch", "filter"], ["apf", "apf_slots"], seeds=1,
                                     extra=["bctd.num_envs=64"], progress=False)
     assert set(docs) == {"apf", "apf_slots"}
     for doc in docs.values():
-        assert set(doc["arms"]) == {"scratch", "kl"}
-        assert doc["arms"]["kl"]["demo_env_steps"][0] > 0 == doc["arms"]["scratch"]["demo_env_steps"][0]
-    taught = json.loads((tmp_path / "apf_slots" / "kl" / "config.json").read_text())
-    assert taught["bctd"]["teacher"] == "apf_slots" and taught["ppo"]["kl_coef"] == 1.0
+        assert set(doc["arms"]) == {"scratch", "filter"}
+        assert doc["arms"]["filter"]["demo_env_steps"][0] > 0 == doc["arms"]["scratch"]["demo_env_steps"][0]
+    taught = json.loads((tmp_path / "apf_slots" / "filter" / "config.json").read_text())
+    assert taught["bctd"]["teacher"] == "apf_slots" and taught["bctd"]["filter_success"] is True
     assert (tmp_path / "apf_slots" / "scratch").is_symlink()  # trained once, with the first teacher
     assert json.loads((tmp_path / "demonstrations.json").read_text()).keys() == docs.keys()
-    # The kl arm's own config: its pretraining program is compiled already.
-    diag = demos.diagnose(demos.arm_config(base, "kl", "apf_slots", extra=["bctd.num_envs=64"]), tmp_path,
+    # The filter arm's own config: its pretraining program is compiled already.
+    diag = demos.diagnose(demos.arm_config(base, "filter", "apf_slots", extra=["bctd.num_envs=64"]), tmp_path,
                           episodes=32)
     (seed,) = diag["per_seed"]
     assert seed["fails_with_teacher"] + seed["fails_alone"] == pytest.approx(1 - seed["greedy_success"])

@@ -39,7 +39,10 @@ def iqm_interval(values: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0) 
     from rliable import library as rly
     from rliable import metrics
 
-    scores = {"arm": np.asarray(values, np.float64).reshape(-1, 1)}
+    values = np.asarray(values, np.float64)
+    if np.all(values == values[0]):  # one seed, or seeds that agree: nothing to resample
+        return float(values[0]), float(values[0]), float(values[0])
+    scores = {"arm": values.reshape(-1, 1)}
     with warnings.catch_warnings():  # rliable hands arch a RandomState, which arch deprecates
         warnings.simplefilter("ignore", FutureWarning)
         point, interval = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]),
