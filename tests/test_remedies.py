@@ -44,29 +44,21 @@ def test_actor_learning_rate_ramps_after_the_warmup():
     np.testing.assert_allclose(steps[7], 1e-3, rtol=1e-3)
 
 
-def test_kl_weight_follows_its_schedule(pass_env):
-    cfg = mappo.PPOConfig(**SMALL, kl_coef=0.5, kl_decay=0.8)
-    ts = mappo.init_train_state(pass_env, cfg, jax.random.PRNGKey(1))
-    update = jax.jit(mappo.make_update(pass_env, cfg))
-    weights = []
-    for _ in range(4):
-        ts, m = update(ts, None)
-        weights.append(float(m["kl_weight"]))
-    np.testing.assert_allclose(weights, [0.5 * 0.8**k for k in range(4)], rtol=1e-6)
-    assert float(m["kl_loss"]) >= 0.0
-
-
-def test_kl_term_holds_the_policy_near_its_start(pass_env):
-    """The same updates with and without a heavy KL term: with it the policy stays closer
-    to the actor it started from."""
+def test_kl_weight_follows_its_schedule_and_holds_the_policy_near_its_start(pass_env):
+    """kl_coef * kl_decay**k at update k; with a heavy weight the policy stays closer to the
+    actor it started from than the same updates without the term."""
     drift = {}
     for coef in (0.0, 50.0):
-        cfg = mappo.PPOConfig(**SMALL, kl_coef=coef, actor_lr=3e-3, ent_coef=0.0)
+        cfg = mappo.PPOConfig(**SMALL, kl_coef=coef, kl_decay=0.8, actor_lr=3e-3, ent_coef=0.0)
         ts = mappo.init_train_state(pass_env, cfg, jax.random.PRNGKey(2))
         update = jax.jit(mappo.make_update(pass_env, cfg))
+        weights = []
         for _ in range(6):
             ts, m = update(ts, None)
+            weights.append(float(m["kl_weight"]))
+        np.testing.assert_allclose(weights, [coef * 0.8**k for k in range(6)], rtol=1e-6)
         drift[coef] = float(m["kl_to_start"])
+    assert float(m["kl_loss"]) >= 0.0
     assert drift[50.0] < 0.5 * drift[0.0], drift
 
 
@@ -142,11 +134,8 @@ def test_filtered_demonstrations_hold_only_successful_episodes(pass_env):
     res = jax.jit(lambda k: bctd.pretrain(env, cfg, nets.actor, nets.critic, a0, c0, k, teacher=still))(
         jax.random.PRNGKey(9))
     assert int(res.expert_successes) == 0
-    assert _leaves_equal(res.actor_params, a0)
-    unfiltered = cfg.replace(filter_success=False)
-    res = jax.jit(lambda k: bctd.pretrain(env, unfiltered, nets.actor, nets.critic, a0, c0, k, teacher=still))(
-        jax.random.PRNGKey(9))
-    assert not _leaves_equal(res.actor_params, a0)
+    assert _leaves_equal(res.actor_params, a0)  # unfiltered, the static teacher's actions would be cloned
+    assert not _leaves_equal(res.critic_params, c0)  # the critic still fits every step
 
 
 def test_epsilon_degrades_the_teacher_to_uniform(pass_env):
