@@ -1,16 +1,8 @@
 """Calibrate the task's open numbers once (docs/task.md) and print the table of what was tried.
 
-For each candidate (`CANDIDATES` in `mjx_pursuit/studies/calibration.py`) it evaluates
-random pursuers, chase (straight at the evader) and the APF expert on the same episodes
-(the code of `mjx-pursuit eval`), with the looser "all within d_c" rate beside the surround
-success, and the APF's successful episode lengths as evidence that a capture within about
-20 steps is possible. Targets on the default scene: random <= 2 %, chase <= 50 %, APF
-between 15 % and 60 %.
-
-Only these are varied: the obstacle count and radii, the capture radius, the evader's
-acceleration, flee range and flee gain, the expert's velocity damping (and, fixed before
-this table by `tests/test_env.py`'s penetration bound, the contact parameters and physics
-timestep in `scene/builder.py`).
+Each candidate (`CANDIDATES`) is evaluated with random pursuers, chase and the APF expert
+on the same episodes; `mjx_pursuit/studies/calibration.py` says what is varied and the
+targets it must meet.
 
     python scripts/calibrate.py --out outputs/calibration [--episodes 1000] [--only K,...]
 
