@@ -63,3 +63,22 @@ def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
     assert not env.physics.constant_stages and "damping" in constant_stages_blocker(env.physics.model)
 
 
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.02, float("nan"), float("inf"), 1e-9])
+def test_a_timestep_that_is_not_finite_positive_or_bounded_is_one_named_error(dt):
+    from mjx_pursuit.env.physics import MAX_SUBSTEPS, substeps
+    from mjx_pursuit.scene.layout import SceneError
+
+    with pytest.raises(SceneError, match="scene.xml: option timestep") as e:
+        substeps(0.1, dt, "scene.xml")
+    assert "\n" not in str(e.value)
+    if dt == 1e-9:
+        assert str(MAX_SUBSTEPS) in str(e.value)
+    assert substeps(0.1, 0.02, "scene.xml") == 5
+
+
+def test_the_builder_refuses_a_directory_as_its_file(tmp_path):
+    from mjx_pursuit.scene.builder import main
+
+    assert main([str(tmp_path), "--overwrite"]) == 2

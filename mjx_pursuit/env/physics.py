@@ -18,6 +18,7 @@ import contextlib
 import copy
 import inspect
 import io
+import math
 from typing import NamedTuple
 
 import jax
@@ -106,8 +107,21 @@ def cap_norm(v: jax.Array, cap: jax.Array) -> jax.Array:
     return v * jnp.minimum(1.0, cap[..., None] / jnp.maximum(norm, 1e-9))
 
 
+MAX_SUBSTEPS = 1000
+"""The most physics steps one control step may take: a timestep finer than control_dt /
+MAX_SUBSTEPS is refused, since every env step would pay that many MJX steps."""
+
+
 def substeps(control_dt: float, physics_dt: float, path: str) -> int:
-    """How many physics steps make one control step; an error unless a whole number."""
+    """How many physics steps make one control step; an error unless the timestep is
+    finite, positive, divides the control period and gives at most MAX_SUBSTEPS of them."""
+    if not math.isfinite(physics_dt) or physics_dt <= 0:
+        raise SceneError(f"{path}: option timestep must be a finite positive number of seconds, got {physics_dt:g}; "
+                         f"set <option timestep=...> to a divisor of the control period {control_dt:g}")
+    if control_dt / physics_dt > MAX_SUBSTEPS + 0.5:
+        raise SceneError(f"{path}: option timestep {physics_dt:g} would take {control_dt / physics_dt:,.0f} physics "
+                         f"steps per control step, more than {MAX_SUBSTEPS}; use a timestep of at least "
+                         f"{control_dt / MAX_SUBSTEPS:g}")
     k = round(control_dt / physics_dt)
     if k < 1 or abs(k * physics_dt - control_dt) > 1e-9 * control_dt:
         raise SceneError(f"{path}: option timestep {physics_dt:g} must divide the control period "

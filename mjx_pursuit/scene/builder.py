@@ -220,6 +220,9 @@ def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int | None =
                 overwrite: bool = False, **kwargs) -> Path:
     """Write a scene to `path`; refuses to overwrite an existing file unless asked."""
     path = Path(path)
+    if path.is_dir():
+        raise FileExistsError(f"{path} is a directory; give the path of the XML file to write "
+                              f"(e.g. {path / 'scene.xml'})")
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite on the command line) to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
