@@ -314,11 +314,12 @@ def make_update_parts(env: PursuitEnv, cfg: PPOConfig):
         (actor, critic), m = jax.lax.scan(epoch, (ts.actor, ts.critic), jax.random.split(k_perm, cfg.epochs))
         metrics = jax.tree.map(jnp.mean, m)
         metrics.update(episode_summary(tr))
-        # KL(start || policy) over the rollout's states, after the update.
-        playing = ObsLayout.playing(tr.obs)
+        # KL(start || policy) after the update, on the rollout's first states (one per env): a
+        # sample of 1/T of the rollout, so the diagnostic costs the update next to nothing.
+        first = actor_in[0]
         kl_start = losses.masked_mean(losses.categorical_kl(
-            nets.actor.apply(ts.start_actor, actor_in, built=True),
-            nets.actor.apply(actor.params, actor_in, built=True)), playing)
+            nets.actor.apply(ts.start_actor, first, built=True),
+            nets.actor.apply(actor.params, first, built=True)), ObsLayout.playing(tr.obs[0]))
         metrics.update(seen, kl_to_start=kl_start, kl_weight=kl_w, ent_coef=ts.ent_coef)
         ts = ts.replace(actor=actor, critic=critic, value_norm=vn, env_steps=ts.env_steps + n_samples,
                         episodes=ts.episodes + tr.done.sum(),

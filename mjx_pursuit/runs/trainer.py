@@ -160,11 +160,8 @@ def teacher_policy(env: PursuitEnv, teacher: str):
     if not Path(teacher).is_dir():
         raise ValueError(f"teacher {teacher!r} is neither a scripted policy ({', '.join(RULES)}) nor a run "
                          "directory; pass bctd.teacher=<rule> or the --out of a finished training run")
-    loaded = load_policy(teacher, scene=env.config.scene)
-    if loaded.env.obs_size != env.obs_size or loaded.env.n_agents != env.n_agents:
-        raise ValueError(f"teacher {teacher}: its policy sees {loaded.env.n_agents} pursuers with "
-                         f"{loaded.env.obs_size} observations, this scene {env.n_agents} with {env.obs_size}")
-    return loaded.policy
+    # On this env's scene: load_policy refuses a fixed-size network trained on other counts.
+    return load_policy(teacher, scene=str(env.layout.path)).policy
 
 
 def warm_start(cfg: TrainConfig, expected: Start) -> Start:

@@ -26,6 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_pursuit.algorithms.bctd import with_epsilon
+from mjx_pursuit.learning.losses import categorical_entropy
 from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.evaluate import RULES, episode_stats, evaluation_keys
 from mjx_pursuit.runs.overrides import apply_overrides
@@ -108,8 +110,6 @@ def diagnose(cfg: TrainConfig, out: str | Path, episodes: int = 1000, teacher_ep
     pcfg = cfg.pretrain_config
     keys = evaluation_keys(cfg.seed + 12345, episodes)
     teacher = teacher_policy(env, pcfg.teacher)
-    from mjx_pursuit.algorithms.bctd import with_epsilon
-
     eps = pcfg.teacher_epsilon if teacher_epsilon is None else teacher_epsilon
     run = jax.jit(lambda k: episode_stats(env, with_epsilon(teacher, eps, env.n_actions), k))
     teach = jax.device_get(run(keys))["success"].astype(bool)
@@ -123,9 +123,7 @@ def diagnose(cfg: TrainConfig, out: str | Path, episodes: int = 1000, teacher_ep
     def clone_stats(params):
         greedy = episode_stats(env, cfg.learner.greedy_policy(nets, params), keys)
         sample = episode_stats(env, sampled(params), keys)
-        logits = nets.actor.apply(params, jax.vmap(env.reset)(keys[:256]).obs)
-        logp = jax.nn.log_softmax(logits)
-        entropy = -(jnp.exp(logp) * logp).sum(-1).mean()
+        entropy = categorical_entropy(nets.actor.apply(params, jax.vmap(env.reset)(keys[:256]).obs)).mean()
         return greedy["success"], sample["success"], entropy
 
     greedy, sample, entropy = jax.device_get(jax.jit(jax.vmap(clone_stats))(ts.actor.params))
