@@ -14,7 +14,8 @@
 #   P  the demonstrations study on the paper preset: ARMS (default scratch,bctd,kl) taught by
 #      TEACHERS (default apf,apf_slots), DEMO_SEEDS seeds (default 5), MLP networks; trained
 #      only (the comparison is made where the `study` extra is installed, from the runs in
-#      OUT/demos_runs.tgz, by the same command without --train-only)
+#      OUT/demos_runs.tgz, by the same command without --train-only); DEMO_SET adds options
+#      (e.g. "--scene FILE"), DEMOS_OUT is its run folder (default /tmp/demos)
 #   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
@@ -68,11 +69,12 @@ if [[ $parts == *D* ]]; then
   (cd /tmp/density && find . -name summary.json -o -name metrics.jsonl | tar czf "$out/density_runs.tgz" -T -)
 fi
 if [[ $parts == *P* ]]; then
+  demos=${DEMOS_OUT:-/tmp/demos}
   timeout ${DEMOS_S:-560} python3 scripts/demonstrations.py --preset paper --stage final --train-only \
     --seeds ${DEMO_SEEDS:-5} --teachers ${TEACHERS:-apf,apf_slots} --arms ${ARMS:-scratch,bctd,kl} \
-    --total-env-steps ${STEPS:-2000000} ${DEMO_SET:-} --no-progress --out /tmp/demos > "$out/demos.log" 2>&1
+    --total-env-steps ${STEPS:-2000000} ${DEMO_SET:-} --no-progress --out "$demos" > "$out/demos.log" 2>&1
   quiet "$out/demos.log" 8
-  (cd /tmp/demos && find . \( -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl -o -name config.json \
+  (cd "$demos" && find . \( -name summary.json -o -name metrics.jsonl -o -name pretrain.jsonl -o -name config.json \
     -o -name scene.xml -o -type l \) -print | tar czf "$out/demos_runs.tgz" -T -)
 fi
 if [[ $parts == *S* ]]; then
