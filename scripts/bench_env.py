@@ -3,7 +3,8 @@ pass-through reference in plain JAX.
 
 --physics names: mjx (the env as it runs: MJX substeps with contacts, skipping the stages
 whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step` per
-substep, mjx_substep="step"), pass_through (no contacts, closed-form kinematics in plain
+substep, mjx_substep="step"), mjx_<variant> (the env under one of EnvConfig's
+PHYSICS_VARIANTS: mjx_ls1, mjx_substeps4, mjx_substeps3), pass_through (no contacts, closed-form kinematics in plain
 JAX: not the task, the floor of what an env step costs).
 
 Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps steps on
@@ -38,12 +39,13 @@ if str(ROOT) not in sys.path:  # run from a checkout without `pip install -e .`
 
 import benchlib as bench  # noqa: E402
 
-from mjx_pursuit.env.config import EnvConfig  # noqa: E402
+from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_step": {"physics": "mjx", "mjx_substep": "step"},
-           "pass_through": {"physics": "pass_through"}}
-"""--physics name -> EnvConfig fields."""
+           "pass_through": {"physics": "pass_through"},
+           **{f"mjx_{v}": {"physics": "mjx", "physics_variant": v} for v in PHYSICS_VARIANTS if v != "scene"}}
+"""--physics name -> EnvConfig fields; mjx_<variant> is the env under a PHYSICS_VARIANTS entry."""
 
 
 def _csv(kind):
@@ -157,6 +159,9 @@ def main(argv=None) -> dict:
         report["table"] = bench.ratio_table(report["results"])
         if "mjx_step" in args.physics:  # table_step: mjx.step per substep against pass-through
             report["table_step"] = bench.ratio_table(report["results"], num="mjx_step")
+        for ph in args.physics:  # table_<variant>: a physics variant against pass-through
+            if ph.startswith("mjx_") and ph != "mjx_step":
+                report[f"table_{ph[4:]}"] = bench.ratio_table(report["results"], num=ph)
         out_path.write_text(json.dumps(report, indent=2))
 
     t_start = time.perf_counter()

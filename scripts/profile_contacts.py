@@ -5,7 +5,8 @@ substeps) and its pieces on JAX's default device: `mjx.step` in full; the subste
 runs (`Physics.substep`: the stages that can change only); and, apart, kinematics,
 collision detection, constraint assembly and the constraint solver. Then the env's substep
 under other settings of the scene: solver iterations, line-search iterations, CG instead of
-Newton, and pyramidal friction (condim 3) instead of frictionless contacts. States are
+Newton, and pyramidal friction (condim 3) instead of frictionless contacts; and each of
+EnvConfig's PHYSICS_VARIANTS, per substep and per env step (its substeps). States are
 bodies spread at random among the obstacles, many in contact.
 
     python scripts/profile_contacts.py [--batch 65536] [--steps 20] [--out outputs/profile_contacts.json]
@@ -25,9 +26,8 @@ if str(ROOT) not in sys.path:
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
 
-from mjx_pursuit.env.config import EnvConfig  # noqa: E402
+from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig  # noqa: E402
 from mjx_pursuit.env.physics import mjx  # noqa: E402  (imported there with its chatter hidden)
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
@@ -80,7 +80,7 @@ def main():
     }
     report = {"device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(), "jax": jax.__version__,
               "batch": args.batch, "steps": args.steps, "contacts": physics.contact_pairs,
-              "substeps_per_env_step": physics.n_substeps, "pieces": {}, "variants": {}}
+              "substeps_per_env_step": physics.n_substeps, "pieces": {}, "variants": {}, "physics_variants": {}}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
 
@@ -98,12 +98,19 @@ def main():
     variants = {
         "newton 1 iteration, 1 line search": dict(iterations=1, ls_iterations=1),
         "newton 3, 3 (the scene's)": {},
+        "newton 3, 1 line search": dict(ls_iterations=1),
         "newton 6, 6": dict(iterations=6, ls_iterations=6),
-        "cg 3, 3": dict(solver=mujoco.mjtSolver.mjSOL_CG),
+        "cg 3, 3": dict(solver="cg"),
+        "cg 6, 3": dict(solver="cg", iterations=6),
         "condim 3 (friction)": dict(condim=3),
     }
     for name, opt in variants.items():
         record("variants", name, time_fn(physics.with_options(**opt).substep, d, args.steps))
+    for name, settings in PHYSICS_VARIANTS.items():  # per env step: the variants differ in substeps
+        variant = physics.with_options(**settings)
+        res = time_fn(variant.substep, d, args.steps)
+        res["per_env_step_s"] = res["per_substep_s"] * variant.n_substeps
+        record("physics_variants", name, res)
     print(f"wrote {out}")
 
 

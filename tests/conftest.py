@@ -28,11 +28,14 @@ def smoke_config():
 def c_mujoco_control_step(env, data, accel):
     """One control step of C MuJoCo's `mj_step` on `env.physics.model` with the env's own
     control law (the commanded accelerations [N + K, 2], the speed capped per substep):
-    the reference the env's MJX physics is checked against. Steps `data` in place."""
+    the reference the env's MJX physics is checked against. Steps `data` in place. Like the
+    env, which builds each control step's MJX data afresh, the solver's warm start begins
+    every control step at the reference pose's (zero) acceleration."""
     import mujoco
     import numpy as np
 
-    lay, h, max_speed = env.layout, env.layout.physics_dt, np.asarray(env.max_speed)
+    lay, h, max_speed = env.layout, env.physics.physics_dt, np.asarray(env.max_speed)
+    data.qacc_warmstart[:] = np.asarray(env.physics.template.qacc_warmstart)
     for _ in range(env.physics.n_substeps):
         vel = data.qvel[lay.qvel_adr]
         target = vel + accel * h
@@ -40,6 +43,34 @@ def c_mujoco_control_step(env, data, accel):
         target = target * np.minimum(1.0, max_speed[:, None] / np.maximum(norm, 1e-9))
         data.ctrl[lay.ctrl_adr] = (target - vel) / h * lay.ctrl_per_accel
         mujoco.mj_step(env.physics.model, data)
+
+
+def assert_steps_as_c_mujoco(env):
+    """The env's MJX substeps against C MuJoCo's mj_step on the same model and states,
+    control step by control step, with bodies pressed into obstacles, walls and each other
+    (the push test): positions within 2e-4, velocities within 2e-3."""
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    import numpy as np
+
+    lay, model = env.layout, env.physics.model
+    data = mujoco.MjData(model)
+    obst = np.array([[0.3, 0.0, 0.1], [-0.5, 0.5, 0.1], [0.5, -0.6, 0.1]], np.float32)
+    data.mocap_pos[lay.obstacle_mocap, :2] = obst[:, :2]
+    pos = np.array([[0.1, 0.02], [-0.3, 0.45], [0.85, -0.85], [0.55, -0.35]], np.float32)
+    data.qpos[lay.qpos_adr] = pos
+    rng = np.random.default_rng(1)
+    move = jax.jit(lambda p, v, a: env.physics.move(p, v, a, jnp.asarray(obst)))
+    p, v = jnp.asarray(pos), jnp.zeros((4, 2), jnp.float32)
+    towards = np.array([[2.0, 0.0], [-1.4, 1.4], [2.0, -2.0], [0.0, -1.2]], np.float32)
+    for step in range(30):
+        accel = towards if step < 20 else rng.uniform(-2, 2, (4, 2)).astype(np.float32)
+        c_mujoco_control_step(env, data, accel)
+        p, v = move(p, v, jnp.asarray(accel))
+        np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-4)
+        np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-3)
+    assert data.ncon > 0  # the states were in contact
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from conftest import c_mujoco_control_step
+from conftest import assert_steps_as_c_mujoco
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import EnvConfig
@@ -107,23 +107,7 @@ def test_pursuer_stops_at_an_obstacle_and_slides_past_it(env, tmp_path, shape):
 def test_mjx_with_contacts_matches_c_mujoco(env):
     """The env's MJX substeps against C MuJoCo's mj_step on the same model and states,
     control step by control step, with bodies pressed into obstacles, walls and each other."""
-    lay, model = env.layout, env.physics.model
-    data = mujoco.MjData(model)
-    obst = np.array([[0.3, 0.0, 0.1], [-0.5, 0.5, 0.1], [0.5, -0.6, 0.1]], np.float32)
-    data.mocap_pos[lay.obstacle_mocap, :2] = obst[:, :2]
-    pos = np.array([[0.1, 0.02], [-0.3, 0.45], [0.85, -0.85], [0.55, -0.35]], np.float32)
-    data.qpos[lay.qpos_adr] = pos
-    rng = np.random.default_rng(1)
-    move = jax.jit(lambda p, v, a: env.physics.move(p, v, a, jnp.asarray(obst)))
-    p, v = jnp.asarray(pos), jnp.zeros((4, 2), jnp.float32)
-    towards = np.array([[2.0, 0.0], [-1.4, 1.4], [2.0, -2.0], [0.0, -1.2]], np.float32)
-    for step in range(30):
-        accel = towards if step < 20 else rng.uniform(-2, 2, (4, 2)).astype(np.float32)
-        c_mujoco_control_step(env, data, accel)
-        p, v = move(p, v, jnp.asarray(accel))
-        np.testing.assert_allclose(np.asarray(p), data.qpos[lay.qpos_adr], atol=2e-4)
-        np.testing.assert_allclose(np.asarray(v), data.qvel[lay.qvel_adr], atol=2e-3)
-    assert data.ncon > 0  # the states were in contact
+    assert_steps_as_c_mujoco(env)
 
 
 def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
@@ -532,6 +516,24 @@ def test_improved_apf_beats_the_papers_apf(env):
     paper = evaluate(env, apf_policy(env), episodes=64, seed=5)["success_rate"]["mean"]
     slots = evaluate(env, apf_slots_policy(env), episodes=64, seed=5)["success_rate"]["mean"]
     assert slots >= 0.8 and slots > paper + 0.4, (slots, paper)
+
+
+CALIBRATION_PIN = {"apf": (21, 5.703125, 45.7109375), "chase": (61, 16.53125, 39.46875)}
+"""The default physics' calibration figures on 128 held-out episodes at the calibration seed
+11: captures, collisions per episode, episode length."""
+
+
+@pytest.mark.parametrize("method", sorted(CALIBRATION_PIN))
+def test_the_default_physics_keeps_the_calibration_figures(env, method):
+    """A physics change that moves the calibrated experts' figures fails here: captures
+    within one episode, collisions and episode length within 1 %."""
+    from mjx_pursuit.runs.evaluate import RULES, evaluate
+
+    got = evaluate(env, RULES[method](env), episodes=128, seed=11)
+    captures, collisions, length = CALIBRATION_PIN[method]
+    assert abs(got["success_rate"]["mean"] * 128 - captures) <= 1, got["success_rate"]
+    assert got["collisions_per_episode"]["mean"] == pytest.approx(collisions, rel=0.01)
+    assert got["episode_length"]["mean"] == pytest.approx(length, rel=0.01)
 
 
 def test_slot_expert_spreads_pursuers_round_the_evader():

@@ -1,6 +1,7 @@
 """The physics module: the lean substep equals `mjx.step`, a scene that needs `mjx.step`
-gets it, and `check_mjx` fails where the installed MJX no longer has a private piece the
-lean substep relies on (a stand-in module shows it can)."""
+gets it, `check_mjx` fails where the installed MJX no longer has a private piece the lean
+substep relies on (a stand-in module shows it can), MJX makes no contact pair between two
+static geoms, and every physics variant steps as C MuJoCo does within the penetration bound."""
 
 import types
 
@@ -8,8 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import assert_steps_as_c_mujoco
 
-from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig
 from mjx_pursuit.env.physics import MJX_INTERNALS, MJXMismatch, check_mjx, constant_stages_blocker
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.scene.builder import build_xml
@@ -82,3 +84,39 @@ def test_the_builder_refuses_a_directory_as_its_file(tmp_path):
     from mjx_pursuit.scene.builder import main
 
     assert main([str(tmp_path), "--overwrite"]) == 2
+
+
+def test_no_contact_pair_joins_two_static_geoms(env):
+    """Walls and obstacles never touch one another, so MJX is asked for none of their pairs:
+    on the default scene the 34 candidates are the 6 body pairs, 4 x 4 body-wall and 4 x 3
+    body-obstacle pairs."""
+    lay = env.layout
+    moving = np.zeros(env.physics.model.ngeom, bool)
+    moving[np.asarray(lay.body_geom)] = True
+    pos = jnp.asarray([[-0.5, 0.5], [0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]], jnp.float32)
+    pairs = np.asarray(env.physics.contacts(pos, jnp.asarray([[0.0, 0.0, 0.1]] * 3, jnp.float32)).geom)
+    assert moving[pairs].any(axis=1).all()
+    assert env.physics.contact_pairs == 6 + 4 * 4 + 4 * 3
+
+
+@pytest.fixture(scope="module", params=[v for v in PHYSICS_VARIANTS if v != "scene"])
+def variant_env(request):
+    """The default scene under each physics variant (the scene's own: tests/test_env.py)."""
+    return PursuitEnv(EnvConfig(physics_variant=request.param), check_placement=False)
+
+
+def test_each_physics_variant_steps_as_c_mujoco_does(variant_env):
+    settings = PHYSICS_VARIANTS[variant_env.config.physics_variant]
+    model = variant_env.physics.model
+    assert model.opt.iterations == settings.get("iterations", 3)
+    assert variant_env.physics.n_substeps == settings.get("substeps", 5)
+    assert_steps_as_c_mujoco(variant_env)
+
+
+def test_each_physics_variant_keeps_penetration_within_the_bound(variant_env):
+    """Driven at full speed into an obstacle, a wall and each other (every phase of a
+    substep), no body goes deeper than a quarter of a pursuer's radius."""
+    from mjx_pursuit.studies.penetration import measure
+
+    report = measure(variant_env, box=False, steps=12)
+    assert max(r["max_penetration"] for r in report.values()) < 0.015, report

@@ -21,6 +21,20 @@ block through MuJoCo contacts, and capture means surround. A checkpoint of anoth
 version trained on another task and is refused."""
 
 
+PHYSICS_VARIANTS: dict[str, dict[str, float | int | str]] = {
+    "scene": {},
+    "ls1": {"ls_iterations": 1},
+    "substeps4": {"substeps": 4, "margin": 0.0075, "ls_iterations": 1},
+    "substeps3": {"substeps": 3, "margin": 0.01, "ls_iterations": 1},
+}
+"""Solver and contact settings that stand in for the scene's own (`EnvConfig.physics_variant`):
+`iterations`, `ls_iterations`, `solver` ('newton' or 'cg'): MuJoCo's `<option>`; `substeps`:
+physics steps per control step (the timestep becomes control_dt / substeps); `margin`: the
+contact margin of every colliding geom. Each passes the accuracy checks of
+tests/test_physics.py (C MuJoCo's steps, the penetration bound); their cost and accuracy are
+in docs/performance.md."""
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig(checks.Config):
     # --- scene ---
@@ -38,6 +52,9 @@ class EnvConfig(checks.Config):
     with no contacts (bodies pass through obstacles and each other, walls clamp), kept
     only as a reference for benchmarks and comparisons; it is not the task."""
 
+    physics_variant: str = "scene"
+    """A name of PHYSICS_VARIANTS: 'scene' steps with the scene's own solver options,
+    timestep and contact margins; another name overrides them in the model MJX steps."""
     mjx_substep: Literal["auto", "step"] = "auto"
     """How MJX advances a physics substep. 'step': `mjx.step`. 'auto': where the scene has
     slide joints only and nothing else makes forces depend on the state
@@ -152,6 +169,7 @@ class EnvConfig(checks.Config):
         checks.require_in(self, "wander_accel", 0.0, 1.0)
         checks.require_one_of(self, "mjx_substep", ("auto", "step"))
         checks.require_one_of(self, "physics", ("mjx", "pass_through"))
+        checks.require_one_of(self, "physics_variant", tuple(PHYSICS_VARIANTS))
         for name in ("observed_obstacles", "observed_pursuers", "observed_evaders"):
             if getattr(self, name) is not None:
                 checks.require_int(self, [name], low=0)

@@ -30,7 +30,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional 
     from mujoco import mjx
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
 
-from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig
 from mjx_pursuit.scene.layout import SceneError, SceneLayout, physics_model
 
 OFF_MARGIN = -1e4
@@ -129,6 +129,28 @@ def substeps(control_dt: float, physics_dt: float, path: str) -> int:
     return k
 
 
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+
+
+def with_settings(model: mujoco.MjModel, settings: dict, control_dt: float) -> mujoco.MjModel:
+    """A copy of `model` with the settings of a PHYSICS_VARIANTS entry (or `condim`, for
+    every colliding geom) in place of its own."""
+    model = copy.copy(model)
+    colliding = model.geom_contype + model.geom_conaffinity > 0
+    for name, value in settings.items():
+        if name == "condim":
+            model.geom_condim[colliding] = value
+        elif name == "margin":
+            model.geom_margin[colliding] = value
+        elif name == "substeps":
+            model.opt.timestep = control_dt / value
+        elif name == "solver":
+            model.opt.solver = SOLVERS[value]
+        else:
+            setattr(model.opt, name, value)
+    return model
+
+
 class Contacts(NamedTuple):
     """MuJoCo's contact candidates, one per candidate pair in the order MJX's collision
     driver makes them: geom [C, 2] int, dist [C] surface to surface, margin [C]."""
@@ -145,12 +167,14 @@ class Physics:
 
     def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
         self.layout, self.config = layout, config
-        self.model = physics_model(mj_model, layout)
-        """The model MJX steps (cylinder obstacles collide as capsules)."""
+        self.model = with_settings(physics_model(mj_model, layout), PHYSICS_VARIANTS[config.physics_variant],
+                                   config.control_dt)
+        """The model MJX steps (cylinder obstacles collide as capsules), with the variant's settings."""
         if self.model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
             raise SceneError(f"{layout.path}: contacts or constraints are disabled in <option><flag>; obstacles, "
                              "walls and bodies block only through them")
-        self.n_substeps = substeps(config.control_dt, layout.physics_dt, layout.path)
+        self.n_substeps = substeps(config.control_dt, self.model.opt.timestep, layout.path)
+        self.physics_dt = config.control_dt / self.n_substeps
         n, k = layout.n_pursuers, layout.n_evaders
         self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed] * k, jnp.float32)
         self.radius = jnp.asarray(layout.body_radius)  # [N + K]
@@ -167,15 +191,12 @@ class Physics:
         check_mjx({}, self.template)
 
     def with_options(self, **options) -> Physics:
-        """A copy whose model has other solver or contact settings: `model.opt` fields
-        (iterations, ls_iterations, solver, ...) or `condim` of every colliding geom."""
+        """A copy whose model has other solver or contact settings, as a PHYSICS_VARIANTS
+        entry names them (or `condim` of every colliding geom)."""
         other = copy.copy(self)
-        other.model = copy.copy(self.model)
-        for name, value in options.items():
-            if name == "condim":
-                other.model.geom_condim[other.model.geom_contype + other.model.geom_conaffinity > 0] = value
-            else:
-                setattr(other.model.opt, name, value)
+        other.model = with_settings(self.model, options, self.config.control_dt)
+        other.n_substeps = substeps(self.config.control_dt, other.model.opt.timestep, self.layout.path)
+        other.physics_dt = self.config.control_dt / other.n_substeps
         other._build()
         return other
 
@@ -234,7 +255,7 @@ class Physics:
         cap = self.max_speed if max_speed is None else max_speed
         if self.config.physics == "pass_through":
             return self.pass_through(pos, vel, accel, cap, body_on)
-        lay, h = self.layout, self.layout.physics_dt
+        lay, h = self.layout, self.physics_dt
         per_accel = jnp.asarray(lay.ctrl_per_accel)
         m = self.model_for(body_on, obstacles)
 

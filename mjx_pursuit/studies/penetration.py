@@ -25,7 +25,7 @@ def measure(env, box: bool, batch: int = 64, steps: int = 20) -> dict:
     r = float(env.radius[0])
     face = 0.1  # the default obstacle's radius, and the box's half side along x
     obst = jnp.asarray([[0.5, 0.0, face], [-0.8, 0.8, face], [0.8, 0.8, face]][:env.n_obstacles], jnp.float32)
-    travel = float(env.max_speed[0]) * env.layout.physics_dt
+    travel = float(env.max_speed[0]) * env.physics.physics_dt
     x0 = jnp.linspace(0.0, travel, batch, endpoint=False)
     pos = jnp.zeros((batch, 4, 2)).at[:, 0, 0].set(x0 - 0.1)
     pos = pos.at[:, 1].set(jnp.asarray([-0.6, -0.6])).at[:, 2].set(jnp.asarray([0.6, -0.6]))
@@ -64,7 +64,7 @@ def run_penetration(out: str | Path | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         box_env = PursuitEnv(EnvConfig(scene=str(box_scene(Path(tmp) / "box.xml", obstacles=(0,)))),
                              check_placement=False)
-        report = {"physics_dt": env.layout.physics_dt, "substeps": env.physics.n_substeps,
+        report = {"physics_dt": env.physics.physics_dt, "substeps": env.physics.n_substeps,
                   "pursuer_radius": float(env.radius[0]), "cylinder scene": measure(env, False),
                   "box obstacle": measure(box_env, True)}
     if out is not None:
