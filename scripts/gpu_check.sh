@@ -4,8 +4,9 @@
 # deadline, so one slow step leaves the others' results; logs and JSON go to OUT.
 #   bash scripts/gpu_check.sh OUT PARTS
 # PARTS, any of:
-#   E  the env at 4k, 65k and 262k envs (MJX as the env runs it, mjx.step per substep, and
-#      the pass-through reference), and what the contacts cost, piece by piece
+#   E  the env at ENV_BATCHES envs (default 4k, 65k and 262k) under ENV_PHYSICS (default: MJX
+#      as the env runs it, mjx.step per substep, and the pass-through reference; mjx_<variant>
+#      for a physics variant), and what the contacts cost, piece by piece and per variant
 #   T  training throughput (rollout + PPO update) at 65,536 envs
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), METHODS' rows, NETWORK (default mlp)
@@ -42,8 +43,8 @@ budget=""
 [[ -n $steps ]] && budget="--total-env-steps $steps"
 quiet() { grep -v -i warp "$1" | tail -${2:-12}; }
 if [[ $parts == *E* ]]; then
-  timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches 4096,65536,262144 --steps 20 --repeats 2 \
-    --physics mjx,mjx_step,pass_through --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; quiet "$out/bench_env.log"
+  timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-4096,65536,262144} --steps 20 --repeats 2 \
+    --physics ${ENV_PHYSICS:-mjx,mjx_step,pass_through} --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; quiet "$out/bench_env.log" 16
   timeout ${PROFILE_S:-150} python3 scripts/profile_contacts.py --batch 65536 --steps 10 \
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
 fi
