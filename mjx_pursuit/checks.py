@@ -7,11 +7,13 @@ Each raises ValueError naming the config class and the field, so a bad value (Na
 negative learning rate, a probability above 1, a seed JAX would silently truncate) is
 refused where the config is built, before anything trains on it or writes it down.
 Only the standard library is imported, so the command line can check seeds before it
-imports JAX.
+imports JAX. `OneLineParser` is the argument parser of every command line (`mjx-pursuit`,
+the scene builder): bad arguments are one line.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import numbers
@@ -20,6 +22,13 @@ import typing
 SEED_LIMIT = 2**31
 """Seeds lie in [0, SEED_LIMIT). JAX keeps 32 bits of a seed (2**32 gives the key of 0),
 and evaluation adds offsets to it, so the upper half stays free for those."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Bad arguments are one line too: the error and where to find the usage (exit code 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _fail(cfg, name: str, rule: str, value) -> None:

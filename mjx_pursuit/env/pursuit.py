@@ -34,7 +34,7 @@ from mjx_pursuit.env.config import EnvConfig
 from mjx_pursuit.env.observation import Observer, ObsLayout, StateLayout
 from mjx_pursuit.env.physics import Physics, cap_norm
 from mjx_pursuit.env.placement import Placement
-from mjx_pursuit.scene.layout import SceneLayout, load_model, read_layout
+from mjx_pursuit.scene.layout import SceneLayout, check_actuators, load_model, read_layout
 
 _JITTED = "_jitted_"
 
@@ -105,6 +105,8 @@ class PursuitEnv:
         """The scene as written, for rendering; `physics.model` is the one MJX steps."""
         self.layout: SceneLayout = read_layout(self.mj_model, path)
         lay = self.layout
+        check_actuators(self.mj_model, lay, [config.pursuer_max_accel] * lay.n_pursuers
+                        + [config.evader_max_accel] * lay.n_evaders)
         self.n_agents, self.n_evaders, self.n_obstacles = lay.n_pursuers, lay.n_evaders, lay.n_obstacles
         self.n_actions = apf.N_ACTIONS
         if (config.capture_pursuers or 0) > lay.n_pursuers:

@@ -17,11 +17,17 @@ period (EnvConfig.control_dt), and the semi-implicit Euler integrator advances i
 from __future__ import annotations
 
 import argparse
+import math
+import numbers
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import mujoco
+
+from mjx_pursuit.checks import OneLineParser
+from mjx_pursuit.scene.layout import MAX_LENGTH
 
 # Distinct colours (RGBA): pursuers from a qualitative palette, the evader red.
 PURSUER_COLOURS = [
@@ -98,6 +104,10 @@ def build_spec(
     """
     radii = _obstacle_radii(n_obstacles, obstacle_radius)
     n_obstacles = len(radii)
+    for name, value in (("arena_half", arena_half), ("pursuer_radius", pursuer_radius),
+                        ("evader_radius", evader_radius), ("physics_dt", physics_dt)):
+        if not _is_length(value):
+            raise ValueError(f"{name} must be a finite positive number of at most {MAX_LENGTH:g}, got {value!r}")
     if n_pursuers < 1:
         raise ValueError(f"n_pursuers must be at least 1, got {n_pursuers}")
     if n_evaders < 1:
@@ -203,10 +213,15 @@ def _obstacle_radii(n_obstacles: int | None, radius: float | Sequence[float] | N
             raise ValueError(f"n_obstacles must be at least 0, got {n}")
         cycle = DEFAULT_OBSTACLE_RADII if radius is None else (float(radius),)
         radii = [cycle[k % len(cycle)] for k in range(n)]
-    bad = [r for r in radii if not r > 0]
+    bad = [r for r in radii if not _is_length(r)]
     if bad:
-        raise ValueError(f"obstacle radii must be positive, got {bad[0]}")
+        raise ValueError(f"obstacle radii must be finite positive numbers of at most {MAX_LENGTH:g}, got {bad[0]}")
     return radii
+
+
+def _is_length(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) \
+        and 0 < value <= MAX_LENGTH
 
 
 def build_xml(n_pursuers: int = 3, n_obstacles: int | None = None, **kwargs) -> str:
@@ -218,15 +233,27 @@ def build_xml(n_pursuers: int = 3, n_obstacles: int | None = None, **kwargs) -> 
 
 def write_scene(path: str | Path, n_pursuers: int = 3, n_obstacles: int | None = None, *,
                 overwrite: bool = False, **kwargs) -> Path:
-    """Write a scene to `path`; refuses to overwrite an existing file unless asked."""
+    """Write a scene to `path`; refuses to overwrite an existing file unless asked. The
+    scene is built before anything is written, and written to a temporary file that then
+    replaces `path`, so a failure leaves an existing file as it was."""
     path = Path(path)
     if path.is_dir():
         raise FileExistsError(f"{path} is a directory; give the path of the XML file to write "
                               f"(e.g. {path / 'scene.xml'})")
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True (--overwrite on the command line) to replace it")
+    folder = next((p for p in path.parents if p.exists()), None)
+    if folder is not None and not folder.is_dir():
+        raise FileExistsError(f"{folder} is a file, so {path} cannot be written under it; give another path")
+    xml = build_xml(n_pursuers, n_obstacles, **kwargs)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(build_xml(n_pursuers, n_obstacles, **kwargs))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(xml)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -238,24 +265,65 @@ def max_contacts_arg(text: str | None, n_pursuers: int, n_evaders: int = 1) -> i
     if text == "auto":
         return swarm_max_contacts(n_pursuers, n_evaders)
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
-        raise ValueError(f"--max-contacts expects a whole number, 'auto' or 'all', got {text!r}") from None
+        value = 0
+    if value < 1:
+        raise ValueError(f"--max-contacts expects a whole number of at least 1, 'auto' or 'all', got {text!r}")
+    return value
+
+
+MAX_COUNT = 1000
+"""The most pursuers, evaders or obstacles the command line builds: building grows about
+as the square of the count (5000 pursuers take seconds), and MJX collides every pair."""
+
+
+def _count(low: int):
+    """An argparse type: a whole number from `low` to MAX_COUNT."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number from {low} to {MAX_COUNT}, got {text!r}") \
+                from None
+        if not low <= value <= MAX_COUNT:
+            raise argparse.ArgumentTypeError(f"expected a whole number from {low} to {MAX_COUNT}, got {value}")
+        return value
+    return parse
+
+
+def _length(text: str) -> float:
+    """An argparse type: a finite positive length of at most MAX_LENGTH."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not _is_length(value):
+        raise argparse.ArgumentTypeError(f"expected a finite positive length of at most {MAX_LENGTH:g}, got {text}")
+    return value
+
+
+def _arena_half(text: str) -> float | str:
+    return text if text == "scaled" else _length(text)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m mjx_pursuit.scene.builder",
+    """The command line. A bad option is one line on stderr naming it, with exit code 2
+    (argparse's own errors exit through SystemExit(2), the rest return 2); nothing is
+    written unless every option is good."""
+    prog = "python -m mjx_pursuit.scene.builder"
+    parser = OneLineParser(
+        prog=prog,
         description="Write a pursuit scene (MJCF) with N pursuers, K evaders and M obstacles.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("out", help="the XML file to write")
-    parser.add_argument("--pursuers", type=int, default=3, help="N, the number of pursuers")
-    parser.add_argument("--obstacles", type=int, default=None,
+    parser.add_argument("--pursuers", type=_count(1), default=3, help="N, the number of pursuers")
+    parser.add_argument("--obstacles", type=_count(0), default=None,
                         help="M, the number of obstacles (default: the default scene's)")
-    parser.add_argument("--evaders", type=int, default=1, help="K, the number of evaders")
-    parser.add_argument("--obstacle-radius", type=float, nargs="+", default=None,
+    parser.add_argument("--evaders", type=_count(1), default=1, help="K, the number of evaders")
+    parser.add_argument("--obstacle-radius", type=_length, nargs="+", default=None,
                         help="one radius for all obstacles, or one per obstacle (default: the default scene's)")
-    parser.add_argument("--arena-half", default="1.0",
+    parser.add_argument("--arena-half", type=_arena_half, default="1.0",
                         help="half the arena's side, or 'scaled': the default scene's density for these counts")
     parser.add_argument("--max-contacts", default=None,
                         help="how many contacts MJX keeps per physics step (the nearest), 'auto': two per "
@@ -266,14 +334,22 @@ def main(argv: list[str] | None = None) -> int:
     if radius is not None and len(radius) == 1:
         radius = radius[0]
     try:
-        n_obstacles = len(_obstacle_radii(args.obstacles, radius))
-        args.arena_half = (scaled_arena_half(args.pursuers, n_obstacles, args.evaders) if args.arena_half == "scaled"
-                           else float(args.arena_half))
+        if isinstance(radius, list) and args.obstacles is not None and len(radius) != args.obstacles:
+            raise ValueError(f"--obstacle-radius gives {len(radius)} radii for --obstacles {args.obstacles}; give "
+                             "one radius for all obstacles or one per obstacle")
+        radii = _obstacle_radii(args.obstacles, radius)
+        half = (scaled_arena_half(args.pursuers, len(radii), args.evaders) if args.arena_half == "scaled"
+                else args.arena_half)
+        if radii and max(radii) >= half:
+            raise ValueError(f"--obstacle-radius {max(radii):g} does not fit in an arena of half side {half:g} "
+                             "(--arena-half); give radii below the half side")
         cap = max_contacts_arg(args.max_contacts, args.pursuers, args.evaders)
         path = write_scene(args.out, args.pursuers, args.obstacles, n_evaders=args.evaders, obstacle_radius=radius,
-                           arena_half=args.arena_half, max_contacts=cap, overwrite=args.overwrite)
-    except (ValueError, FileExistsError) as e:
-        print(f"error: {e}", file=sys.stderr)
+                           arena_half=half, max_contacts=cap, overwrite=args.overwrite)
+    except (ValueError, OSError) as e:
+        if isinstance(e, OSError) and e.errno is not None:  # read-only or full file system, a parent that is a file
+            e = f"cannot write {args.out}: {e.strerror}"
+        print(f"{prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     print(path)
     return 0

@@ -22,6 +22,22 @@ does not fit the pattern, `evader` beside numbered evaders, a gap in the numberi
 geom that collides with the bodies without being an obstacle or a wall is an error that
 names the element. The XML's
 `option timestep` is the physics step; the control period is `EnvConfig.control_dt`.
+
+A scene the env accepts is physically the task (each refusal a `SceneError` of one line
+naming the file, the element, the attribute and the fix):
+- MuJoCo loads it without a warning (a NaN anywhere in the XML is named by its element);
+- every length the env reads (the arena's half side, the bodies' radii, each obstacle's
+  sizes and footprint) is finite, positive and at most `MAX_LENGTH`;
+- each pursuer and evader is a child of the worldbody at x = y = 0, unrotated, its sphere
+  at its origin, so its slide joints' qpos is where it is;
+- every pursuer and evader geom collides with every wall, every obstacle and every other
+  body by MuJoCo's rule (`collides`), no `<contact><exclude>` parts them, and there is no
+  explicit `<contact><pair>` (its margin and parameters would bypass the geoms' own, which
+  the env sets per episode);
+- each body's actuators are plain motors on its own joints (fixed gain, no bias, no
+  dynamics) and nothing else drives those joints; `check_actuators` then refuses a
+  ctrlrange, forcerange or joint actuatorfrcrange that would clip the configured maximum
+  acceleration (it needs the EnvConfig, so the env calls it).
 """
 
 from __future__ import annotations
@@ -31,7 +47,9 @@ import contextlib
 import copy
 import dataclasses
 import importlib.resources
+import math
 import re
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import mujoco
@@ -55,6 +73,11 @@ DEFAULT_SCENE = _packaged_scene("pursuit.xml")
 
 class SceneError(ValueError):
     """A scene file that the env cannot use; the message names the element and file."""
+
+
+MAX_LENGTH = 1e6
+"""The largest length (metres) the env accepts for a size it reads: the env computes in
+float32, and squares of lengths up to this stay far inside its range."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,11 +120,45 @@ def load_model(path: str | Path | None = None) -> tuple[mujoco.MjModel, str]:
     path = Path(path) if path is not None else DEFAULT_SCENE
     if not path.is_file():
         raise SceneError(f"scene file {path} does not exist")
+    # MuJoCo's warnings (a NaN in the XML) would go to stderr and MUJOCO_LOG.TXT in the
+    # working directory, before and beside the error; they are collected and named instead.
+    warnings: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(warnings.append)
     try:
         model = mujoco.MjModel.from_xml_path(str(path))
     except ValueError as e:  # MuJoCo's parser and compiler errors
         raise SceneError(f"{path}: MuJoCo could not load it: {e}") from e
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    if warnings:
+        nan = _nan_attribute(path) if any("NaN" in w for w in warnings) else None
+        if nan is not None:
+            raise SceneError(f"{path}: {nan} is not a number (NaN); write a finite number there")
+        raise SceneError(f"{path}: MuJoCo warned while loading it: {warnings[0].strip().rstrip('.')}; fix the "
+                         "scene so that it loads without a warning")
     return model, str(path)
+
+
+def _nan_attribute(path: Path) -> str | None:
+    """The first element attribute in the XML at `path` holding a NaN, as
+    '<tag name="..."> attribute A="..."' (None if none is found, e.g. in an included file)."""
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError):
+        return None
+    for element in root.iter():
+        for attr, value in element.attrib.items():
+            if attr in ("name", "class", "childclass"):
+                continue
+            try:
+                numbers = [float(v) for v in value.split()]
+            except ValueError:
+                continue
+            if any(math.isnan(v) for v in numbers):
+                name = f' name="{element.get("name")}"' if element.get("name") else ""
+                return f'<{element.tag}{name}> attribute {attr}="{value}"'
+    return None
 
 
 def physics_model(model: mujoco.MjModel, layout: SceneLayout) -> mujoco.MjModel:
@@ -185,14 +242,132 @@ def footprint_radius(model: mujoco.MjModel, geom: int) -> float:
     return offset + float(extent)
 
 
+_SIZE_NAMES = {
+    mujoco.mjtGeom.mjGEOM_SPHERE: ("radius",),
+    mujoco.mjtGeom.mjGEOM_CYLINDER: ("radius", "half-height"),
+    mujoco.mjtGeom.mjGEOM_CAPSULE: ("radius", "half-height"),
+    mujoco.mjtGeom.mjGEOM_BOX: ("half-length x", "half-length y", "half-height"),
+    mujoco.mjtGeom.mjGEOM_ELLIPSOID: ("semi-axis x", "semi-axis y", "semi-axis z"),
+}
+"""The sizes the env reads of each geom kind it accepts, by what they mean."""
+
+
+def _bad_length(value: float) -> bool:
+    return not (math.isfinite(value) and 0 < value <= MAX_LENGTH)
+
+
+def _check_sizes(model: mujoco.MjModel, geom: int, name: str, path: str) -> None:
+    """Each size the env reads of `geom` is a finite positive length of at most MAX_LENGTH."""
+    for i, label in enumerate(_SIZE_NAMES[mujoco.mjtGeom(model.geom_type[geom])]):
+        value = float(model.geom_size[geom, i])
+        if _bad_length(value):
+            raise SceneError(f"{path}: geom '{name}' size[{i}] ({label}) must be a finite positive length of at "
+                             f"most {MAX_LENGTH:g} m, got {value:g}; write its {label} in metres there")
+
+
+def _check_position(path: str, what: str, value) -> None:
+    value = np.asarray(value, float)
+    if not np.all(np.isfinite(value)) or np.any(np.abs(value) > MAX_LENGTH):
+        raise SceneError(f"{path}: {what} must be finite, within {MAX_LENGTH:g} m, got {value.tolist()}; "
+                         "write its position in metres there")
+
+
+def collides(model: mujoco.MjModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether MuJoCo makes contacts between geoms a and b (broadcast arrays of geom ids)
+    by their bits: one's contype shares a bit with the other's conaffinity."""
+    ct, ca = model.geom_contype, model.geom_conaffinity
+    return ((ct[a] & ca[b]) | (ct[b] & ca[a])) != 0
+
+
+_BUILDER_BITS = ('the builder gives bodies contype="1" conaffinity="3" and walls and obstacles contype="2" '
+                 'conaffinity="0"')
+
+
+def _check_collisions(model: mujoco.MjModel, path: str, body_geom: list[int], static_geom: list[int],
+                      static_body: set[int], geom_names: list[str], body_names: list[str]) -> None:
+    """Every body geom collides with every other, every obstacle and every wall: by the
+    bits, unparted by an exclude, and with no explicit contact pair anywhere."""
+    ct, ca = model.geom_contype, model.geom_conaffinity
+    for g in body_geom:
+        if not (ct[g] or ca[g]):
+            raise SceneError(f"{path}: geom '{geom_names[g]}' collides with nothing (contype and conaffinity are "
+                             "0), so it would pass through walls, obstacles and the other bodies; give it "
+                             'contype="1" conaffinity="3" as the builder does')
+    bodies, statics = np.asarray(body_geom), np.asarray(static_geom, int)
+    pairs = [(a, b) for i, a in enumerate(bodies) for b in bodies[i + 1:]]
+    pairs = np.array(pairs + [(a, b) for a in bodies for b in statics], int).reshape(-1, 2)
+    apart = pairs[~collides(model, pairs[:, 0], pairs[:, 1])] if len(pairs) else pairs
+    if len(apart):
+        a, b = (int(x) for x in apart[0])
+        raise SceneError(f"{path}: geom '{geom_names[a]}' (contype {ct[a]}, conaffinity {ca[a]}) does not collide "
+                         f"with geom '{geom_names[b]}' (contype {ct[b]}, conaffinity {ca[b]}): MuJoCo collides two "
+                         "geoms only where one's contype shares a bit with the other's conaffinity; set their "
+                         f"contype and conaffinity so that they do ({_BUILDER_BITS})")
+    moving = {int(model.geom_bodyid[g]) for g in body_geom}
+    for sig in np.asarray(model.exclude_signature, np.int64).reshape(-1):
+        b1, b2 = int(sig >> 16), int(sig & 0xFFFF)
+        if (b1 in moving and b2 in moving | static_body) or (b2 in moving and b1 in moving | static_body):
+            raise SceneError(f"{path}: <contact><exclude body1=\"{body_names[b1] or 'world'}\" "
+                             f"body2=\"{body_names[b2] or 'world'}\"> stops contacts the task needs (bodies, "
+                             "obstacles and walls all block); remove it")
+    if model.npair:
+        g1, g2 = int(model.pair_geom1[0]), int(model.pair_geom2[0])
+        raise SceneError(f"{path}: <contact><pair geom1=\"{geom_names[g1] or g1}\" geom2=\"{geom_names[g2] or g2}\"> "
+                         "is not supported: the env collides geoms by their contype and conaffinity and sets "
+                         "their margins per episode, which a pair would bypass; remove the <pair> elements")
+
+
+def check_actuators(model: mujoco.MjModel, layout: SceneLayout, max_accel) -> None:
+    """Refuse a limit that clips the acceleration the env commands: max_accel [N + K] is
+    each body's largest commanded acceleration (EnvConfig.pursuer_max_accel for the
+    pursuers, evader_max_accel for the evaders). A body's commanded acceleration has at
+    most that norm, so each axis needs the control +-max_accel * mass / (gear * gain)
+    unclipped by the actuator's ctrlrange (where ctrllimited and clamping is on), its
+    force +-max_accel * mass / gear unclipped by its forcerange, and the joint's actuator
+    force +-max_accel * mass unclipped by the joint's actuatorfrcrange. (The speed cap's
+    braking stays within the same bound while a body moves within its max speed.)"""
+    path = layout.path
+    fields = ["pursuer_max_accel"] * layout.n_pursuers + ["evader_max_accel"] * layout.n_evaders
+    clamp = not (model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL)
+    joint_limited = getattr(model, "jnt_actfrclimited", None)
+    for i in range(len(layout.body_names)):
+        accel = float(max_accel[i])
+        for axis in range(2):
+            act = int(layout.ctrl_adr[i, axis])
+            aname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, act)
+            gain, gear = float(model.actuator_gainprm[act, 0]), float(model.actuator_gear[act, 0])
+            limits = []
+            if clamp and model.actuator_ctrllimited[act]:
+                limits.append(("ctrlrange", "ctrllimited", "control", model.actuator_ctrlrange[act],
+                               accel * abs(float(layout.ctrl_per_accel[i, axis]))))
+            if model.actuator_forcelimited[act]:
+                limits.append(("forcerange", "forcelimited", "force", model.actuator_forcerange[act],
+                               accel * abs(float(layout.ctrl_per_accel[i, axis]) * gain)))
+            for attr, flag, what, (lo, hi), need in limits:
+                if lo > -need * (1 - 1e-6) or hi < need * (1 - 1e-6):
+                    raise SceneError(f"{path}: actuator '{aname}' has {attr}=\"{lo:g} {hi:g}\" ({flag}), which "
+                                     f"clips the {what} {need:g} that gives EnvConfig.{fields[i]} = {accel:g}; widen "
+                                     f"it to at least \"{-need:g} {need:g}\" or turn {flag} off")
+            joint = int(model.actuator_trnid[act, 0])
+            if joint_limited is not None and joint_limited[joint]:
+                lo, hi = model.jnt_actfrcrange[joint]
+                need = accel * abs(float(layout.ctrl_per_accel[i, axis]) * gain * gear)
+                if lo > -need * (1 - 1e-6) or hi < need * (1 - 1e-6):
+                    jname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, joint)
+                    raise SceneError(f"{path}: joint '{jname}' has actuatorfrcrange=\"{lo:g} {hi:g}\", which clips "
+                                     f"the force {need:g} that gives EnvConfig.{fields[i]} = {accel:g}; widen it to "
+                                     f"at least \"{-need:g} {need:g}\" or turn actuatorfrclimited off")
+
+
 def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
     """Find the pursuit scene's elements in `model`, validating kinds, axes and names."""
     arena = _find(model, mujoco.mjtObj.mjOBJ_GEOM, "arena", "geom", path)
     if model.geom_type[arena] != mujoco.mjtGeom.mjGEOM_PLANE:
         raise SceneError(f"{path}: geom 'arena' must be a plane (its size[0] is the half side)")
     arena_half = float(model.geom_size[arena, 0])
-    if arena_half <= 0:
-        raise SceneError(f"{path}: geom 'arena' needs a positive size, got {arena_half}")
+    if _bad_length(arena_half):
+        raise SceneError(f"{path}: geom 'arena' size[0] (half the arena's side) must be a finite positive length "
+                         f"of at most {MAX_LENGTH:g} m, got {arena_half:g}; write the half side in metres there")
     if model.geom_contype[arena] or model.geom_conaffinity[arena]:
         raise SceneError(f"{path}: geom 'arena' (the floor) must not collide: set contype=\"0\" conaffinity=\"0\"")
 
@@ -222,11 +397,20 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
             raise SceneError(f"{path}: geom '{name}' must be a sphere (its size[0] is the body radius)")
         if model.geom_bodyid[geom] != body:
             raise SceneError(f"{path}: geom '{name}' must belong to body '{name}'")
+        _check_sizes(model, geom, name, path)
+        # The env reads and writes a body's position as its slide joints' qpos.
+        _check_position(path, f"body '{name}' pos", model.body_pos[body])
+        if model.body_parentid[body] != 0 or np.any(model.body_pos[body, :2] != 0) or not np.allclose(
+                model.body_quat[body], [1, 0, 0, 0]) or np.any(model.geom_pos[geom] != 0):
+            raise SceneError(f"{path}: body '{name}' must be a child of the worldbody at pos=\"0 0 z\" with no "
+                             f"rotation, and geom '{name}' at its origin: the env takes the body's x, y to be its "
+                             "slide joints' positions")
         radius.append(float(model.geom_size[geom, 0]))
         body_geom.append(geom)
         mass = float(model.body_mass[body])
-        if mass <= 0:
-            raise SceneError(f"{path}: body '{name}' needs a positive mass, got {mass}")
+        if not (math.isfinite(mass) and mass > 0):
+            raise SceneError(f"{path}: body '{name}' needs a finite positive mass, got {mass:g}; set mass=... on "
+                             f"geom '{name}'")
         row_qpos, row_qvel, row_ctrl, row_scale = [], [], [], []
         for axis_i, axis in enumerate("xy"):
             jname = f"{name}_{axis}"
@@ -240,16 +424,38 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
                 raise SceneError(f"{path}: joint '{jname}' must belong to body '{name}'")
             aname = f"{name}_a{axis}"
             act = _find(model, mujoco.mjtObj.mjOBJ_ACTUATOR, aname, "actuator", path)
-            if model.actuator_trnid[act, 0] != joint:
+            if model.actuator_trntype[act] != mujoco.mjtTrn.mjTRN_JOINT or model.actuator_trnid[act, 0] != joint:
                 raise SceneError(f"{path}: actuator '{aname}' must drive joint '{jname}'")
-            gear = float(model.actuator_gear[act, 0])
-            if gear == 0:
-                raise SceneError(f"{path}: actuator '{aname}' has gear 0")
+            if (model.actuator_dyntype[act] != mujoco.mjtDyn.mjDYN_NONE
+                    or model.actuator_gaintype[act] != mujoco.mjtGain.mjGAIN_FIXED
+                    or model.actuator_biastype[act] != mujoco.mjtBias.mjBIAS_NONE):
+                raise SceneError(f"{path}: actuator '{aname}' must be a plain motor (<motor>, or <general> with a "
+                                 "fixed gain, no bias and no dynamics): the env sets its control to the force "
+                                 "that gives the commanded acceleration")
+            gear, gain = float(model.actuator_gear[act, 0]), float(model.actuator_gainprm[act, 0])
+            for attr, value in (("gear", gear), ("gainprm[0]", gain)):
+                if not math.isfinite(value) or value == 0:
+                    raise SceneError(f"{path}: actuator '{aname}' has {attr} {value:g}; give it a finite nonzero "
+                                     f"{attr} (the builder's is 1)")
             row_qpos.append(int(model.jnt_qposadr[joint]))
             row_qvel.append(int(model.jnt_dofadr[joint]))
             row_ctrl.append(act)
-            row_scale.append(mass / gear)
+            row_scale.append(mass / (gear * gain))
         qpos.append(row_qpos), qvel.append(row_qvel), ctrl.append(row_ctrl), scale.append(row_scale)
+
+    # Nothing but a body's own two motors may push it.
+    moving = {int(model.geom_bodyid[g]) for g in body_geom}
+    own = {a for row in ctrl for a in row}
+    for act in range(model.nu):
+        kind, target = mujoco.mjtTrn(model.actuator_trntype[act]), int(model.actuator_trnid[act, 0])
+        body = (int(model.jnt_bodyid[target]) if kind in (mujoco.mjtTrn.mjTRN_JOINT, mujoco.mjtTrn.mjTRN_JOINTINPARENT)
+                else int(model.site_bodyid[target]) if kind == mujoco.mjtTrn.mjTRN_SITE
+                else target if kind == mujoco.mjtTrn.mjTRN_BODY else -1)
+        if act not in own and body in moving:
+            aname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, act) or f"#{act} (unnamed)"
+            bname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body)
+            raise SceneError(f"{path}: actuator '{aname}' also acts on body '{bname}', which only its motors "
+                             f"{bname}_ax and {bname}_ay may move; remove it")
 
     m = _numbered(body_names, "obstacle", "body", path)
     n_geom_obstacles = _numbered(geom_names, "obstacle", "geom", path)
@@ -273,6 +479,13 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
         if not (model.geom_contype[geom] or model.geom_conaffinity[geom]):
             raise SceneError(f"{path}: geom '{name}' does not collide (contype and conaffinity are 0), "
                              "so bodies would pass through it")
+        _check_sizes(model, geom, name, path)
+        _check_position(path, f"body '{name}' pos", model.body_pos[body])
+        _check_position(path, f"geom '{name}' pos", model.geom_pos[geom])
+        reach = footprint_radius(model, geom)
+        if _bad_length(reach):
+            raise SceneError(f"{path}: geom '{name}' reaches {reach:g} m from its body's axis (its pos and size), "
+                             f"more than {MAX_LENGTH:g} m; make it smaller")
         obst_body.append(body), obst_mocap.append(int(model.body_mocapid[body])), obst_geom.append(geom)
 
     walls = []
@@ -280,6 +493,9 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
         geom = _find(model, mujoco.mjtObj.mjOBJ_GEOM, name, "geom", path)
         if model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_PLANE or model.geom_bodyid[geom] != 0:
             raise SceneError(f"{path}: geom '{name}' must be a plane in the worldbody")
+        if not (model.geom_contype[geom] or model.geom_conaffinity[geom]):
+            raise SceneError(f"{path}: geom '{name}' does not collide (contype and conaffinity are 0), so bodies "
+                             f"would pass through it; {_BUILDER_BITS}")
         normal = np.asarray(model.geom_quat[geom])
         mat = np.zeros(9)
         mujoco.mju_quat2Mat(mat, normal)
@@ -302,6 +518,8 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
         raise SceneError(f"{path}: geom '{name}' collides with the bodies but is neither an obstacle nor a wall; "
                          "make it a mocap body obstacle<k> with geom obstacle<k>, or set contype=\"0\" "
                          "conaffinity=\"0\"")
+
+    _check_collisions(model, path, body_geom, obst_geom + walls, {0, *obst_body}, geom_names, body_names)
 
     camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
     return SceneLayout(
