@@ -2,21 +2,26 @@
 
 Only argument parsing lives here; each command calls a function of `mjx_pursuit.runs`.
 Every bad argument or input (a broken scene, a missing or damaged checkpoint, a run of
-another task version, an output path that is a file or holds another run) prints one line
-naming the problem and exits with code 2; Ctrl-C prints one line and exits with 130.
+another task version, an output path that is a file or holds another run, a request this
+machine's memory cannot hold) and every failure of the OS or the device (a read-only or
+full disk, XLA out of memory) prints one line naming the problem and exits with code 2;
+Ctrl-C prints one line and exits with 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import sys
 import types
+import warnings
 from pathlib import Path
 
 from mjx_pursuit.catalog import DEFAULT_METHOD, METHODS, NETWORKS, PRESETS, PRETRAINING, RULES
 from mjx_pursuit.checks import SEED_LIMIT, parse_count_ranges
+from mjx_pursuit.checks import OneLineParser as _Parser  # bad arguments are one line
 
 COUNT_LIMIT = 2**31 - 1  # episodes, seeds and devices become int32 array sizes or keys
 
@@ -34,6 +39,9 @@ def _quiet():
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     for name in ("mujoco.mjx", "mujoco.mjx._src.io", "mujoco.mjx.warp"):
         logging.getLogger(name).setLevel(logging.ERROR)
+    # A save or restore that failed inside orbax can leave coroutines that were never
+    # awaited; Python warns of each when it is collected.
+    warnings.filterwarnings("ignore", message=r"coroutine .* was never awaited", category=RuntimeWarning)
     default_hook = sys.unraisablehook
 
     def hook(unraisable):
@@ -44,13 +52,6 @@ def _quiet():
             default_hook(unraisable)
 
     sys.unraisablehook = hook
-
-
-class _Parser(argparse.ArgumentParser):
-    """Bad arguments are one line too: the error and where to find the usage."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
@@ -116,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def command(name, help):
-        return sub.add_parser(name, help=help, description=help, formatter_class=_Help)
+        return sub.add_parser(name, help=help.replace("%", "%%"), description=help, formatter_class=_Help)
 
     e = command("eval", "evaluate APF, random or chase pursuers or a trained checkpoint; prints JSON")
     src = e.add_mutually_exclusive_group(required=True)
@@ -476,10 +477,29 @@ def cmd_view(args) -> dict:
     return out
 
 
+def _os_error_text(e: OSError) -> str:
+    """An OSError in words: the path and the system's reason (with its errno name), or the
+    message of one raised here with its own words."""
+    if e.strerror is None or e.filename is None:
+        return e.strerror or str(e)
+    name = errno.errorcode.get(e.errno)
+    where = f"{e.filename}" + (f" -> {e.filename2}" if e.filename2 else "")
+    return f"{where}: {e.strerror}" + (f" ({name})" if name else "")
+
+
+def _error(args, e: BaseException, text: str) -> int:
+    """Print the one line of a failed command: its error and the error's notes (what was
+    kept and how to go on); exit code 2."""
+    text = "; ".join([text, *getattr(e, "__notes__", ())])
+    print(f"mjx-pursuit {args.command}: error: {' '.join(text.split())}", file=sys.stderr)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     _quiet()
     args = build_parser().parse_args(argv)
     from mjx_pursuit.render.viewer import ViewerError
+    from mjx_pursuit.runs import resources
     from mjx_pursuit.runs.checkpoint import CheckpointError
     from mjx_pursuit.scene.layout import SceneError
 
@@ -487,9 +507,14 @@ def main(argv: list[str] | None = None) -> int:
                 "view": cmd_view}
     try:
         commands[args.command](args)
-    except (SceneError, CheckpointError, FileExistsError, FileNotFoundError, ValueError, ViewerError) as e:
-        print(f"mjx-pursuit {args.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
+    except (SceneError, CheckpointError, ValueError, ViewerError) as e:
+        return _error(args, e, str(e))
+    except OSError as e:  # a read-only or full file system, a missing file, no permission
+        return _error(args, e, _os_error_text(e))
+    except Exception as e:
+        if not resources.out_of_memory(e):
+            raise
+        return _error(args, e, str(resources.out_of_memory_error(e, args.command)))
     except KeyboardInterrupt:
         hint = {"train": f"; the run in {args.out} keeps its last complete checkpoint: continue it with the same "
                          "command and --resume",

@@ -254,7 +254,9 @@ def test_train_says_what_it_does_from_the_start_and_where_its_outputs_are(smoke_
 
 
 def test_every_option_has_help_and_its_default_shown():
-    commands = build_parser()._subparsers._group_actions[0].choices
+    parser = build_parser()
+    assert "study" in parser.format_help()  # a '%' in a command's help must not break the top-level help
+    commands = parser._subparsers._group_actions[0].choices
     assert set(commands) == {"eval", "train", "table2", "study", "render", "view"}
     for name, sub in commands.items():
         text = "".join(sub.format_help().split())  # wrapping may break a long default anywhere

@@ -163,6 +163,17 @@ def demo_env_steps(env: PursuitEnv, cfg: BCTDConfig) -> int:
     return (cfg.num_envs + cfg.heldout_envs) * max(cfg.rollout_steps, env.config.max_steps)
 
 
+def work_bytes(env: PursuitEnv, cfg: BCTDConfig, env_bytes: float, network: str | None) -> float:
+    """Bytes the pretraining program holds for one seed, in units of one env's state
+    (`env_bytes`): a per env step of the demonstrations (their rollout and what the sweeps
+    build from it) and b per sample of a minibatch (its activations), with a and b of the
+    learner's `network` fitted to the compiled program's memory analysis
+    (docs/performance.md "Memory")."""
+    a, b = (9.2, 50.0) if network == "entity" else (3.8, 0.6)
+    minibatch = cfg.num_envs * cfg.rollout_steps / cfg.minibatches
+    return (a * demo_env_steps(env, cfg) + b * minibatch) * env_bytes
+
+
 def heldout_accuracy(actor: Actor, params, actor_in: jax.Array, expert_action: jax.Array,
                      mask: jax.Array | None = None) -> jax.Array:
     """How often the greedy actor, on `actor_in` (`actor.input` of the observations), picks

@@ -122,6 +122,15 @@ class PPOConfig(checks.Config):
 Networks = ActorCritic
 
 
+def work_bytes(cfg: PPOConfig, env_bytes: float) -> float:
+    """Bytes one iteration holds beyond its TrainState, for one seed: per env step of the
+    rollout, the rollout itself (a) and its share of one minibatch's activations
+    (b / minibatches), in units of one env's state (`env_bytes`), with a and b fitted to
+    the compiled iteration's memory analysis (docs/performance.md "Memory")."""
+    a, b = (5.3, 73.0) if cfg.network == "entity" else (4.3, 8.5)
+    return cfg.num_envs * cfg.rollout_steps * (a + b / cfg.minibatches) * env_bytes
+
+
 class Extras(NamedTuple):
     """What MAPPO's behaviour policy keeps of each choice (`Act.extras`)."""
 

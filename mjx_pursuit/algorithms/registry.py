@@ -57,6 +57,11 @@ class Learner:
     """The networks its config can choose (`cfg.network`); empty: it has its own."""
     default_network: str | None = None
     """Its network when neither the config nor the pretraining chooses one."""
+    work_bytes: Callable | None = None
+    """(cfg, env_bytes) -> bytes that one training iteration of one seed holds beyond its
+    TrainState (the rollout, activations), `env_bytes` being one env's state: for the
+    memory check made before a run writes anything (`runs.resources`). None: a cost per
+    env step of the rollout, the least of the learners here."""
 
     @property
     def starts_pretrained(self) -> bool:
@@ -95,6 +100,10 @@ class Pretraining:
     """Whether it learns from a teacher's demonstrations: its config then has `teacher` (a
     scripted policy's name or a run directory) and `teacher_epsilon`, and the training loop
     passes `run` that policy ((states [B], key) -> actions [B, N])."""
+    work_bytes: Callable | None = None
+    """(env, cfg, env_bytes, network) -> bytes its program holds for one seed (the
+    demonstrations, activations) with the learner's `network`, for the memory check before
+    a run (`runs.resources`); None: nothing to speak of."""
 
 
 def _bctd(td: bool):
@@ -142,7 +151,7 @@ register(Learner(
     init_train_state=_mappo_state, make_train_iteration=mappo.make_train_iteration,
     greedy_policy=mappo.greedy_policy, init_start=mappo.init_params, trains_families=True,
     start_of=lambda ts: Start(ts.actor.params, ts.critic.params, ts.value_norm),
-    networks=catalog.NETWORKS, default_network="entity"))
+    networks=catalog.NETWORKS, default_network="entity", work_bytes=mappo.work_bytes))
 register(Learner(
     name="qmix", config_field="qmix", make_networks=qmix.make_networks,
     init_actor=lambda env, nets, k: qmix.init_params(env, nets, k)["agent"],
@@ -156,9 +165,9 @@ register(Learner(
 # The clones start from MLPs, where they learned better than entity networks (docs/performance.md).
 register(pretraining=Pretraining("none", "none"))
 register(pretraining=Pretraining("bc", "BC of the expert", "bctd", network="mlp", run=_bctd(td=False),
-                                 uses_teacher=True))
+                                 uses_teacher=True, work_bytes=bctd.work_bytes))
 register(pretraining=Pretraining("bctd", "BCTD of the expert", "bctd", fits_critic=True, network="mlp",
-                                 run=_bctd(td=True), uses_teacher=True))
+                                 run=_bctd(td=True), uses_teacher=True, work_bytes=bctd.work_bytes))
 assert tuple(PRETRAININGS) == catalog.PRETRAINING
 assert all(m.algorithm in LEARNERS and m.pretrain in PRETRAININGS for m in catalog.METHODS.values())
 

@@ -5,6 +5,7 @@ policies on the same episodes.
 from __future__ import annotations
 
 import re
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from mjx_pursuit.render.record import rollout_states
 from mjx_pursuit.render.video import check_writable, render_episode, side_by_side, write_video
 from mjx_pursuit.runs.evaluate import Policy
 from mjx_pursuit.runs.records import to_json
+from mjx_pursuit.runs.resources import check_render
 
 
 def _slug(name: str) -> str:
@@ -31,9 +33,12 @@ def render_command(env: PursuitEnv, policies: Mapping[str, Policy], episodes: in
     same episode. `render.json` records the settings, each episode's outcome and, from
     `sources`, where each policy came from (a run's directory and checkpoint step). Every
     target is checked before anything is written: an existing file raises
-    FileExistsError unless overwrite. Returns {file name: path}."""
+    FileExistsError unless overwrite, and more episodes or frames than this machine can hold
+    ResourceError (`resources.check_render`). A write that fails (a full disk) removes the
+    files this call wrote, so the same command can run again. Returns {file name: path}."""
     if not policies:
         raise ValueError("render_command needs at least one policy")
+    check_render(env, episodes, len(policies), width, height)
     slugs = {name: _slug(name) for name in policies}
     bad = [n for n, s in slugs.items() if not s or s == "comparison"]
     if bad or len(set(slugs.values())) != len(slugs):
@@ -45,8 +50,21 @@ def render_command(env: PursuitEnv, policies: Mapping[str, Policy], episodes: in
     names.append("render.json")
     for name in names:
         check_writable(out_dir / name, overwrite)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    before = {name for name in names if (out_dir / name).exists()}  # kept if a write fails
+    created = not out_dir.exists()
+    try:
+        return _render(env, policies, episodes, seed, out_dir, width, height, fps, overwrite, sources, slugs)
+    except Exception:
+        for name in names:
+            if name not in before:
+                (out_dir / name).unlink(missing_ok=True)
+        if created:
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
 
+
+def _render(env, policies, episodes, seed, out_dir, width, height, fps, overwrite, sources, slugs) -> dict[str, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
     rollouts = {name: rollout_states(env, policy, seed, episodes) for name, policy in policies.items()}
     written: dict[str, Path] = {}
     for k in range(episodes):

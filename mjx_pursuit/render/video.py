@@ -6,6 +6,8 @@ mp4 files.
 from __future__ import annotations
 
 import copy
+import errno
+import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -219,5 +221,16 @@ def write_video(frames: np.ndarray, path: str | Path, fps: int = 10, *, overwrit
     pad = ((0, 0), (0, frames.shape[1] % 2), (0, frames.shape[2] % 2), (0, 0))
     frames = np.pad(frames, pad, mode="edge")
     path.parent.mkdir(parents=True, exist_ok=True)
-    mediapy.write_video(path, frames, fps=fps)
+    try:
+        mediapy.write_video(path, frames, fps=fps)
+    except (OSError, RuntimeError) as e:  # ffmpeg's failure (a full disk, say) is its stderr in a RuntimeError
+        path.unlink(missing_ok=True)  # no partial video is left
+        code = next((c for c in _WRITE_ERRORS if os.strerror(c) in str(e)), getattr(e, "errno", None))
+        if code is None:
+            raise
+        raise OSError(code, os.strerror(code), str(path)) from e
     return path
+
+
+_WRITE_ERRORS = (errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EDQUOT, errno.EFBIG, errno.EIO)
+"""The OS errors ffmpeg may report, by their words, when it cannot write a video."""

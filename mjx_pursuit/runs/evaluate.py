@@ -20,6 +20,7 @@ from mjx_pursuit import catalog
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.pursuit import EnvState, PursuitEnv
 from mjx_pursuit.learning.rollout import policy_act, unroll
+from mjx_pursuit.runs import resources
 
 Policy = Callable[[EnvState, jax.Array], jax.Array]
 
@@ -143,10 +144,16 @@ def summarize(stats: dict[str, np.ndarray]) -> dict:
     return out
 
 
+EVAL_BATCH = 1000
+"""`evaluate` plays its episodes this many at a time."""
+
+
 def evaluate(env: PursuitEnv, policy: Policy, episodes: int = 1000, seed: int = 0,
-             batch: int = 1000) -> dict:
+             batch: int = EVAL_BATCH) -> dict:
     """Evaluate `policy` on `episodes` episodes drawn from the evaluation key stream of
-    `seed`. Returns the summary dict with `wall_s` (compile included)."""
+    `seed`. Returns the summary dict with `wall_s` (compile included). Refuses, with
+    ResourceError, more episodes than this machine can hold (`resources.check_eval`)."""
+    resources.check_eval(env, episodes, batch)
     t0 = time.perf_counter()
     keys = evaluation_keys(seed, episodes)
     run = compile_with_policy(lambda p, k: episode_stats(env, p, k), policy)

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import jax
 
-from mjx_pursuit.runs import checkpoint, records, rundir
+from mjx_pursuit.runs import checkpoint, records, resources, rundir
 from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.curves import plot_curves
 from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET
@@ -119,7 +119,11 @@ def _phase(on: bool, what: str):
         return
     print(f"{what} ...", end="", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    yield
+    try:
+        yield
+    except BaseException:
+        print(file=sys.stderr, flush=True)  # the error that follows is a line of its own
+        raise
     print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
 
@@ -137,25 +141,79 @@ def _pretrain_phase(tr) -> str:
     return f"pretraining: {pre.label}{sizes} (compiled first)"
 
 
+def _seeds_text(cfg: TrainConfig) -> str:
+    """'seed 3', 'seeds 0, 1, 2' or, for more, 'seeds 0-99'."""
+    if cfg.seeds > 3:
+        return f"seeds {cfg.seed}-{cfg.seed + cfg.seeds - 1}"
+    return f"seed{'s' if cfg.seeds > 1 else ''} {', '.join(str(cfg.seed + i) for i in range(cfg.seeds))}"
+
+
 def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> dict:
     """Train `cfg.seeds` seeds together, evaluate and write everything listed in the
     module docstring. Returns the summary dict (with per-seed summaries for several seeds).
 
     Everything that can be checked is checked before anything is written: the output
     directory (for --resume: the run's task version, config and scene), the scene, the
-    devices. A resume whose newest checkpoint does not restore is refused and changes
-    nothing. With `progress`, each phase is a line on stderr and the iterations a bar."""
-    from tqdm.auto import tqdm
-
+    devices, and that the run fits this machine's memory (`resources.check_train`, when
+    the trainer is built). A resume whose newest checkpoint does not restore is refused
+    and changes nothing. A fresh run that fails before its first checkpoint is complete
+    (out of memory or disk, a read-only directory) removes what it wrote, so the same
+    command can run again; one that fails later keeps its complete checkpoints, and the
+    error says that --resume goes on from the last. With `progress`, each phase is a line
+    on stderr and the iterations a bar."""
     out = Path(out)
     scene = check_out_dir(cfg, out, resume)
     check_devices(cfg)
-    seeds = f"seed{'s' if cfg.seeds > 1 else ''} {', '.join(str(cfg.seed + i) for i in range(cfg.seeds))}"
-    _say(progress, f"train: {cfg.method}, {seeds}, {cfg.iterations} iterations of {cfg.env_steps_per_iteration:,} "
-                   f"env steps, {'resuming the run in' if resume else 'writing to'} {out}")
     t_start = time.perf_counter()
-    with _phase(progress, "building the env"):
-        tr = get_trainer(cfg)
+    # Refuses, before a line is printed, a run that cannot fit this machine's memory (or whose
+    # teacher or --init-from run does not load).
+    tr = get_trainer(cfg)
+    doing = "resuming the run in" if resume else "writing to"
+    _say(progress, f"train: {cfg.method}, {_seeds_text(cfg)}, {cfg.iterations} iterations of "
+                   f"{cfg.env_steps_per_iteration:,} env steps, {doing} {out}")
+    _say(progress, f"building the env ... {time.perf_counter() - t_start:.1f} s")
+    ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
+    restored = None
+    if resume:  # read before anything is written: a refused resume changes nothing
+        with _phase(progress, "restoring the newest checkpoint"):
+            restored = ckpt.restore_latest(tr.template)  # refuses a newest step that does not restore
+    created = not out.exists()
+    try:
+        return _run(cfg, tr, out, scene, ckpt, restored, resume, progress, t_start)
+    except Exception as e:
+        try:
+            steps = ckpt.complete_steps()
+        except OSError:  # unreadable: then nothing is removed
+            steps = None
+        if steps:
+            e.add_note(f"the run in {out} keeps its checkpoint step {steps[-1]}: once the cause is fixed, "
+                       "continue it with the same command and --resume")
+        elif steps is not None and not resume:  # a fresh run with nothing to go on from: leave no trace
+            _remove_run(out, created)
+            e.add_note(f"nothing of the run was kept in {out}: once the cause is fixed, run the same command again")
+        if resources.out_of_memory(e):
+            raise resources.out_of_memory_error(e, "train") from e
+        raise
+
+
+def _remove_run(out: Path, created: bool) -> None:
+    """Remove what a fresh run wrote in `out`: `out` itself if the run created it, else
+    its contents (it was empty when the run started)."""
+    if created:
+        shutil.rmtree(out, ignore_errors=True)
+    elif out.is_dir():
+        for child in out.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child, ignore_errors=True)
+            else:
+                child.unlink(missing_ok=True)
+
+
+def _run(cfg: TrainConfig, tr, out: Path, scene: Path, ckpt: checkpoint.Checkpointer, restored, resume: bool,
+         progress: bool, t_start: float) -> dict:
+    """`train` from its first write on: `restored` is the (TrainState, meta) resumed from, or None."""
+    from tqdm.auto import tqdm
+
     if not resume:
         start_out_dir(cfg, out, scene)
     compile_start = tr.compile_s  # a cached trainer may have compiled for an earlier run
@@ -164,14 +222,9 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         if d != out and not (d / "member.json").exists():
             d.mkdir(exist_ok=True)
             (d / "member.json").write_text(to_json({"group": "..", "index": i, "seed": cfg.seed + i}))
-    ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
     metrics_paths = [d / "metrics.jsonl" for d in dirs]
     pre_paths = [d / "pretrain.jsonl" for d in dirs]
 
-    restored = None
-    if resume:
-        with _phase(progress, "restoring the newest checkpoint"):
-            restored = ckpt.restore_latest(tr.template)  # refuses a newest step that does not restore
     if restored is not None:
         ts, meta = restored
         ts = tr.place(ts)
@@ -188,7 +241,7 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
             stale.unlink(missing_ok=True)
         if ckpt.directory.exists():
             shutil.rmtree(ckpt.directory)
-        ckpt = checkpoint.Checkpointer(out / "checkpoints", keep=cfg.keep_checkpoints)
+        ckpt.reopen()
         with _phase(progress, _pretrain_phase(tr)):
             ts, pre_rows, demos = tr.pretrain()
             jax.block_until_ready(ts)
@@ -207,24 +260,26 @@ def train(cfg: TrainConfig, out: str | Path, *, resume: bool = False, progress: 
         _say(progress, "training (the first iteration compiles the iteration program)")
 
     bar = tqdm(total=cfg.iterations, initial=it0, unit="it", disable=not progress,
-               desc=f"{cfg.method} seed{'s' if cfg.seeds > 1 else ''} {', '.join(map(str, tr.seeds))}")
-    for it in range(it0 + 1, cfg.iterations + 1):
-        ts, m = tr.iteration_fn(ts)
-        res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
-        m = jax.device_get(m)
-        wall = wall0 + time.perf_counter() - t_start
-        comp = compile0 + tr.compile_s - compile_start
-        for i in range(cfg.seeds):
-            row = records.metrics_row(it, _counters(ts, i), res[i], _select(m, i), wall, comp)
-            rows[i].append(row)
-            with metrics_paths[i].open("a") as f:
-                f.write(to_json(row) + "\n")
-        ckpt.save(it, ts, {"iteration": it, "wall_s": wall, "compile_s": comp})
-        success = [r[-1]["success_rate"] for r in rows]
-        bar.set_postfix(success=f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}",
-                        steps=f"{rows[0][-1]['env_steps']:.2e}")
-        bar.update(1)
-    bar.close()
+               desc=f"{cfg.method} {_seeds_text(cfg)}")
+    try:  # closed before an error propagates, so the error's line is a line of its own
+        for it in range(it0 + 1, cfg.iterations + 1):
+            ts, m = tr.iteration_fn(ts)
+            res = tr.evaluate(ts.actor_params, cfg.eval_episodes)
+            m = jax.device_get(m)
+            wall = wall0 + time.perf_counter() - t_start
+            comp = compile0 + tr.compile_s - compile_start
+            for i in range(cfg.seeds):
+                row = records.metrics_row(it, _counters(ts, i), res[i], _select(m, i), wall, comp)
+                rows[i].append(row)
+                with metrics_paths[i].open("a") as f:
+                    f.write(to_json(row) + "\n")
+            ckpt.save(it, ts, {"iteration": it, "wall_s": wall, "compile_s": comp})
+            success = [r[-1]["success_rate"] for r in rows]
+            spread = f"{min(success):.3f}" if cfg.seeds == 1 else f"{min(success):.3f}-{max(success):.3f}"
+            bar.set_postfix(success=spread, steps=f"{rows[0][-1]['env_steps']:.2e}")
+            bar.update(1)
+    finally:
+        bar.close()
     ckpt.wait()
 
     with _phase(progress, f"final evaluation: {cfg.final_eval_episodes} episodes"):

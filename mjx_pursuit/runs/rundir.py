@@ -10,8 +10,10 @@ A run of another task version (`TASK_VERSION`) trained on another task and is re
 from __future__ import annotations
 
 import difflib
+import errno
 import hashlib
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -34,13 +36,37 @@ class RunError(ValueError):
 
 
 def check_out(out: Path, empty: bool = True) -> None:
-    """Refuse, writing nothing, an output path that is a file, or (when `empty`) a
-    directory that holds anything: a run never writes over what is there."""
+    """Refuse, writing nothing, an output path that is a file, one that cannot be written
+    (`check_writable`), or (when `empty`) a directory that holds anything: a run never
+    writes over what is there."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} is a file; name a directory" + (" (new or empty)" if empty else ""))
     if empty and out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; choose another --out (nothing was changed)")
+    check_writable(out)
+
+
+def check_writable(out: Path) -> None:
+    """Refuse, writing nothing, an output directory that could not be written: on a
+    read-only file system (OSError EROFS), or where this user may not write (EACCES). The
+    first write lands in `out` or, when it does not exist yet, in its nearest existing parent."""
+    out = Path(out)
+    where = out.absolute()
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    if not where.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, f"--out {out} cannot be made: {where} is a file")
+    try:
+        read_only = bool(os.statvfs(where).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):
+        read_only = False
+    if read_only:
+        raise OSError(errno.EROFS, f"--out {out} cannot be written: {where} is on a read-only file system; "
+                                   "choose another --out (nothing was written)")
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise PermissionError(errno.EACCES, f"--out {out} cannot be written: no permission to write in {where}; "
+                                            "choose another --out (nothing was written)")
 
 
 # ---------------------------------------------------------------------- scene

@@ -28,6 +28,9 @@ import numpy as np
 from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.loop import seed_dirs, train
 from mjx_pursuit.runs.records import THRESHOLDS, read_jsonl, steps_to, to_json
+from mjx_pursuit.runs.resources import ResourceError
+from mjx_pursuit.runs.rundir import check_writable
+from mjx_pursuit.runs.trainer import get_trainer
 
 BOOTSTRAP_REPS = 2000
 """Bootstrap resamples per interval."""
@@ -84,6 +87,13 @@ def run_study(arms: Mapping[str, TrainConfig], out: str | Path, *, seeds: int = 
     for name in arms:
         if not name or name.startswith(".") or not all(c.isalnum() or c in "_-." for c in name):
             raise ValueError(f"arm name {name!r}: use letters, digits and _-. (it names a folder)")
+    check_writable(out)
+    for name, cfg in arms.items():  # each arm to train fits this machine's memory, before anything is written
+        if not (out / name / "summary.json").exists():
+            try:
+                get_trainer(cfg.replace(seed=seed, seeds=seeds))  # kept for its run; refuses one that cannot fit
+            except ResourceError as e:
+                raise ResourceError(f"arm {name}: {e}") from None
     out.mkdir(parents=True, exist_ok=True)
     doc = {"title": title, "seeds": list(range(seed, seed + seeds)), "thresholds": list(THRESHOLDS), "arms": {}}
     for name, cfg in arms.items():

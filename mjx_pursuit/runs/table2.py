@@ -23,9 +23,11 @@ from mjx_pursuit.catalog import METHODS, TABLE_RULES
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.runs import rundir
 from mjx_pursuit.runs.config import PRESETS, TrainConfig
-from mjx_pursuit.runs.evaluate import FINAL_EVAL_OFFSET, RULES, evaluate
+from mjx_pursuit.runs.evaluate import EVAL_BATCH, FINAL_EVAL_OFFSET, RULES, evaluate
 from mjx_pursuit.runs.loop import seed_dirs, train
 from mjx_pursuit.runs.records import mean_std, read_jsonl, to_json
+from mjx_pursuit.runs.resources import ResourceError, check_eval
+from mjx_pursuit.runs.trainer import check_memory
 
 METRICS = ("success_rate", "episode_length", "reward", "collisions_per_episode")
 
@@ -55,25 +57,35 @@ def run_table2(preset: str | TrainConfig, seeds: int, out: str | Path, *, seed: 
         raise ValueError(f"table2 methods must be some of {', '.join(rows())}; got {', '.join(unknown) or 'none'}")
     out = Path(out)
     rundir.check_out(out)
-    out.mkdir(parents=True, exist_ok=True)
     base = (PRESETS[preset] if isinstance(preset, str) else preset).replace(seed=seed, seeds=seeds)
     preset = preset if isinstance(preset, str) else "custom"
     if total_env_steps:
         base = base.replace(total_env_steps=total_env_steps)
+    env = PursuitEnv(base.env)
+    configs = {}
+    for method in methods:  # every row fits this machine's memory, checked before anything is written
+        if method in TABLE_RULES:
+            check_eval(env, base.final_eval_episodes, EVAL_BATCH)
+            continue
+        cfg = base.with_method(method)
+        if network in cfg.learner.networks:  # the paper's MLP unless asked otherwise
+            cfg = cfg.with_network(network)
+        try:
+            check_memory(cfg, env)
+        except ResourceError as e:
+            raise ResourceError(f"the {method} row: {e}") from None
+        configs[method] = cfg
+    out.mkdir(parents=True, exist_ok=True)
     results = {}
     for method in methods:  # the table is rewritten after each row, so a stopped run keeps its rows
         if method in TABLE_RULES:  # evaluated only
-            env = PursuitEnv(base.env)
             finals = [evaluate(env, RULES[method](env), episodes=base.final_eval_episodes,
                                seed=seed + i + FINAL_EVAL_OFFSET) for i in range(seeds)]
             (out / method).mkdir()
             (out / method / "summary.json").write_text(to_json(finals, indent=2))
             results[method] = {"finals": finals, "episodes_to_converge": [None] * seeds}
         else:
-            cfg = base.with_method(method)
-            if network in cfg.learner.networks:  # the paper's MLP unless asked otherwise
-                cfg = cfg.with_network(network)
-            summary = train(cfg, out / method, progress=progress)
+            summary = train(configs[method], out / method, progress=progress)
             per_seed = [summary] if seeds == 1 else summary["per_seed"]
             results[method] = {"finals": [s["final_eval"] for s in per_seed],
                                "episodes_to_converge": [s["episodes_to_converge"] for s in per_seed],

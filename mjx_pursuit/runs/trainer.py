@@ -19,6 +19,7 @@ from jax.sharding import PartitionSpec as P
 from mjx_pursuit.algorithms.registry import Start
 from mjx_pursuit.env.pursuit import PursuitEnv
 from mjx_pursuit.learning.losses import ValueNorm
+from mjx_pursuit.runs import resources
 from mjx_pursuit.runs.config import TrainConfig
 from mjx_pursuit.runs.evaluate import RULES, episode_stats, evaluation_keys, summarize
 from mjx_pursuit.runs.policies import load_policy
@@ -64,6 +65,7 @@ class Trainer:
         self.env = env = PursuitEnv(cfg.env)
         learner, pretraining = self.learner, self.pretraining = cfg.learner, cfg.pretraining
         self.nets = nets = learner.make_networks(env, cfg.algo)
+        check_memory(cfg, env, nets)  # before anything is allocated for S seeds, or read for them
         self.iteration_fn = AheadOfTime(jax.jit(over_seeds(learner.make_train_iteration(env, cfg.algo), cfg.seeds),
                                                 donate_argnums=0))
         # Parameters are an argument, not a closure, so evaluation compiles once per run.
@@ -150,6 +152,43 @@ class Trainer:
         demo = [{"demo_episodes": float(episodes[i]), "demo_env_steps": float(steps[i]),
                  "demo_success_rate": float(wins[i] / max(episodes[i], 1))} for i in range(self.cfg.seeds)]
         return self._state_fn(keys[:, 2], res.start), rows, demo
+
+
+def one_seed_state(cfg: TrainConfig, env: PursuitEnv, nets=None):
+    """The TrainState of one seed of `cfg`, abstract (shapes and dtypes, from tracing alone)."""
+    learner = cfg.learner
+    nets = learner.make_networks(env, cfg.algo) if nets is None else nets
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    start = None
+    if learner.starts_pretrained:
+        start = jax.eval_shape(lambda k: Start(*learner.init_start(env, nets, k), ValueNorm.create()), key)
+    return jax.eval_shape(lambda k, s: learner.init_train_state(env, cfg.algo, k, s), key, start)
+
+
+def check_memory(cfg: TrainConfig, env: PursuitEnv, nets=None) -> None:
+    """Raise ResourceError unless a run of `cfg` fits this machine's memory
+    (`resources.check_train`); shapes only, so it takes a fraction of a second."""
+    resources.check_train(cfg, env, one_seed_state(cfg, env, nets))
+
+
+def compiled_memory(tr: Trainer) -> dict[str, int]:
+    """Temporary bytes (`memory_analysis().temp_size_in_bytes`) of a trainer's programs,
+    compiled here from shapes: the iteration, the larger evaluation, the pretraining (if
+    any). What `resources.seed_need` estimates, for `scripts/memory_costs.py`."""
+    cfg, u32 = tr.cfg, jnp.uint32
+    ts = jax.eval_shape(tr.template)
+
+    def temp(fn, *args) -> int:
+        return fn.jitted.lower(*args).compile().memory_analysis().temp_size_in_bytes
+
+    episodes = max(cfg.eval_episodes, cfg.final_eval_episodes)
+    out = {"iteration": temp(tr.iteration_fn, ts),
+           "evaluation": temp(tr.eval_fn, ts.actor_params, jax.ShapeDtypeStruct((cfg.seeds, episodes, 2), u32))}
+    if tr._pretrain_fn is not None:
+        keys = jax.ShapeDtypeStruct((cfg.seeds, 3, 2), u32)
+        out["pretraining"] = temp(tr._pretrain_fn, jax.eval_shape(tr._start, keys),
+                                  jax.ShapeDtypeStruct((cfg.seeds, 2), u32))
+    return out
 
 
 def teacher_policy(env: PursuitEnv, teacher: str):
