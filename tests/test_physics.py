@@ -113,6 +113,7 @@ def test_each_physics_variant_steps_as_c_mujoco_does(variant_env):
     assert_steps_as_c_mujoco(variant_env)
 
 
+@pytest.mark.slow
 def test_each_physics_variant_keeps_penetration_within_the_bound(variant_env):
     """Driven at full speed into an obstacle, a wall and each other (every phase of a
     substep), no body goes deeper than a quarter of a pursuer's radius."""
