@@ -167,18 +167,27 @@ class Physics:
 
     def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
         self.layout, self.config = layout, config
-        self.model = with_settings(physics_model(mj_model, layout), PHYSICS_VARIANTS[config.physics_variant],
-                                   config.control_dt)
-        """The model MJX steps (cylinder obstacles collide as capsules), with the variant's settings."""
-        if self.model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
+        model = with_settings(physics_model(mj_model, layout), PHYSICS_VARIANTS[config.physics_variant],
+                              config.control_dt)
+        if model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
             raise SceneError(f"{layout.path}: contacts or constraints are disabled in <option><flag>; obstacles, "
                              "walls and bodies block only through them")
-        self.n_substeps = substeps(config.control_dt, self.model.opt.timestep, layout.path)
-        self.physics_dt = config.control_dt / self.n_substeps
+        self._use(model)
         n, k = layout.n_pursuers, layout.n_evaders
         self.max_speed = jnp.array([config.pursuer_max_speed] * n + [config.evader_max_speed] * k, jnp.float32)
         self.radius = jnp.asarray(layout.body_radius)  # [N + K]
         self._build()
+
+    def _use(self, model: mujoco.MjModel) -> None:
+        """Step `model` (cylinder obstacles colliding as capsules, the variant's settings in
+        place), `n_substeps` of its timestep per control step."""
+        self.model = model
+        self.n_substeps = substeps(self.config.control_dt, model.opt.timestep, self.layout.path)
+
+    @property
+    def physics_dt(self) -> float:
+        """The physics substep in seconds: the control period over `n_substeps`."""
+        return self.config.control_dt / self.n_substeps
 
     def _build(self):
         self.mjx_model = mjx.put_model(self.model)
@@ -194,9 +203,7 @@ class Physics:
         """A copy whose model has other solver or contact settings, as a PHYSICS_VARIANTS
         entry names them (or `condim` of every colliding geom)."""
         other = copy.copy(self)
-        other.model = with_settings(self.model, options, self.config.control_dt)
-        other.n_substeps = substeps(self.config.control_dt, other.model.opt.timestep, self.layout.path)
-        other.physics_dt = self.config.control_dt / other.n_substeps
+        other._use(with_settings(self.model, options, self.config.control_dt))
         other._build()
         return other
 
