@@ -75,12 +75,10 @@ class Trainer:
         if cfg.devices > 1:  # `train` has checked that they are there (`check_devices`)
             assert len(jax.devices()) >= cfg.devices, "check_devices(cfg) first"
             self.mesh = Mesh(np.array(jax.devices()[:cfg.devices]), ("data",))
-        self._state_fn = jax.jit(over_seeds(lambda k, start: learner.init_train_state(env, cfg.algo, k, start),
-                                             cfg.seeds))
+        self._state_fn = jax.jit(over_seeds(_seed_state(cfg, env), cfg.seeds))
         self._start_fn = self._pretrain_fn = None
         if learner.starts_pretrained:
-            self._start_fn = jax.jit(over_seeds(
-                lambda k: Start(*learner.init_start(env, nets, k), ValueNorm.create()), cfg.seeds))
+            self._start_fn = jax.jit(over_seeds(_seed_start(cfg, env, nets), cfg.seeds))
         # Read now, before the run writes anything: a run that cannot start leaves no trace.
         self._warm = warm_start(cfg, jax.eval_shape(self._start, self._keys())) if cfg.init_from else None
         if pretraining.run is not None:
@@ -154,15 +152,22 @@ class Trainer:
         return self._state_fn(keys[:, 2], res.start), rows, demo
 
 
+def _seed_state(cfg: TrainConfig, env: PursuitEnv):
+    """One seed's TrainState from its key and its start (None, or what pretraining set off from)."""
+    return lambda k, start: cfg.learner.init_train_state(env, cfg.algo, k, start)
+
+
+def _seed_start(cfg: TrainConfig, env: PursuitEnv, nets):
+    """One seed's Start (the networks pretraining sets off from) from its key."""
+    return lambda k: Start(*cfg.learner.init_start(env, nets, k), ValueNorm.create())
+
+
 def one_seed_state(cfg: TrainConfig, env: PursuitEnv, nets=None):
     """The TrainState of one seed of `cfg`, abstract (shapes and dtypes, from tracing alone)."""
-    learner = cfg.learner
-    nets = learner.make_networks(env, cfg.algo) if nets is None else nets
+    nets = cfg.learner.make_networks(env, cfg.algo) if nets is None else nets
     key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-    start = None
-    if learner.starts_pretrained:
-        start = jax.eval_shape(lambda k: Start(*learner.init_start(env, nets, k), ValueNorm.create()), key)
-    return jax.eval_shape(lambda k, s: learner.init_train_state(env, cfg.algo, k, s), key, start)
+    start = jax.eval_shape(_seed_start(cfg, env, nets), key) if cfg.learner.starts_pretrained else None
+    return jax.eval_shape(_seed_state(cfg, env), key, start)
 
 
 def check_memory(cfg: TrainConfig, env: PursuitEnv, nets=None) -> None:
