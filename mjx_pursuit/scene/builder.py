@@ -17,8 +17,6 @@ period (EnvConfig.control_dt), and the semi-implicit Euler integrator advances i
 from __future__ import annotations
 
 import argparse
-import math
-import numbers
 import os
 import sys
 from collections.abc import Sequence
@@ -27,7 +25,7 @@ from pathlib import Path
 import mujoco
 
 from mjx_pursuit.checks import OneLineParser
-from mjx_pursuit.scene.layout import MAX_LENGTH
+from mjx_pursuit.scene.layout import MAX_LENGTH, is_length
 
 # Distinct colours (RGBA): pursuers from a qualitative palette, the evader red.
 PURSUER_COLOURS = [
@@ -106,7 +104,7 @@ def build_spec(
     n_obstacles = len(radii)
     for name, value in (("arena_half", arena_half), ("pursuer_radius", pursuer_radius),
                         ("evader_radius", evader_radius), ("physics_dt", physics_dt)):
-        if not _is_length(value):
+        if not is_length(value):
             raise ValueError(f"{name} must be a finite positive number of at most {MAX_LENGTH:g}, got {value!r}")
     if n_pursuers < 1:
         raise ValueError(f"n_pursuers must be at least 1, got {n_pursuers}")
@@ -213,15 +211,10 @@ def _obstacle_radii(n_obstacles: int | None, radius: float | Sequence[float] | N
             raise ValueError(f"n_obstacles must be at least 0, got {n}")
         cycle = DEFAULT_OBSTACLE_RADII if radius is None else (float(radius),)
         radii = [cycle[k % len(cycle)] for k in range(n)]
-    bad = [r for r in radii if not _is_length(r)]
+    bad = [r for r in radii if not is_length(r)]
     if bad:
         raise ValueError(f"obstacle radii must be finite positive numbers of at most {MAX_LENGTH:g}, got {bad[0]}")
     return radii
-
-
-def _is_length(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) \
-        and 0 < value <= MAX_LENGTH
 
 
 def build_xml(n_pursuers: int = 3, n_obstacles: int | None = None, **kwargs) -> str:
@@ -298,7 +291,7 @@ def _length(text: str) -> float:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not _is_length(value):
+    if not is_length(value):
         raise argparse.ArgumentTypeError(f"expected a finite positive length of at most {MAX_LENGTH:g}, got {text}")
     return value
 

@@ -48,6 +48,7 @@ import copy
 import dataclasses
 import importlib.resources
 import math
+import numbers
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -252,15 +253,18 @@ _SIZE_NAMES = {
 """The sizes the env reads of each geom kind it accepts, by what they mean."""
 
 
-def _bad_length(value: float) -> bool:
-    return not (math.isfinite(value) and 0 < value <= MAX_LENGTH)
+def is_length(value) -> bool:
+    """Whether `value` is a length the env accepts: a finite real number in (0, MAX_LENGTH]."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value) \
+        and 0 < value <= MAX_LENGTH
+
 
 
 def _check_sizes(model: mujoco.MjModel, geom: int, name: str, path: str) -> None:
     """Each size the env reads of `geom` is a finite positive length of at most MAX_LENGTH."""
     for i, label in enumerate(_SIZE_NAMES[mujoco.mjtGeom(model.geom_type[geom])]):
         value = float(model.geom_size[geom, i])
-        if _bad_length(value):
+        if not is_length(value):
             raise SceneError(f"{path}: geom '{name}' size[{i}] ({label}) must be a finite positive length of at "
                              f"most {MAX_LENGTH:g} m, got {value:g}; write its {label} in metres there")
 
@@ -365,7 +369,7 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
     if model.geom_type[arena] != mujoco.mjtGeom.mjGEOM_PLANE:
         raise SceneError(f"{path}: geom 'arena' must be a plane (its size[0] is the half side)")
     arena_half = float(model.geom_size[arena, 0])
-    if _bad_length(arena_half):
+    if not is_length(arena_half):
         raise SceneError(f"{path}: geom 'arena' size[0] (half the arena's side) must be a finite positive length "
                          f"of at most {MAX_LENGTH:g} m, got {arena_half:g}; write the half side in metres there")
     if model.geom_contype[arena] or model.geom_conaffinity[arena]:
@@ -483,7 +487,7 @@ def read_layout(model: mujoco.MjModel, path: str = "<string>") -> SceneLayout:
         _check_position(path, f"body '{name}' pos", model.body_pos[body])
         _check_position(path, f"geom '{name}' pos", model.geom_pos[geom])
         reach = footprint_radius(model, geom)
-        if _bad_length(reach):
+        if not is_length(reach):
             raise SceneError(f"{path}: geom '{name}' reaches {reach:g} m from its body's axis (its pos and size), "
                              f"more than {MAX_LENGTH:g} m; make it smaller")
         obst_body.append(body), obst_mocap.append(int(model.body_mocapid[body])), obst_geom.append(geom)
