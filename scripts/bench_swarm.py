@@ -125,6 +125,7 @@ def main(argv=None) -> dict:
             got = benchlib.safe_time_env(env, args.batch, args.steps, 2)
             row["env"] = {k: got.get(k) for k in ("status", "compile_s", "best_s", "env_steps_per_s_best",
                                                   "agent_steps_per_s_best", "error")}
+            print(json.dumps({"pursuers": n, "env": row["env"]}), flush=True)  # before the iteration compiles
             if not args.no_train and got["status"] == "ok":
                 try:
                     t = measure(env, args.train_batch or args.batch, repeats=2, updates=2, minibatches=4,

@@ -159,6 +159,8 @@ def main():
     p.add_argument("--physics", default="mjx", choices=["mjx", "pass_through"])
     p.add_argument("--physics-variant", default="scene", choices=sorted(PHYSICS_VARIANTS),
                    help="EnvConfig.physics_variant of the env trained on")
+    p.add_argument("--mjx-substep", default="auto", choices=("auto", "step", "rounds"),
+                   help="EnvConfig.mjx_substep of the env trained on")
     p.add_argument("--parts", default=None, metavar="P1,P2",
                    help="instead: time rollout and update apart under these variants, each "
                         "'+'-joined tokens (default; bfloat16, tensorfloat32, float32: matmul precision; "
@@ -167,7 +169,8 @@ def main():
                    help="PPOConfig.compute_dtype of the timed training")
     p.add_argument("--out", default="outputs/bench_train.json")
     args = p.parse_args()
-    env = PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant), check_placement=False)
+    env = PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant,
+                                  mjx_substep=args.mjx_substep), check_placement=False)
     if args.parts:
         rows = []
         for b in [int(x) for x in args.batches.split(",")]:
@@ -200,7 +203,8 @@ def main():
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
-           "jax": jax.__version__, "physics": args.physics, "physics_variant": args.physics_variant, "rows": rows}
+           "jax": jax.__version__, "physics": args.physics, "physics_variant": args.physics_variant,
+           "mjx_substep": args.mjx_substep, "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")

@@ -7,7 +7,8 @@
 #   E  the env at ENV_BATCHES envs (default 4k, 65k and 262k) under ENV_PHYSICS (default: MJX
 #      as the env runs it, mjx.step per substep, and the pass-through reference; mjx_<variant>
 #      for a physics variant), and what the contacts cost, piece by piece and per variant
-#   T  training throughput (rollout + PPO update) at 65,536 envs
+#   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
+#      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), METHODS' rows, NETWORK (default mlp)
 #      networks for the MAPPO rows
@@ -17,6 +18,9 @@
 #      only (the comparison is made where the `study` extra is installed, from the runs in
 #      OUT/demos_runs.tgz, by the same command without --train-only); DEMO_SET adds options
 #      (e.g. "--scene FILE"), DEMOS_OUT is its run folder (default /tmp/demos)
+#   C  the swarm's compile at SWARM_N (default 32) on SWARM_BATCH envs, env step then MAPPO
+#      iteration, COMPILE_S seconds each (default 150): once with XLA's modules named like
+#      its slow one dumped (OUT/slow_modules.tgz), once with XLA's autotuning off
 #   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
@@ -49,8 +53,13 @@ if [[ $parts == *E* ]]; then
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
 fi
 if [[ $parts == *T* ]]; then
-  timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches 65536 --repeats 2 --updates 5 \
-    --out "$out/bench_train.json" > "$out/bench_train.log" 2>&1; quiet "$out/bench_train.log" 4
+  for spec in ${TRAIN_PHYSICS:-scene}; do  # VARIANT or VARIANT@SUBSTEP (EnvConfig.mjx_substep)
+    variant=${spec%@*}; substep=auto; [[ $spec == *@* ]] && substep=${spec#*@}
+    name=bench_train; [[ $spec != scene ]] && name=bench_train_${variant}_${substep}
+    timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches 65536 --repeats 2 --updates 5 \
+      --physics-variant "$variant" --mjx-substep "$substep" --out "$out/$name.json" > "$out/$name.log" 2>&1
+    quiet "$out/$name.log" 4
+  done
 fi
 if [[ $parts == *W* ]]; then
   timeout ${RUNS_S:-250} python3 scripts/bench.py --skip env,train $budget --out /tmp/bench_runs \
@@ -81,6 +90,19 @@ fi
 if [[ $parts == *S* ]]; then
   timeout ${SWARM_S:-300} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32,16,64} --batch ${SWARM_BATCH:-8192} \
     --steps 10 --train-batch ${SWARM_TRAIN_BATCH:-2048} --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
+fi
+if [[ $parts == *C* ]]; then
+  # The swarm's compile at SWARM_N: XLA's modules named like its slow one are dumped, then
+  # the same again with XLA's autotuning off.
+  timeout ${COMPILE_S:-150} env XLA_FLAGS="${XLA_FLAGS:-} --xla_dump_to=/tmp/slow_modules --xla_dump_hlo_module_re=.*reduce_fusion.*" \
+    python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
+    --train-batch ${SWARM_TRAIN_BATCH:-8192} --out "$out/swarm_compile.json" > "$out/swarm_compile.log" 2>&1
+  quiet "$out/swarm_compile.log" 6
+  [[ -d /tmp/slow_modules ]] && (cd /tmp && find slow_modules -type f -size -2M | head -40 | tar czf "$out/slow_modules.tgz" -T -)
+  timeout ${COMPILE_S:-150} env XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" \
+    python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
+    --train-batch ${SWARM_TRAIN_BATCH:-8192} --out "$out/swarm_compile_no_autotune.json" > "$out/swarm_compile_no_autotune.log" 2>&1
+  quiet "$out/swarm_compile_no_autotune.log" 6
 fi
 # swarm NAME RUN SECONDS INIT ENT BUILDER-ARGS...: train (or resume) one swarm run, entropy
 # coefficient ENT (empty: the preset's), and archive it.

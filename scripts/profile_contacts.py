@@ -6,7 +6,8 @@ runs (`Physics.substep`: the stages that can change only); and, apart, kinematic
 collision detection, constraint assembly and the constraint solver. Then the env's substep
 under other settings of the scene: solver iterations, line-search iterations, CG instead of
 Newton, and pyramidal friction (condim 3) instead of frictionless contacts; and each of
-EnvConfig's PHYSICS_VARIANTS, per substep and per env step (its substeps). States are
+EnvConfig's PHYSICS_VARIANTS, per substep and per env step (its substeps); and the env's
+substep with the solver in fixed rounds (mjx_substep="rounds"). States are
 bodies spread at random among the obstacles, many in contact.
 
     python scripts/profile_contacts.py [--batch 65536] [--steps 20] [--out outputs/profile_contacts.json]
@@ -32,13 +33,14 @@ from mjx_pursuit.env.physics import mjx  # noqa: E402  (imported there with its 
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 
-def states(env: PursuitEnv, batch: int):
-    """MJX data [batch] of bodies and obstacles at random, a third of them in contact."""
+def states(env: PursuitEnv, batch: int, physics=None):
+    """MJX data [batch] of bodies and obstacles at random, a third of them in contact, as
+    `physics` (default: the env's) holds them."""
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
     start = jax.vmap(env.reset)(jax.random.split(k1, batch))
     pos = start.pos.at[:, 0].set(start.obstacles[:, 0, :2] + 0.13 * jnp.array([1.0, 0.0]))  # pursuer 0 on obstacle 0
     vel = jax.random.uniform(k2, pos.shape, minval=-1, maxval=1)
-    d = jax.vmap(env.physics.data)(pos, vel, start.obstacles)
+    d = jax.vmap((physics or env.physics).data)(pos, vel, start.obstacles)
     ctrl = jax.random.uniform(k3, d.ctrl.shape, minval=-2, maxval=2)
     return d.replace(ctrl=ctrl)
 
@@ -90,6 +92,8 @@ def main():
               f"(compile {res['compile_s']:.1f} s)", flush=True)
         out.write_text(json.dumps(report, indent=2))
 
+    rounds = PursuitEnv(EnvConfig(scene=args.scene, mjx_substep="rounds"), check_placement=False).physics
+    pieces["env substep, solver in rounds"] = rounds.substep
     for name, fn in pieces.items():
         record("pieces", name, time_fn(fn, d, args.steps))
     record("pieces", "constraint assembly", time_fn(lambda d: stage["constraint.make_constraint"](m, d),
@@ -108,7 +112,8 @@ def main():
         record("variants", name, time_fn(physics.with_options(**opt).substep, d, args.steps))
     for name, settings in PHYSICS_VARIANTS.items():  # per env step: the variants differ in substeps
         variant = physics.with_options(**settings)
-        res = time_fn(variant.substep, d, args.steps)
+        held = d if variant.budget == physics.budget else jax.block_until_ready(states(env, args.batch, variant))
+        res = time_fn(variant.substep, held, args.steps)
         res["per_env_step_s"] = res["per_substep_s"] * variant.n_substeps
         record("physics_variants", name, res)
     print(f"wrote {out}")

@@ -36,23 +36,71 @@ def test_check_mjx_names_a_piece_the_installed_mjx_lacks(change):
         check_mjx({}, types.SimpleNamespace(_impl=types.SimpleNamespace(contact=types.SimpleNamespace(geom=1))))
 
 
+def _contact_states(physics, count=3, seed=3):
+    """MJX data of bodies bunched round obstacles with random velocities and controls."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        pos = rng.uniform(-0.9, 0.9, (4, 2)).astype(np.float32)
+        obst = np.concatenate([pos[:3] + rng.uniform(-0.12, 0.12, (3, 2)), np.full((3, 1), 0.1)], 1)
+        d = physics.data(jnp.asarray(pos), jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32),
+                         jnp.asarray(obst, jnp.float32))
+        yield d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
+
+
 def test_constant_stages_equal_mjx_step(env):
     """A substep that skips the stages whose results cannot change equals `mjx.step`, in
     states far from the reference pose those stages were computed at, with contacts."""
     from mujoco import mjx
 
     assert env.physics.constant_stages and constant_stages_blocker(env.physics.model) is None
-    rng = np.random.default_rng(3)
     lean, full = jax.jit(env.physics.substep), jax.jit(lambda d: mjx.step(env.physics.mjx_model, d))
-    for _ in range(3):
-        pos = rng.uniform(-0.9, 0.9, (4, 2)).astype(np.float32)
-        obst = np.concatenate([pos[:3] + rng.uniform(-0.12, 0.12, (3, 2)), np.full((3, 1), 0.1)], 1)
-        d = env.physics.data(jnp.asarray(pos), jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32),
-                      jnp.asarray(obst, jnp.float32))
-        d = d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
+    for d in _contact_states(env.physics):
         a, b = lean(d), full(d)
         np.testing.assert_allclose(np.asarray(a.qpos), np.asarray(b.qpos), atol=1e-6)
         np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
+
+
+@pytest.mark.parametrize("solver", ["newton", "cg"])
+def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver):
+    """`solve_in_rounds` (mjx_substep='rounds') gives MJX's solve: the same accelerations
+    and constraint forces, with contacts active, for Newton and CG."""
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth
+    from mujoco.mjx._src import solver as mjx_solver
+
+    from mjx_pursuit.env.physics import ROUNDS_INTERNALS, solve_in_rounds
+
+    check_mjx(ROUNDS_INTERNALS)
+    physics = env.physics.with_options(solver=solver)
+    m = physics.mjx_model
+    prepare = jax.jit(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, constraint.make_constraint(
+        m, collision_driver.collision(m, smooth.kinematics(m, d))))))
+    loop, rounds = jax.jit(lambda d: mjx_solver.solve(m, d)), jax.jit(lambda d: solve_in_rounds(m, d))
+    active = 0
+    for d in _contact_states(physics):
+        d = prepare(d)
+        active += int(np.sum(np.asarray(d._impl.contact.dist) < np.asarray(d._impl.contact.includemargin)))
+        a, b = loop(d), rounds(d)
+        np.testing.assert_allclose(np.asarray(b.qacc), np.asarray(a.qacc), rtol=1e-5, atol=1e-4)
+        np.testing.assert_allclose(np.asarray(b._impl.efc_force), np.asarray(a._impl.efc_force), rtol=1e-5, atol=1e-4)
+    assert active > 0
+
+
+def test_a_body_that_sits_out_takes_no_kept_contact():
+    """Under a contact budget MJX keeps the contacts of least distance; a body parked outside
+    the arena lies behind a wall's plane, at a negative distance, and must not take the place
+    of a playing body's contact."""
+    env = PursuitEnv(EnvConfig(physics_variant="contacts8", pursuer_counts=(1, 1)), check_placement=False)
+    physics = env.physics.with_options(max_contacts=2)
+    assert physics.budget == 2 and physics.contact_pairs == 2
+    body_on = jnp.asarray([True, False, False, True])
+    pos = jnp.asarray([[0.94 - 1e-3, 0.0], [3.3, 3.0], [3.6, 3.0], [-0.5, 0.5]], jnp.float32)
+    c = physics.contacts(pos, jnp.asarray([[0.0, -0.5, 0.1]] * 3, jnp.float32), body_on)
+    lay = env.layout
+    on_geoms = set(np.asarray(lay.body_geom)[np.asarray(body_on)].tolist())
+    sat_out = set(np.asarray(lay.body_geom).tolist()) - on_geoms
+    assert not sat_out & set(np.asarray(c.geom).ravel().tolist()), np.asarray(c.geom)
+    touching = np.asarray(c.dist) < np.asarray(c.margin)
+    assert touching.sum() == 1 and int(lay.body_geom[0]) in np.asarray(c.geom)[touching]
 
 
 def test_a_scene_with_damping_steps_with_mjx_step(tmp_path):
@@ -110,6 +158,7 @@ def test_each_physics_variant_steps_as_c_mujoco_does(variant_env):
     model = variant_env.physics.model
     assert model.opt.iterations == settings.get("iterations", 3)
     assert variant_env.physics.n_substeps == settings.get("substeps", 5)
+    assert variant_env.physics.budget == settings.get("max_contacts")
     assert_steps_as_c_mujoco(variant_env)
 
 

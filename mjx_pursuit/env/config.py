@@ -24,13 +24,20 @@ version trained on another task and is refused."""
 PHYSICS_VARIANTS: dict[str, dict[str, float | int | str]] = {
     "scene": {},
     "ls1": {"ls_iterations": 1},
+    "contacts12": {"max_contacts": 12},
+    "contacts12_ls1": {"max_contacts": 12, "ls_iterations": 1},
+    "contacts8": {"max_contacts": 8},
     "substeps4": {"substeps": 4, "margin": 0.0075, "ls_iterations": 1},
     "substeps3": {"substeps": 3, "margin": 0.01, "ls_iterations": 1},
+    "contacts12_substeps3": {"max_contacts": 12, "substeps": 3, "margin": 0.01, "ls_iterations": 1},
 }
 """Solver and contact settings that stand in for the scene's own (`EnvConfig.physics_variant`):
 `iterations`, `ls_iterations`, `solver` ('newton' or 'cg'): MuJoCo's `<option>`; `substeps`:
 physics steps per control step (the timestep becomes control_dt / substeps); `margin`: the
-contact margin of every colliding geom. Each passes the accuracy checks of
+contact margin of every colliding geom; `max_contacts`: how many contacts MJX keeps per
+physics step, those of least distance (MuJoCo's `max_contact_points`), so the solver has
+that many rows instead of one per candidate pair: the same physics while no more are
+active at once (docs/performance.md measures how many are). Each passes the accuracy checks of
 tests/test_physics.py (C MuJoCo's steps, the penetration bound); their cost and accuracy are
 in docs/performance.md."""
 
@@ -55,12 +62,14 @@ class EnvConfig(checks.Config):
     physics_variant: str = "scene"
     """A name of PHYSICS_VARIANTS: 'scene' steps with the scene's own solver options,
     timestep and contact margins; another name overrides them in the model MJX steps."""
-    mjx_substep: Literal["auto", "step"] = "auto"
+    mjx_substep: Literal["auto", "step", "rounds"] = "auto"
     """How MJX advances a physics substep. 'step': `mjx.step`. 'auto': where the scene has
     slide joints only and nothing else makes forces depend on the state
     (`physics.constant_stages_blocker`), the stages whose results are the same in every
-    state are computed once and each substep runs the rest; otherwise `mjx.step`. Both
-    give the same steps."""
+    state are computed once and each substep runs the rest; otherwise `mjx.step`.
+    'rounds': as 'auto', with no loop inside a control step: the substeps written out and
+    the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). All give the
+    same steps."""
 
     # --- a scene family (docs/task.md): each episode plays part of the scene ---
     pursuer_counts: tuple[int, int] | None = None
@@ -167,7 +176,7 @@ class EnvConfig(checks.Config):
             "k_att", "k_rep", "k_damp", "flee_gain", "wander_turn", "spawn_margin", "obstacle_clearance",
             "w_track", "w_collide", "w_step", "r_success"])
         checks.require_in(self, "wander_accel", 0.0, 1.0)
-        checks.require_one_of(self, "mjx_substep", ("auto", "step"))
+        checks.require_one_of(self, "mjx_substep", ("auto", "step", "rounds"))
         checks.require_one_of(self, "physics", ("mjx", "pass_through"))
         checks.require_one_of(self, "physics_variant", tuple(PHYSICS_VARIANTS))
         for name in ("observed_obstacles", "observed_pursuers", "observed_evaders"):

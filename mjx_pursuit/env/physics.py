@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import inspect
 import io
 import math
@@ -36,6 +37,12 @@ from mjx_pursuit.scene.layout import SceneError, SceneLayout, physics_model
 OFF_MARGIN = -1e4
 """A sitting-out geom's contact margin: its contacts' distance minus their margin stays
 positive, so none is ever active (MJX's contact rows are active where that is negative)."""
+OFF_RADIUS = -1e4
+"""A sitting-out body's geom radius where MJX keeps only the nearest contacts: its contacts'
+distances become huge, so none takes a kept place (parked outside the arena, the body lies
+behind a wall's plane, at a negative distance that would otherwise be among the nearest)."""
+BUDGET = "max_contact_points"
+"""The custom numeric by which a scene tells MJX how many contacts to keep per physics step."""
 
 MJX_INTERNALS = {
     "smooth.kinematics": (smooth, "kinematics", ("m", "d")),
@@ -47,6 +54,14 @@ MJX_INTERNALS = {
     "forward.euler": (forward, "euler", ("m", "d")),
 }
 """The private MJX functions the lean substep calls: (module, name, leading parameters)."""
+ROUNDS_INTERNALS = {
+    "solver.Context.create": (solver.Context, "create", ("m", "d", "grad")),
+    "solver._linesearch": (solver, "_linesearch", ("m", "d", "ctx")),
+    "solver._update_constraint": (solver, "_update_constraint", ("m", "d", "ctx")),
+    "solver._update_gradient": (solver, "_update_gradient", ("m", "d", "ctx")),
+    "solver._rescale": (solver, "_rescale", ("m", "d", "value")),
+}
+"""What `solve_in_rounds` calls of MJX's solver besides those."""
 CONTACT_FIELDS = ("geom", "dist", "includemargin")
 """What `contacts` reads of `Data._impl.contact`."""
 
@@ -101,6 +116,45 @@ def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
     return next((why for bad, why in checks if bad), None)
 
 
+def solve_in_rounds(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """MJX's constraint solve (`solver.solve`, Newton or CG) with its convergence loop run
+    as `m.opt.iterations` fixed rounds, in each of which an env that has converged keeps
+    its state: the iterates of the loop, which on a GPU checks its condition on the host
+    every iteration and closes the fusions around its body."""
+    newton = m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+
+    def converged(ctx):
+        improvement = solver._rescale(m, d, ctx.prev_cost - ctx.cost)
+        gradient = solver._rescale(m, d, jnp.linalg.norm(ctx.grad))
+        return (improvement < m.opt.tolerance) | (gradient < m.opt.tolerance)
+
+    def iterate(ctx):
+        ctx = solver._linesearch(m, d, ctx)
+        grad, mgrad = ctx.grad, ctx.Mgrad
+        ctx = solver._update_gradient(m, d, solver._update_constraint(m, d, ctx))
+        if newton:
+            search = -ctx.Mgrad
+        else:  # Polak-Ribiere, as MJX
+            beta = jnp.dot(ctx.grad, ctx.Mgrad - mgrad) / jnp.maximum(mujoco.mjMINVAL, jnp.dot(grad, mgrad))
+            search = -ctx.Mgrad + jnp.maximum(0.0, beta) * ctx.search
+        return ctx.replace(search=search, solver_niter=ctx.solver_niter + 1)
+
+    qacc = d.qacc_smooth
+    if not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_WARMSTART:
+        warm = solver.Context.create(m, d.replace(qacc=d.qacc_warmstart), grad=False)
+        smooth_ = solver.Context.create(m, d.replace(qacc=d.qacc_smooth), grad=False)
+        qacc = jnp.where(warm.cost < smooth_.cost, d.qacc_warmstart, d.qacc_smooth)
+    d = d.replace(qacc=qacc)
+    ctx = solver.Context.create(m, d)
+    for _ in range(m.opt.iterations):
+        step = iterate(ctx)
+        if m.opt.iterations > 1:  # MJX's loop checks before each iteration; a single one always runs
+            step = jax.tree_util.tree_map(functools.partial(jnp.where, converged(ctx)), ctx, step)
+        ctx = step
+    return d.tree_replace({"qfrc_constraint": ctx.qfrc_constraint, "qacc": ctx.qacc,
+                           "_impl.efc_force": ctx.efc_force})
+
+
 def cap_norm(v: jax.Array, cap: jax.Array) -> jax.Array:
     """Scale each row of v [..., 2] down to norm at most cap [...]."""
     norm = jnp.linalg.norm(v, axis=-1, keepdims=True)
@@ -129,16 +183,49 @@ def substeps(control_dt: float, physics_dt: float, path: str) -> int:
     return k
 
 
+def contact_budget(model: mujoco.MjModel) -> int | None:
+    """How many contacts MJX keeps per physics step of `model` (its BUDGET numeric, those
+    of least distance), or None where it keeps one per candidate pair."""
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
+    value = -1 if i < 0 else int(model.numeric_data[model.numeric_adr[i]])
+    return None if value < 0 else value
+
+
+def with_contact_budget(model: mujoco.MjModel, path, count: int) -> mujoco.MjModel:
+    """`model` with MJX keeping its `count` nearest contacts per physics step: its own BUDGET
+    numeric set to count, or, where it has none, the scene at `path` compiled again with
+    one added (a compiled model cannot grow a numeric)."""
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
+    if i >= 0:
+        model = copy.copy(model)
+        model.numeric_data[model.numeric_adr[i]] = count
+        return model
+    spec = mujoco.MjSpec.from_file(str(path))
+    spec.add_numeric(name=BUDGET, data=[count])
+    budgeted = spec.compile()
+    sizes = ("nq", "nv", "nu", "nbody", "ngeom", "nmocap")
+    if any(getattr(budgeted, f) != getattr(model, f) for f in sizes):
+        raise SceneError(f"{path}: compiled again with a contact budget, it is not the scene the env read; "
+                         "add <custom><numeric name=\"max_contact_points\" data=\"-1\"/></custom> to it")
+    return budgeted
+
+
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
 
 def with_settings(model: mujoco.MjModel, settings: dict, control_dt: float) -> mujoco.MjModel:
     """A copy of `model` with the settings of a PHYSICS_VARIANTS entry (or `condim`, for
-    every colliding geom) in place of its own."""
+    every colliding geom) in place of its own; `max_contacts` needs the model to have a
+    BUDGET numeric already (`with_contact_budget` adds one)."""
     model = copy.copy(model)
     colliding = model.geom_contype + model.geom_conaffinity > 0
     for name, value in settings.items():
-        if name == "condim":
+        if name == "max_contacts":
+            i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
+            if i < 0:
+                raise ValueError(f"the model has no {BUDGET} numeric to set; use with_contact_budget")
+            model.numeric_data[model.numeric_adr[i]] = value
+        elif name == "condim":
             model.geom_condim[colliding] = value
         elif name == "margin":
             model.geom_margin[colliding] = value
@@ -166,9 +253,11 @@ class Physics:
     radius 0 is an obstacle that sits out)."""
 
     def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
-        self.layout, self.config = layout, config
-        model = with_settings(physics_model(mj_model, layout), PHYSICS_VARIANTS[config.physics_variant],
-                              config.control_dt)
+        self.layout, self.config, self.source = layout, config, mj_model
+        settings = PHYSICS_VARIANTS[config.physics_variant]
+        if "max_contacts" in settings:
+            mj_model = with_contact_budget(mj_model, layout.path, settings["max_contacts"])
+        model = with_settings(physics_model(mj_model, layout), settings, config.control_dt)
         if model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
             raise SceneError(f"{layout.path}: contacts or constraints are disabled in <option><flag>; obstacles, "
                              "walls and bodies block only through them")
@@ -182,6 +271,8 @@ class Physics:
         """Step `model` (cylinder obstacles colliding as capsules, the variant's settings in
         place), `n_substeps` of its timestep per control step."""
         self.model = model
+        self.budget = contact_budget(model)
+        """How many contacts MJX keeps per physics step (None: one per candidate pair)."""
         self.n_substeps = substeps(self.config.control_dt, model.opt.timestep, self.layout.path)
 
     @property
@@ -191,10 +282,10 @@ class Physics:
 
     def _build(self):
         self.mjx_model = mjx.put_model(self.model)
-        self.constant_stages = self.config.mjx_substep == "auto" and constant_stages_blocker(self.model) is None
+        self.constant_stages = self.config.mjx_substep != "step" and constant_stages_blocker(self.model) is None
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         if self.constant_stages:
-            check_mjx()
+            check_mjx(MJX_INTERNALS | (ROUNDS_INTERNALS if self.config.mjx_substep == "rounds" else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
         check_mjx({}, self.template)
@@ -202,8 +293,12 @@ class Physics:
     def with_options(self, **options) -> Physics:
         """A copy whose model has other solver or contact settings, as a PHYSICS_VARIANTS
         entry names them (or `condim` of every colliding geom)."""
-        other = copy.copy(self)
-        other._use(with_settings(self.model, options, self.config.control_dt))
+        other, model = copy.copy(self), self.model
+        if "max_contacts" in options and self.budget is None:  # the scene compiled again with a budget
+            source = with_contact_budget(self.source, self.layout.path, options["max_contacts"])
+            model = with_settings(physics_model(source, self.layout), PHYSICS_VARIANTS[self.config.physics_variant],
+                                  self.config.control_dt)
+        other._use(with_settings(model, options, self.config.control_dt))
         other._build()
         return other
 
@@ -235,11 +330,15 @@ class Physics:
     def model_for(self, body_on: jax.Array | None, obstacles: jax.Array) -> mjx.Model:
         """The MJX model one env steps: the scene's, where the geoms of the bodies not
         `body_on` [N + K] and of the absent obstacles (radius 0) never touch."""
-        lay, margin = self.layout, self.mjx_model.geom_margin
-        margin = margin.at[lay.body_geom].set(jnp.where(self._playing(body_on), margin[lay.body_geom], OFF_MARGIN))
+        lay, margin, playing = self.layout, self.mjx_model.geom_margin, self._playing(body_on)
+        margin = margin.at[lay.body_geom].set(jnp.where(playing, margin[lay.body_geom], OFF_MARGIN))
         margin = margin.at[lay.obstacle_geom].set(
             jnp.where(obstacles[:, 2] > 0, margin[lay.obstacle_geom], OFF_MARGIN))
-        return self.mjx_model.replace(geom_margin=margin)
+        if self.budget is None:
+            return self.mjx_model.replace(geom_margin=margin)
+        size = self.mjx_model.geom_size
+        size = size.at[lay.body_geom, 0].set(jnp.where(playing, size[lay.body_geom, 0], OFF_RADIUS))
+        return self.mjx_model.replace(geom_margin=margin, geom_size=size)
 
     def substep(self, d: mjx.Data, m: mjx.Model | None = None) -> mjx.Data:
         """One physics step of model m (default: the scene's): `mjx.step`, or, where the
@@ -252,7 +351,8 @@ class Physics:
         d = collision_driver.collision(m, smooth.kinematics(m, d))
         d = constraint.make_constraint(m, d)
         d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
-        return forward.euler(m, solver.solve(m, d))
+        solve = solve_in_rounds if self.config.mjx_substep == "rounds" else solver.solve
+        return forward.euler(m, solve(m, d))
 
     def move(self, pos, vel, accel, obstacles, max_speed=None, body_on=None):
         """One control step of the bodies under commanded accelerations, all [N + K, 2],
@@ -272,7 +372,8 @@ class Physics:
             d = d.replace(ctrl=d.ctrl.at[lay.ctrl_adr].set(a * per_accel))
             return self.substep(d, m), None
 
-        d, _ = jax.lax.scan(substep, self.data(pos, vel, obstacles), None, length=self.n_substeps)
+        d, _ = jax.lax.scan(substep, self.data(pos, vel, obstacles), None, length=self.n_substeps,
+                            unroll=self.config.mjx_substep == "rounds")
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
 
     def pass_through(self, pos, vel, accel, cap, body_on=None):
@@ -297,5 +398,6 @@ class Physics:
 
     @property
     def contact_pairs(self) -> int:
-        """How many candidate pairs MJX's collision driver makes for the scene."""
+        """How many contacts MJX's collision hands the solver per physics step: one per
+        candidate pair of the scene, or its `budget`."""
         return int(self.template._impl.contact.dist.shape[0])
