@@ -9,7 +9,7 @@ import pytest
 from conftest import assert_steps_as_c_mujoco
 
 from mjx_pursuit.env import apf
-from mjx_pursuit.env.config import EnvConfig
+from mjx_pursuit.env.config import CALIBRATED_VARIANTS, EnvConfig
 from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
 from mjx_pursuit.env.rules import surrounded
 from mjx_pursuit.scene.builder import build_xml, write_scene
@@ -534,6 +534,20 @@ def test_the_default_physics_keeps_the_calibration_figures(env, method):
     assert abs(got["success_rate"]["mean"] * 128 - captures) <= 1, got["success_rate"]
     assert got["collisions_per_episode"]["mean"] == pytest.approx(collisions, rel=0.01)
     assert got["episode_length"]["mean"] == pytest.approx(length, rel=0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", [v for v in CALIBRATED_VARIANTS if v != "scene"])
+def test_each_calibrated_physics_variant_keeps_the_calibration_figures(variant):
+    """The variants an override may choose (`CALIBRATED_VARIANTS`) hold the same pins."""
+    from mjx_pursuit.runs.evaluate import RULES, evaluate
+
+    env = PursuitEnv(EnvConfig(physics_variant=variant), check_placement=False)
+    for method, (captures, collisions, length) in CALIBRATION_PIN.items():
+        got = evaluate(env, RULES[method](env), episodes=128, seed=11)
+        assert abs(got["success_rate"]["mean"] * 128 - captures) <= 1, (method, got["success_rate"])
+        assert got["collisions_per_episode"]["mean"] == pytest.approx(collisions, rel=0.01), method
+        assert got["episode_length"]["mean"] == pytest.approx(length, rel=0.01), method
 
 
 def test_slot_expert_spreads_pursuers_round_the_evader():

@@ -19,6 +19,9 @@ def test_overrides_replace_nested_fields_and_keep_the_rest():
 
 @pytest.mark.parametrize("item,message", [
     ("env.capture_radius=0.3", "frozen"),
+    ("env.physics_variant=substeps3", "moves the frozen calibration"),
+    ("env.physics_variant=nosuch", "moves the frozen calibration"),
+    ("env.mjx_substep=fastest", "mjx_substep"),
     ("bctd.no_such_field=1", "no field 'no_such_field'"),
     ("nosuch.lr=1", "no field 'nosuch'"),
     ("seed.x=1", "no field 'x'"),
@@ -33,6 +36,12 @@ def test_overrides_replace_nested_fields_and_keep_the_rest():
 def test_bad_overrides_are_refused_with_the_reason(item, message):
     with pytest.raises(ValueError, match=message):
         apply_overrides(PRESETS["paper"], [item])
+
+
+def test_how_mjx_steps_the_task_may_be_chosen():
+    cfg = apply_overrides(PRESETS["paper"], ["env.physics_variant=contacts12", "env.mjx_substep=rounds"])
+    assert (cfg.env.physics_variant, cfg.env.mjx_substep) == ("contacts12", "rounds")
+    assert cfg.env.replace(physics_variant="scene", mjx_substep="auto") == PRESETS["paper"].env
 
 
 def test_variant_names_are_checked():

@@ -42,6 +42,12 @@ tests/test_physics.py (C MuJoCo's steps, the penetration bound); their cost and 
 in docs/performance.md."""
 
 
+CALIBRATED_VARIANTS = ("scene", "ls1", "contacts12", "contacts12_ls1")
+"""The PHYSICS_VARIANTS that leave the calibration figures where they are (random, chase and
+APF on 1000 episodes at the calibration seed inside the scene's 95 % intervals;
+`scripts/contact_budget.py`, docs/performance.md): the task's own physics, computed another way."""
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig(checks.Config):
     # --- scene ---

@@ -2,7 +2,9 @@
 (`train --set`, studies): `bctd.label_smoothing=0.5`, `ppo.num_envs=1024`.
 
 The task itself (`env.*`) cannot be overridden: it is frozen (docs/task.md), and a sweep
-exists to compare ways of learning it. Values are read as the type the field has now: ints
+exists to compare ways of learning it. Only how MJX computes it may be chosen
+(`HOW_PHYSICS_RUNS`): `env.mjx_substep`, and `env.physics_variant` among the variants that
+leave the calibration where it is (`CALIBRATED_VARIANTS`). Values are read as the type the field has now: ints
 accept `3e6`, floats `none` only where the field may be None, tuples of ints as `a/b/c`.
 """
 
@@ -13,6 +15,10 @@ import types
 import typing
 
 from mjx_pursuit import checks
+from mjx_pursuit.env.config import CALIBRATED_VARIANTS
+
+HOW_PHYSICS_RUNS = ("mjx_substep", "physics_variant")
+"""The env fields an override may set: how MJX steps the task, not what the task is."""
 
 
 def _accepts_none(obj, name: str) -> bool:
@@ -63,8 +69,12 @@ def apply_overrides(cfg, overrides: list[str]):
         if not sep:
             raise ValueError(f"override {item!r}: expected FIELD=VALUE")
         names = path.strip().split(".")
-        if names[0] == "env":
-            raise ValueError(f"override {item!r}: the task (env.*) is frozen (docs/task.md); sweep the learning only")
+        if names[0] == "env" and names[1:] not in ([f] for f in HOW_PHYSICS_RUNS):
+            raise ValueError(f"override {item!r}: the task (env.*) is frozen (docs/task.md); sweep the learning only "
+                             f"(of env, only {' and '.join(HOW_PHYSICS_RUNS)} may be set)")
+        if names == ["env", "physics_variant"] and text.strip() not in CALIBRATED_VARIANTS:
+            raise ValueError(f"override {item!r}: that physics variant moves the frozen calibration; choose one of "
+                             f"{', '.join(CALIBRATED_VARIANTS)}")
         obj, node = cfg, tree  # the config holding the next name, and its dict
         for i, name in enumerate(names):
             if not dataclasses.is_dataclass(obj) or name not in {f.name for f in dataclasses.fields(obj)}:
