@@ -4,8 +4,9 @@ pass-through reference in plain JAX.
 --physics names: mjx (the env as it runs: MJX substeps with contacts, skipping the stages
 whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step` per
 substep, mjx_substep="step"), mjx_rounds (no loop inside a control step,
-mjx_substep="rounds"), mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS:
-mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds with mjx_substep="rounds"),
+mjx_substep="rounds"), mjx_fused (as rounds, the Newton Hessian factorised in plain JAX),
+mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS:
+mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds, mjx_<variant>_fused),
 pass_through (no contacts, closed-form kinematics in plain
 JAX: not the task, the floor of what an env step costs).
 
@@ -46,11 +47,13 @@ from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_step": {"physics": "mjx", "mjx_substep": "step"},
            "mjx_rounds": {"physics": "mjx", "mjx_substep": "rounds"},
+           "mjx_fused": {"physics": "mjx", "mjx_substep": "fused"},
            "pass_through": {"physics": "pass_through"},
            **{f"mjx_{v}{tail}": {"physics": "mjx", "physics_variant": v, **extra} for v in PHYSICS_VARIANTS
-              if v != "scene" for tail, extra in (("", {}), ("_rounds", {"mjx_substep": "rounds"}))}}
+              if v != "scene" for tail, extra in (("", {}), ("_rounds", {"mjx_substep": "rounds"}),
+                                                  ("_fused", {"mjx_substep": "fused"}))}}
 """--physics name -> EnvConfig fields; mjx_<variant> is the env under a PHYSICS_VARIANTS entry,
-a `_rounds` ending its substeps with mjx_substep='rounds'."""
+a `_rounds` or `_fused` ending its substeps with that mjx_substep."""
 
 
 def _csv(kind):

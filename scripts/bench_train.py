@@ -159,7 +159,7 @@ def main():
     p.add_argument("--physics", default="mjx", choices=["mjx", "pass_through"])
     p.add_argument("--physics-variant", default="scene", choices=sorted(PHYSICS_VARIANTS),
                    help="EnvConfig.physics_variant of the env trained on")
-    p.add_argument("--mjx-substep", default="auto", choices=("auto", "step", "rounds"),
+    p.add_argument("--mjx-substep", default="auto", choices=("auto", "step", "rounds", "fused"),
                    help="EnvConfig.mjx_substep of the env trained on")
     p.add_argument("--parts", default=None, metavar="P1,P2",
                    help="instead: time rollout and update apart under these variants, each "

@@ -7,7 +7,7 @@ collision detection, constraint assembly and the constraint solver. Then the env
 under other settings of the scene: solver iterations, line-search iterations, CG instead of
 Newton, and pyramidal friction (condim 3) instead of frictionless contacts; and each of
 EnvConfig's PHYSICS_VARIANTS, per substep and per env step (its substeps); and the env's
-substep with the solver in fixed rounds (mjx_substep="rounds"). States are
+substep with the solver in fixed rounds (mjx_substep="rounds", and "fused"). States are
 bodies spread at random among the obstacles, many in contact.
 
     python scripts/profile_contacts.py [--batch 65536] [--steps 20] [--out outputs/profile_contacts.json]
@@ -92,8 +92,9 @@ def main():
               f"(compile {res['compile_s']:.1f} s)", flush=True)
         out.write_text(json.dumps(report, indent=2))
 
-    rounds = PursuitEnv(EnvConfig(scene=args.scene, mjx_substep="rounds"), check_placement=False).physics
-    pieces["env substep, solver in rounds"] = rounds.substep
+    for how, label in (("rounds", "solver in rounds"), ("fused", "solver in rounds, Cholesky in JAX")):
+        other = PursuitEnv(EnvConfig(scene=args.scene, mjx_substep=how), check_placement=False).physics
+        pieces[f"env substep, {label}"] = other.substep
     for name, fn in pieces.items():
         record("pieces", name, time_fn(fn, d, args.steps))
     record("pieces", "constraint assembly", time_fn(lambda d: stage["constraint.make_constraint"](m, d),

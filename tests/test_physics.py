@@ -60,10 +60,11 @@ def test_constant_stages_equal_mjx_step(env):
         np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
 
 
-@pytest.mark.parametrize("solver", ["newton", "cg"])
-def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver):
-    """`solve_in_rounds` (mjx_substep='rounds') gives MJX's solve: the same accelerations
-    and constraint forces, with contacts active, for Newton and CG."""
+@pytest.mark.parametrize("solver,written_out", [("newton", False), ("newton", True), ("cg", False)])
+def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, written_out):
+    """`solve_in_rounds` (mjx_substep='rounds', and 'fused' with Newton's Hessian factorised
+    in plain JAX) gives MJX's solve: the same accelerations and constraint forces, with
+    contacts active, for Newton and CG."""
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth
     from mujoco.mjx._src import solver as mjx_solver
 
@@ -74,7 +75,8 @@ def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver):
     m = physics.mjx_model
     prepare = jax.jit(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, constraint.make_constraint(
         m, collision_driver.collision(m, smooth.kinematics(m, d))))))
-    loop, rounds = jax.jit(lambda d: mjx_solver.solve(m, d)), jax.jit(lambda d: solve_in_rounds(m, d))
+    loop = jax.jit(lambda d: mjx_solver.solve(m, d))
+    rounds = jax.jit(lambda d: solve_in_rounds(m, d, written_out_factor=written_out))
     active = 0
     for d in _contact_states(physics):
         d = prepare(d)
@@ -83,6 +85,17 @@ def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver):
         np.testing.assert_allclose(np.asarray(b.qacc), np.asarray(a.qacc), rtol=1e-5, atol=1e-4)
         np.testing.assert_allclose(np.asarray(b._impl.efc_force), np.asarray(a._impl.efc_force), rtol=1e-5, atol=1e-4)
     assert active > 0
+
+
+def test_the_written_out_cholesky_solves_as_lapack_does():
+    from mjx_pursuit.env.physics import cholesky_solve
+
+    rng = np.random.default_rng(0)
+    for n in (1, 8, 20):
+        a = rng.normal(size=(n, n))
+        h, g = jnp.asarray(a @ a.T + np.eye(n), jnp.float32), jnp.asarray(rng.normal(size=n), jnp.float32)
+        want = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(h), g)
+        np.testing.assert_allclose(np.asarray(jax.jit(cholesky_solve)(h, g)), np.asarray(want), rtol=1e-4, atol=1e-5)
 
 
 def test_a_body_that_sits_out_takes_no_kept_contact():

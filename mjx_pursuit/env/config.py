@@ -68,14 +68,15 @@ class EnvConfig(checks.Config):
     physics_variant: str = "scene"
     """A name of PHYSICS_VARIANTS: 'scene' steps with the scene's own solver options,
     timestep and contact margins; another name overrides them in the model MJX steps."""
-    mjx_substep: Literal["auto", "step", "rounds"] = "auto"
+    mjx_substep: Literal["auto", "step", "rounds", "fused"] = "auto"
     """How MJX advances a physics substep. 'step': `mjx.step`. 'auto': where the scene has
     slide joints only and nothing else makes forces depend on the state
     (`physics.constant_stages_blocker`), the stages whose results are the same in every
     state are computed once and each substep runs the rest; otherwise `mjx.step`.
     'rounds': as 'auto', with no loop inside a control step: the substeps written out and
-    the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). All give the
-    same steps."""
+    the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). 'fused': as
+    'rounds', Newton's Hessian factorised in plain JAX (`physics.cholesky_solve`), not by a
+    LAPACK or cuSOLVER call per env. All give the same steps."""
 
     # --- a scene family (docs/task.md): each episode plays part of the scene ---
     pursuer_counts: tuple[int, int] | None = None
@@ -182,7 +183,7 @@ class EnvConfig(checks.Config):
             "k_att", "k_rep", "k_damp", "flee_gain", "wander_turn", "spawn_margin", "obstacle_clearance",
             "w_track", "w_collide", "w_step", "r_success"])
         checks.require_in(self, "wander_accel", 0.0, 1.0)
-        checks.require_one_of(self, "mjx_substep", ("auto", "step", "rounds"))
+        checks.require_one_of(self, "mjx_substep", ("auto", "step", "rounds", "fused"))
         checks.require_one_of(self, "physics", ("mjx", "pass_through"))
         checks.require_one_of(self, "physics_variant", tuple(PHYSICS_VARIANTS))
         for name in ("observed_obstacles", "observed_pursuers", "observed_evaders"):

@@ -29,7 +29,7 @@ import numpy as np
 
 with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
     from mujoco import mjx
-    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver, support
 
 from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig
 from mjx_pursuit.scene.layout import SceneError, SceneLayout, physics_model
@@ -60,6 +60,7 @@ ROUNDS_INTERNALS = {
     "solver._update_constraint": (solver, "_update_constraint", ("m", "d", "ctx")),
     "solver._update_gradient": (solver, "_update_gradient", ("m", "d", "ctx")),
     "solver._rescale": (solver, "_rescale", ("m", "d", "value")),
+    "support.full_m": (support, "full_m", ("m", "d")),
 }
 """What `solve_in_rounds` calls of MJX's solver besides those."""
 CONTACT_FIELDS = ("geom", "dist", "includemargin")
@@ -116,12 +117,42 @@ def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
     return next((why for bad, why in checks if bad), None)
 
 
-def solve_in_rounds(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+def cholesky_solve(h: jax.Array, g: jax.Array) -> jax.Array:
+    """x with h x = g, for a small symmetric positive definite h [n, n] and g [n], by a
+    Cholesky factor written out column by column in plain JAX: it fuses with the ops
+    around it, where a LAPACK or cuSOLVER call per env does not."""
+    n, rows = g.shape[0], jnp.arange(g.shape[0])
+    low = jnp.zeros_like(h)
+    for j in range(n):
+        column = h[:, j] - low @ low[j]
+        low = low.at[:, j].set(jnp.where(rows >= j, column / jnp.sqrt(column[j]), 0.0))
+    y = jnp.zeros_like(g)
+    for i in range(n):
+        y = y.at[i].set((g[i] - low[i] @ y) / low[i, i])
+    x = jnp.zeros_like(g)
+    for i in reversed(range(n)):
+        x = x.at[i].set((y[i] - low[:, i] @ x) / low[i, i])
+    return x
+
+
+def _newton_gradient(m: mjx.Model, d: mjx.Data, ctx):
+    """MJX's `solver._update_gradient` for Newton with pyramidal cones, the Hessian
+    M + J' D J solved by `cholesky_solve`."""
+    grad = ctx.Ma - d.qfrc_smooth - ctx.qfrc_constraint
+    jac = d._impl.efc_J
+    h = (jac.T * (d._impl.efc_D * ctx.active)) @ jac + support.full_m(m, d)
+    return ctx.replace(grad=grad, Mgrad=cholesky_solve(0.5 * (h + h.T), grad))
+
+
+def solve_in_rounds(m: mjx.Model, d: mjx.Data, written_out_factor: bool = False) -> mjx.Data:
     """MJX's constraint solve (`solver.solve`, Newton or CG) with its convergence loop run
     as `m.opt.iterations` fixed rounds, in each of which an env that has converged keeps
     its state: the iterates of the loop, which on a GPU checks its condition on the host
-    every iteration and closes the fusions around its body."""
+    every iteration and closes the fusions around its body. `written_out_factor`: Newton
+    with pyramidal cones solves with its Hessian by `cholesky_solve` (others as MJX)."""
     newton = m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
+    gradient = _newton_gradient if (written_out_factor and newton and m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL) \
+        else solver._update_gradient
 
     def converged(ctx):
         improvement = solver._rescale(m, d, ctx.prev_cost - ctx.cost)
@@ -131,7 +162,7 @@ def solve_in_rounds(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     def iterate(ctx):
         ctx = solver._linesearch(m, d, ctx)
         grad, mgrad = ctx.grad, ctx.Mgrad
-        ctx = solver._update_gradient(m, d, solver._update_constraint(m, d, ctx))
+        ctx = gradient(m, d, solver._update_constraint(m, d, ctx))
         if newton:
             search = -ctx.Mgrad
         else:  # Polak-Ribiere, as MJX
@@ -145,7 +176,8 @@ def solve_in_rounds(m: mjx.Model, d: mjx.Data) -> mjx.Data:
         smooth_ = solver.Context.create(m, d.replace(qacc=d.qacc_smooth), grad=False)
         qacc = jnp.where(warm.cost < smooth_.cost, d.qacc_warmstart, d.qacc_smooth)
     d = d.replace(qacc=qacc)
-    ctx = solver.Context.create(m, d)
+    ctx = gradient(m, d, solver.Context.create(m, d, grad=False))
+    ctx = ctx.replace(search=-ctx.Mgrad)  # as MJX: start from the preconditioned gradient
     for _ in range(m.opt.iterations):
         step = iterate(ctx)
         if m.opt.iterations > 1:  # MJX's loop checks before each iteration; a single one always runs
@@ -285,7 +317,7 @@ class Physics:
         self.constant_stages = self.config.mjx_substep != "step" and constant_stages_blocker(self.model) is None
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         if self.constant_stages:
-            check_mjx(MJX_INTERNALS | (ROUNDS_INTERNALS if self.config.mjx_substep == "rounds" else {}))
+            check_mjx(MJX_INTERNALS | (ROUNDS_INTERNALS if self.config.mjx_substep in ("rounds", "fused") else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
         check_mjx({}, self.template)
@@ -351,8 +383,9 @@ class Physics:
         d = collision_driver.collision(m, smooth.kinematics(m, d))
         d = constraint.make_constraint(m, d)
         d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
-        solve = solve_in_rounds if self.config.mjx_substep == "rounds" else solver.solve
-        return forward.euler(m, solve(m, d))
+        how = self.config.mjx_substep
+        d = solver.solve(m, d) if how == "auto" else solve_in_rounds(m, d, written_out_factor=how == "fused")
+        return forward.euler(m, d)
 
     def move(self, pos, vel, accel, obstacles, max_speed=None, body_on=None):
         """One control step of the bodies under commanded accelerations, all [N + K, 2],
@@ -373,7 +406,7 @@ class Physics:
             return self.substep(d, m), None
 
         d, _ = jax.lax.scan(substep, self.data(pos, vel, obstacles), None, length=self.n_substeps,
-                            unroll=self.config.mjx_substep == "rounds")
+                            unroll=self.config.mjx_substep in ("rounds", "fused"))
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
 
     def pass_through(self, pos, vel, accel, cap, body_on=None):
