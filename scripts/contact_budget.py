@@ -35,10 +35,10 @@ import numpy as np  # noqa: E402
 
 from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
-from mjx_pursuit.runs.evaluate import RULES, evaluate, evaluation_keys, unroll_episodes  # noqa: E402
+from mjx_pursuit.runs.evaluate import RULES, evaluation_keys, unroll_episodes  # noqa: E402
+from mjx_pursuit.studies.calibration import CHECKED_POLICIES, figures, outside  # noqa: E402
 
-POLICIES = ("random", "chase", "apf")
-FIGURES = {"success_rate": "success", "collisions_per_episode": "collisions", "episode_length": "length"}
+SHORT = {"success_rate": "success", "collisions_per_episode": "collisions", "episode_length": "length"}
 
 
 def active_counts(env: PursuitEnv, policy: str, episodes: int, seed: int, batch: int = 1000) -> dict:
@@ -67,14 +67,6 @@ def active_counts(env: PursuitEnv, policy: str, episodes: int, seed: int, batch:
     return result
 
 
-def interval(summary: dict, name: str) -> tuple[float, float, float]:
-    """(mean, low, high): the 95 % normal-approximation interval of a figure's mean."""
-    n = summary["episodes"]
-    mean, std = summary[name]["mean"], summary[name]["std"]
-    half = 1.96 * std / np.sqrt(n)
-    return mean, mean - half, mean + half
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=1000)
@@ -91,25 +83,22 @@ def main(argv=None) -> dict:
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
               "episodes": args.episodes, "seed": args.seed, "candidate_pairs": scene.physics.contact_pairs,
               "active": {}, "calibration": {}}
-    for policy in POLICIES:
+    for policy in CHECKED_POLICIES:
         report["active"][policy] = got = active_counts(scene, policy, args.episodes, args.seed)
         print(f"{policy:7s} most active at once {got['active']['max']}, within collision reach {got['reach']['max']}",
               flush=True)
     for name in ["scene"] + variants:
         env = scene if name == "scene" else PursuitEnv(EnvConfig(physics_variant=name), check_placement=False)
-        rows = report["calibration"][name] = {}
-        for policy in POLICIES:
-            summary = evaluate(env, RULES[policy](env), episodes=args.episodes, seed=args.seed)
-            rows[policy] = {fig: dict(zip(("mean", "low", "high"), interval(summary, fig), strict=True))
-                            for fig in FIGURES}
-            if name != "scene":
-                ref = report["calibration"]["scene"][policy]
-                for fig, row in rows[policy].items():
-                    row["inside_scene_interval"] = bool(ref[fig]["low"] <= row["mean"] <= ref[fig]["high"])
+        rows = report["calibration"][name] = figures(env, args.episodes, args.seed)
+        moved = [] if name == "scene" else outside(report["calibration"]["scene"], rows)
+        for policy, row in rows.items():
+            for fig, r in row.items():
+                if name != "scene":
+                    r["inside_scene_interval"] = f"{policy} {fig}" not in moved
             print(f"{name:20s} {policy:7s} " + "  ".join(
-                f"{FIGURES[f]} {r['mean']:.4f} [{r['low']:.4f}, {r['high']:.4f}]"
+                f"{SHORT[f]} {r['mean']:.4f} [{r['low']:.4f}, {r['high']:.4f}]"
                 + ("" if "inside_scene_interval" not in r else (" in" if r["inside_scene_interval"] else " OUT"))
-                for f, r in rows[policy].items()), flush=True)
+                for f, r in row.items()), flush=True)
     report["wall_s"] = time.perf_counter() - t0
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=1))

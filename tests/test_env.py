@@ -537,17 +537,16 @@ def test_the_default_physics_keeps_the_calibration_figures(env, method):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", [v for v in CALIBRATED_VARIANTS if v != "scene"])
-def test_each_calibrated_physics_variant_keeps_the_calibration_figures(variant):
-    """The variants an override may choose (`CALIBRATED_VARIANTS`) hold the same pins."""
-    from mjx_pursuit.runs.evaluate import RULES, evaluate
+def test_each_calibrated_physics_variant_keeps_the_calibration_inside_its_intervals(env):
+    """The variants an override may choose (`CALIBRATED_VARIANTS`) leave random, chase and
+    APF on 1000 episodes at the calibration seed inside the scene's 95 % intervals, and a
+    variant with wider margins (`substeps3`) does not."""
+    from mjx_pursuit.studies.calibration import figures, outside
 
-    env = PursuitEnv(EnvConfig(physics_variant=variant), check_placement=False)
-    for method, (captures, collisions, length) in CALIBRATION_PIN.items():
-        got = evaluate(env, RULES[method](env), episodes=128, seed=11)
-        assert abs(got["success_rate"]["mean"] * 128 - captures) <= 1, (method, got["success_rate"])
-        assert got["collisions_per_episode"]["mean"] == pytest.approx(collisions, rel=0.01), method
-        assert got["episode_length"]["mean"] == pytest.approx(length, rel=0.01), method
+    reference = figures(env)
+    for variant in [v for v in CALIBRATED_VARIANTS if v != "scene"] + ["substeps3"]:
+        moved = outside(reference, figures(PursuitEnv(EnvConfig(physics_variant=variant), check_placement=False)))
+        assert bool(moved) == (variant == "substeps3"), (variant, moved)
 
 
 def test_slot_expert_spreads_pursuers_round_the_evader():

@@ -141,3 +141,32 @@ def run_calibration(out: str | Path, episodes: int = 1000, only: Iterable[int] |
         (out / "calibration.json").write_text(json.dumps(rows, indent=2))
         (out / "calibration.md").write_text(to_markdown(rows) + "\n")
     return rows
+
+
+CHECKED_POLICIES = ("random", "chase", "apf")
+CHECKED_FIGURES = ("success_rate", "collisions_per_episode", "episode_length")
+"""What a physics change must leave inside the calibration's intervals (SPEC §1a)."""
+
+
+def figures(env, episodes: int = 1000, seed: int = 11) -> dict:
+    """The calibration figures of `env` (random, chase, APF on the held-out episodes of
+    the calibration seed): {policy: {figure: {mean, low, high}}}, each with its 95 %
+    normal-approximation interval."""
+    from mjx_pursuit.runs.evaluate import RULES, evaluate
+
+    out = {}
+    for policy in CHECKED_POLICIES:
+        summary = evaluate(env, RULES[policy](env), episodes=episodes, seed=seed)
+        out[policy] = {}
+        for name in CHECKED_FIGURES:
+            mean, std = summary[name]["mean"], summary[name]["std"]
+            half = 1.96 * std / np.sqrt(summary["episodes"])
+            out[policy][name] = {"mean": mean, "low": mean - half, "high": mean + half}
+    return out
+
+
+def outside(reference: dict, other: dict) -> list[str]:
+    """The figures of `other` whose means lie outside `reference`'s intervals, as
+    'policy figure' strings (empty: the calibration has not moved)."""
+    return [f"{policy} {name}" for policy, rows in other.items() for name, row in rows.items()
+            if not reference[policy][name]["low"] <= row["mean"] <= reference[policy][name]["high"]]
