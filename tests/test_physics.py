@@ -107,7 +107,7 @@ def test_a_body_that_sits_out_takes_no_kept_contact():
     assert physics.budget == 2 and physics.contact_pairs == 2
     body_on = jnp.asarray([True, False, False, True])
     pos = jnp.asarray([[0.94 - 1e-3, 0.0], [3.3, 3.0], [3.6, 3.0], [-0.5, 0.5]], jnp.float32)
-    c = physics.contacts(pos, jnp.asarray([[0.0, -0.5, 0.1]] * 3, jnp.float32), body_on)
+    c = jax.jit(physics.contacts)(pos, jnp.asarray([[0.0, -0.5, 0.1]] * 3, jnp.float32), body_on)
     lay = env.layout
     on_geoms = set(np.asarray(lay.body_geom)[np.asarray(body_on)].tolist())
     sat_out = set(np.asarray(lay.body_geom).tolist()) - on_geoms

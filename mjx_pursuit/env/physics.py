@@ -6,7 +6,9 @@ Obstacles are mocap bodies: each env's obstacle positions go into its `mocap_pos
 caps act through the control: in every substep the commanded acceleration is cut so the
 velocity at the substep's end is within the body's max speed. Bodies and obstacles that
 sit an episode out (`playing`) touch nothing: their geoms' contact margin is set so far
-below zero in that env's model that no contact of theirs is ever active.
+below zero in that env's model that no contact of theirs is ever active. Where the scene
+or the physics variant sets a contact budget (MJX keeps only the nearest contacts), their
+radius is set so far below zero too, so their contacts are never among the nearest.
 
 Every use of MJX's internals (`mujoco.mjx._src`, `Data._impl`) in the package is in this
 module, and `check_mjx` says whether the installed MJX still has each piece it relies on.
@@ -156,8 +158,8 @@ def solve_in_rounds(m: mjx.Model, d: mjx.Data, written_out_factor: bool = False)
 
     def converged(ctx):
         improvement = solver._rescale(m, d, ctx.prev_cost - ctx.cost)
-        gradient = solver._rescale(m, d, jnp.linalg.norm(ctx.grad))
-        return (improvement < m.opt.tolerance) | (gradient < m.opt.tolerance)
+        slope = solver._rescale(m, d, jnp.linalg.norm(ctx.grad))
+        return (improvement < m.opt.tolerance) | (slope < m.opt.tolerance)
 
     def iterate(ctx):
         ctx = solver._linesearch(m, d, ctx)
