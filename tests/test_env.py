@@ -508,6 +508,7 @@ def test_a_used_env_copies_and_pickles_without_its_jitted_functions(pass_env):
         assert other.n_agents == pass_env.n_agents and other.obs_size == pass_env.obs_size
 
 
+@pytest.mark.slow
 def test_improved_apf_beats_the_papers_apf(env):
     """On the same 64 held-out episodes of the default scene, the slot expert captures far
     more often than the paper's APF (1000 episodes at seed 11: 0.99 against 0.17)."""

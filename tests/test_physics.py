@@ -60,7 +60,8 @@ def test_constant_stages_equal_mjx_step(env):
         np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
 
 
-@pytest.mark.parametrize("solver,written_out", [("newton", False), ("newton", True), ("cg", False)])
+@pytest.mark.parametrize("solver,written_out", [("newton", False), ("newton", True),
+                                                pytest.param("cg", False, marks=pytest.mark.slow)])
 def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, written_out):
     """`solve_in_rounds` (mjx_substep='rounds', and 'fused' with Newton's Hessian factorised
     in plain JAX) gives MJX's solve: the same accelerations and constraint forces, with

@@ -29,7 +29,6 @@ PHYSICS_VARIANTS: dict[str, dict[str, float | int | str]] = {
     "contacts8": {"max_contacts": 8},
     "substeps4": {"substeps": 4, "margin": 0.0075, "ls_iterations": 1},
     "substeps3": {"substeps": 3, "margin": 0.01, "ls_iterations": 1},
-    "contacts12_substeps3": {"max_contacts": 12, "substeps": 3, "margin": 0.01, "ls_iterations": 1},
 }
 """Solver and contact settings that stand in for the scene's own (`EnvConfig.physics_variant`):
 `iterations`, `ls_iterations`, `solver` ('newton' or 'cg'): MuJoCo's `<option>`; `substeps`:
