@@ -217,11 +217,17 @@ def substeps(control_dt: float, physics_dt: float, path: str) -> int:
     return k
 
 
+def _budget_slot(model: mujoco.MjModel) -> int | None:
+    """Where in `numeric_data` the model's BUDGET numeric lies, or None without one."""
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
+    return None if i < 0 else int(model.numeric_adr[i])
+
+
 def contact_budget(model: mujoco.MjModel) -> int | None:
     """How many contacts MJX keeps per physics step of `model` (its BUDGET numeric, those
     of least distance), or None where it keeps one per candidate pair."""
-    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
-    value = -1 if i < 0 else int(model.numeric_data[model.numeric_adr[i]])
+    slot = _budget_slot(model)
+    value = -1 if slot is None else int(model.numeric_data[slot])
     return None if value < 0 else value
 
 
@@ -229,10 +235,10 @@ def with_contact_budget(model: mujoco.MjModel, path, count: int) -> mujoco.MjMod
     """`model` with MJX keeping its `count` nearest contacts per physics step: its own BUDGET
     numeric set to count, or, where it has none, the scene at `path` compiled again with
     one added (a compiled model cannot grow a numeric)."""
-    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
-    if i >= 0:
+    slot = _budget_slot(model)
+    if slot is not None:
         model = copy.copy(model)
-        model.numeric_data[model.numeric_adr[i]] = count
+        model.numeric_data[slot] = count
         return model
     spec = mujoco.MjSpec.from_file(str(path))
     spec.add_numeric(name=BUDGET, data=[count])
@@ -249,17 +255,14 @@ SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL
 
 def with_settings(model: mujoco.MjModel, settings: dict, control_dt: float) -> mujoco.MjModel:
     """A copy of `model` with the settings of a PHYSICS_VARIANTS entry (or `condim`, for
-    every colliding geom) in place of its own; `max_contacts` needs the model to have a
-    BUDGET numeric already (`with_contact_budget` adds one)."""
+    every colliding geom) in place of its own; `max_contacts` is left to
+    `with_contact_budget`, which must see the scene before `physics_model` does."""
     model = copy.copy(model)
     colliding = model.geom_contype + model.geom_conaffinity > 0
     for name, value in settings.items():
         if name == "max_contacts":
-            i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_NUMERIC, BUDGET)
-            if i < 0:
-                raise ValueError(f"the model has no {BUDGET} numeric to set; use with_contact_budget")
-            model.numeric_data[model.numeric_adr[i]] = value
-        elif name == "condim":
+            continue
+        if name == "condim":
             model.geom_condim[colliding] = value
         elif name == "margin":
             model.geom_margin[colliding] = value
@@ -288,10 +291,7 @@ class Physics:
 
     def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
         self.layout, self.config, self.source = layout, config, mj_model
-        settings = PHYSICS_VARIANTS[config.physics_variant]
-        if "max_contacts" in settings:
-            mj_model = with_contact_budget(mj_model, layout.path, settings["max_contacts"])
-        model = with_settings(physics_model(mj_model, layout), settings, config.control_dt)
+        model = self._model(PHYSICS_VARIANTS[config.physics_variant])
         if model.opt.disableflags & (mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT):
             raise SceneError(f"{layout.path}: contacts or constraints are disabled in <option><flag>; obstacles, "
                              "walls and bodies block only through them")
@@ -301,6 +301,13 @@ class Physics:
         self.radius = jnp.asarray(layout.body_radius)  # [N + K]
         self._build()
 
+    def _model(self, settings: dict) -> mujoco.MjModel:
+        """The model MJX steps: the scene as read, under `settings` (a PHYSICS_VARIANTS entry)."""
+        source = self.source
+        if "max_contacts" in settings:
+            source = with_contact_budget(source, self.layout.path, settings["max_contacts"])
+        return with_settings(physics_model(source, self.layout), settings, self.config.control_dt)
+
     def _use(self, model: mujoco.MjModel) -> None:
         """Step `model` (cylinder obstacles colliding as capsules, the variant's settings in
         place), `n_substeps` of its timestep per control step."""
@@ -308,6 +315,11 @@ class Physics:
         self.budget = contact_budget(model)
         """How many contacts MJX keeps per physics step (None: one per candidate pair)."""
         self.n_substeps = substeps(self.config.control_dt, model.opt.timestep, self.layout.path)
+
+    @property
+    def written_out(self) -> bool:
+        """Whether a control step has no loop inside (mjx_substep 'rounds' or 'fused')."""
+        return self.config.mjx_substep in ("rounds", "fused")
 
     @property
     def physics_dt(self) -> float:
@@ -319,7 +331,7 @@ class Physics:
         self.constant_stages = self.config.mjx_substep != "step" and constant_stages_blocker(self.model) is None
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         if self.constant_stages:
-            check_mjx(MJX_INTERNALS | (ROUNDS_INTERNALS if self.config.mjx_substep in ("rounds", "fused") else {}))
+            check_mjx(MJX_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
         check_mjx({}, self.template)
@@ -327,12 +339,8 @@ class Physics:
     def with_options(self, **options) -> Physics:
         """A copy whose model has other solver or contact settings, as a PHYSICS_VARIANTS
         entry names them (or `condim` of every colliding geom)."""
-        other, model = copy.copy(self), self.model
-        if "max_contacts" in options and self.budget is None:  # the scene compiled again with a budget
-            source = with_contact_budget(self.source, self.layout.path, options["max_contacts"])
-            model = with_settings(physics_model(source, self.layout), PHYSICS_VARIANTS[self.config.physics_variant],
-                                  self.config.control_dt)
-        other._use(with_settings(model, options, self.config.control_dt))
+        other = copy.copy(self)
+        other._use(self._model(PHYSICS_VARIANTS[self.config.physics_variant] | options))
         other._build()
         return other
 
@@ -408,7 +416,7 @@ class Physics:
             return self.substep(d, m), None
 
         d, _ = jax.lax.scan(substep, self.data(pos, vel, obstacles), None, length=self.n_substeps,
-                            unroll=self.config.mjx_substep in ("rounds", "fused"))
+                            unroll=self.written_out)
         return d.qpos[lay.qpos_adr], d.qvel[lay.qvel_adr]
 
     def pass_through(self, pos, vel, accel, cap, body_on=None):

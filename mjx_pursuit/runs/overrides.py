@@ -69,7 +69,7 @@ def apply_overrides(cfg, overrides: list[str]):
         if not sep:
             raise ValueError(f"override {item!r}: expected FIELD=VALUE")
         names = path.strip().split(".")
-        if names[0] == "env" and names[1:] not in ([f] for f in HOW_PHYSICS_RUNS):
+        if names[0] == "env" and (len(names) != 2 or names[1] not in HOW_PHYSICS_RUNS):
             raise ValueError(f"override {item!r}: the task (env.*) is frozen (docs/task.md); sweep the learning only "
                              f"(of env, only {' and '.join(HOW_PHYSICS_RUNS)} may be set)")
         if names == ["env", "physics_variant"] and text.strip() not in CALIBRATED_VARIANTS:
