@@ -22,6 +22,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -48,7 +49,14 @@ def piece_fn(env, piece: str):
     from mjx_pursuit.env.observation import sort_rows
 
     def starts(batch):
-        return jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+        """Placed bodies and obstacles [batch], moving at random: without `reset`, which
+        compiles the pieces timed here."""
+        keys = jax.random.split(jax.random.PRNGKey(0), batch)
+        on = jnp.ones((batch, env.n_agents + env.n_evaders + env.n_obstacles), bool)
+        pos, obstacles, _ = jax.jit(jax.vmap(env.placement.place))(keys, on)
+        vel = jax.random.uniform(jax.random.PRNGKey(2), pos.shape, minval=-1.0, maxval=1.0)
+        return SimpleNamespace(pos=pos, vel=vel, obstacles=obstacles, t=jnp.zeros(batch, jnp.int32),
+                               captured=jnp.zeros((batch, env.n_evaders), bool), body_on=on[:, :pos.shape[1]])
 
     def nearest(surface, feat, how):
         k = env.observer.obs.k_obstacles
@@ -84,7 +92,7 @@ def piece_fn(env, piece: str):
             d = jax.vmap(env.physics.data)(s.pos, s.vel, s.obstacles)
             return env.physics.substep, (d,)
         if piece == "step":
-            return env.step, (s, jnp.zeros((batch, env.n_agents), jnp.int32))
+            return env.step, (jax.vmap(env.reset)(keys), jnp.zeros((batch, env.n_agents), jnp.int32))
         raise ValueError(f"unknown piece {piece!r}; choose from {', '.join(PIECES)}")
 
     return build
