@@ -2,8 +2,9 @@
 envs of the swarm scene at N pursuers (bench_swarm's scenes; N = 0: the default scene).
 
 Pieces: `reset` (a fresh episode: placement, observation, global state), `place` (the
-spawn placement alone), `observe` (every pursuer's observation), `nearest_obstacles` (the
-nearest-obstacle ranking inside `observe`, as the env does it and by `lax.top_k`),
+spawn placement alone), `observe` (every pursuer's observation), `nearest_obstacles_ranks` /
+`_top_k` (the nearest-obstacle selection inside `observe`, `observation.nearest_rows`, by
+pairwise ranks and by `lax.top_k`),
 `global_state`, `substep` (one physics substep) and `step` (one control step). Each piece
 compiles in a process of its own under --timeout seconds, so one that XLA takes minutes
 over is reported as cut off and the others still run. Prints lower and compile seconds per
@@ -28,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-PIECES = ("reset", "place", "observe", "nearest_obstacles_env", "nearest_obstacles_top_k", "global_state",
+PIECES = ("reset", "place", "observe", "nearest_obstacles_ranks", "nearest_obstacles_top_k", "global_state",
           "substep", "step")
 
 
@@ -46,7 +47,7 @@ def piece_fn(env, piece: str):
     import jax
     import jax.numpy as jnp
 
-    from mjx_pursuit.env.observation import sort_rows
+    from mjx_pursuit.env.observation import nearest_rows
 
     def starts(batch):
         """Placed bodies and obstacles [batch], moving at random: without `reset`, which
@@ -57,12 +58,6 @@ def piece_fn(env, piece: str):
         vel = jax.random.uniform(jax.random.PRNGKey(2), pos.shape, minval=-1.0, maxval=1.0)
         return SimpleNamespace(pos=pos, vel=vel, obstacles=obstacles, t=jnp.zeros(batch, jnp.int32),
                                captured=jnp.zeros((batch, env.n_evaders), bool), body_on=on[:, :pos.shape[1]])
-
-    def nearest(surface, feat, how):
-        k = env.observer.obs.k_obstacles
-        if how == "env":
-            return sort_rows(surface, feat)[:, :k]
-        return jnp.take_along_axis(feat, jax.lax.top_k(-surface, k)[1][..., None], axis=1)
 
     def obstacle_inputs(s):
         rel = s.obstacles[:, None, :, :2] - s.pos[:, :env.n_agents, None]  # [B, N, M, 2]
@@ -83,8 +78,8 @@ def piece_fn(env, piece: str):
             return (lambda pos, vel, obs, cap, on: env.observe(pos, vel, obs, cap, on)), (
                 s.pos, s.vel, s.obstacles, s.captured, s.body_on)
         if piece.startswith("nearest_obstacles"):
-            how = piece.rsplit("_", 1)[-1] if piece.endswith("env") else "top_k"
-            return (lambda surface, feat: nearest(surface, feat, how)), obstacle_inputs(s)
+            by, k = piece.removeprefix("nearest_obstacles_"), env.obs_layout.k_obstacles
+            return (lambda surface, feat: nearest_rows(surface, feat, k, by)), obstacle_inputs(s)
         if piece == "global_state":
             return (lambda pos, vel, obs, t, cap, on: env.global_state(pos, vel, obs, t, cap, on)), (
                 s.pos, s.vel, s.obstacles, s.t, s.captured, s.body_on)

@@ -118,17 +118,34 @@ class StateLayout:
                            state[..., ends[2]:ends[3]].reshape(lead + (m, 3)), state[..., ends[3]:])
 
 
-def sort_rows(keys: jax.Array, values: jax.Array) -> jax.Array:
-    """values [R, M, F] reordered along M by ascending keys [R, M] (ties by index).
-    Ranks by pairwise comparison and a one-hot contraction: for the handful of obstacles
-    a scene has, cheaper under vmap than a sort or top_k (fused elementwise, no sort kernel)."""
-    m = keys.shape[-1]
-    idx = jnp.arange(m)
+RANK_LIMIT = 32
+"""The most candidates `nearest_rows` ranks by pairwise comparison; above it, `lax.top_k`
+selects. Pairwise ranks cost M^2 per row but fuse into elementwise code, far cheaper under
+vmap than a top_k for a scene's handful of obstacles; past 32 candidates XLA's CPU backend
+rewrites their reduction into a slower form and top_k wins (docs/performance.md)."""
+
+
+def rank_rows(keys: jax.Array) -> jax.Array:
+    """Each key's place [R, M] in its row of keys [R, M] in ascending order, ties by index:
+    by pairwise comparison."""
+    idx = jnp.arange(keys.shape[-1])
     before = (keys[:, None, :] < keys[:, :, None]) | (
         (keys[:, None, :] == keys[:, :, None]) & (idx[None, :] < idx[:, None]))  # [R, j, i]: i before j
-    rank = before.sum(-1)  # [R, M]
-    onehot = (rank[..., None] == idx).astype(values.dtype)  # [R, j, slot]
-    return (onehot[..., None] * values[:, :, None, :]).sum(axis=1)
+    return before.sum(-1)
+
+
+def nearest_rows(keys: jax.Array, values: jax.Array, k: int, by: str | None = None) -> jax.Array:
+    """values [R, M, F] of the k least keys [R, M] of each row, least first (ties by
+    index) -> [R, k, F]; `by` "ranks" (pairwise) or "top_k", both selecting the same rows
+    (None: ranks up to `RANK_LIMIT` candidates)."""
+    by = by or ("top_k" if keys.shape[-1] > RANK_LIMIT else "ranks")
+    if by not in ("ranks", "top_k"):
+        raise ValueError(f"nearest_rows: by must be 'ranks' or 'top_k', got {by!r}")
+    if by == "top_k":
+        pick = jax.lax.top_k(-keys, k)[1]
+    else:
+        pick = jnp.argmax(rank_rows(keys)[:, None, :] == jnp.arange(k)[None, :, None], axis=-1)  # [R, k]
+    return jnp.take_along_axis(values, pick[..., None], axis=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -182,7 +199,7 @@ class Observer:
             surface = jnp.linalg.norm(rel_o, axis=-1) - obstacles[None, :, 2]  # [N, M]
             feat = jnp.concatenate(
                 [rel_o, jnp.broadcast_to(obstacles[None, :, 2:], (n, m, 1)), surface[..., None]], axis=-1)  # [N, M, 4]
-            feat = sort_rows(surface, feat)[:, :lay.k_obstacles]  # nearest first, [N, K, 4]
+            feat = nearest_rows(surface, feat, lay.k_obstacles)  # nearest first, [N, K, 4]
             seen = feat[..., :3] * (feat[..., 3:] <= self.sensing_range)
         obs = lay.join(own, others, seen, evaders).astype(jnp.float32)
         return jnp.where(body_on[:n, None], obs, 0.0)
