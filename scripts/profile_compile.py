@@ -7,8 +7,8 @@ spawn placement alone), `observe` (every pursuer's observation), `nearest_obstac
 pairwise ranks and by `lax.top_k`),
 `global_state`, `substep` (one physics substep) and `step` (one control step). Each piece
 compiles in a process of its own under --timeout seconds, so one that XLA takes minutes
-over is reported as cut off and the others still run. Prints lower and compile seconds per
-piece and writes JSON.
+over is reported as cut off and the others still run. Prints lower and compile seconds and
+the best of 5 calls per piece, and writes JSON.
 
     python scripts/profile_compile.py [--pursuers 0,32,64] [--batch 64] [--timeout 300]
                                       [--pieces reset,place,...] [--out outputs/profile_compile.json]
@@ -94,15 +94,21 @@ def piece_fn(env, piece: str):
 
 
 def measure_one(n: int, piece: str, batch: int) -> dict:
-    """Lower and compile `piece` of the N-pursuer scene's env vmapped over `batch` envs."""
+    """Lower, compile and run `piece` of the N-pursuer scene's env vmapped over `batch` envs."""
     import jax
     fn, args = piece_fn(_env(n), piece)(batch)
     t0 = time.perf_counter()
     lowered = jax.jit(jax.vmap(fn)).lower(*args)
     t1 = time.perf_counter()
-    lowered.compile()
+    compiled = lowered.compile()
     t2 = time.perf_counter()
-    return {"lower_s": t1 - t0, "compile_s": t2 - t1}
+    jax.block_until_ready(compiled(*args))
+    runs = []
+    for _ in range(5):
+        t3 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t3)
+    return {"lower_s": t1 - t0, "compile_s": t2 - t1, "run_ms_best": 1e3 * min(runs)}
 
 
 def main(argv=None) -> dict:
@@ -110,7 +116,8 @@ def main(argv=None) -> dict:
     p.add_argument("--pursuers", default="0,32,64", help="swarm sizes N (0: the default scene)")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--pieces", default=",".join(PIECES))
-    p.add_argument("--timeout", type=float, default=300, help="seconds a piece may take to compile")
+    p.add_argument("--timeout", type=float, default=300,
+                   help="seconds the process of one piece may take (building the env, compiling, running)")
     p.add_argument("--out", default="outputs/profile_compile.json")
     p.add_argument("--one", nargs=2, metavar=("N", "PIECE"), help=argparse.SUPPRESS)  # the worker's call
     args = p.parse_args(argv)
@@ -136,8 +143,9 @@ def main(argv=None) -> dict:
                 row = {"status": "cut off", "after_s": args.timeout}
             row.update(pursuers=n, piece=piece, batch=args.batch, wall_s=time.perf_counter() - t0)
             rows.append(row)
-            shown = f"{row['compile_s']:8.1f} s (lower {row['lower_s']:.1f} s)" if row["status"] == "ok" else \
-                f"{row['status']} {row.get('error', '')}"
+            ok = row["status"] == "ok"
+            shown = (f"compile {row['compile_s']:6.1f} s (lower {row['lower_s']:.1f} s), "
+                     f"run {row['run_ms_best']:8.2f} ms") if ok else f"{row['status']} {row.get('error', '')}"
             print(f"N={n:<3} {piece:<26} {shown}", flush=True)
             report = {"device": str(jax.devices()[0]), "batch": args.batch, "rows": rows}
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
