@@ -30,6 +30,7 @@ import glob
 import importlib.metadata
 import os
 import platform
+import re
 import statistics
 import time
 
@@ -247,6 +248,16 @@ def kernel_kind(name: str) -> str:
     if "fusion" in low or "reduce" in low or "scatter" in low or "gather" in low or "loop" in low:
         return "fusion"
     return "other"
+
+
+def hlo_op(hlo_text: str, name: str) -> dict:
+    """What the instruction `name` of a compiled module's HLO text computes: its shape and
+    the JAX op it came from (empty where the name is not an instruction there)."""
+    m = re.search(r"%" + re.escape(name) + r" = (\S+) [\w-]+\((.*)", hlo_text)
+    if not m:
+        return {}
+    op = re.search(r'op_name="([^"]*)"', m.group(2))
+    return {"shape": m.group(1), "op": op.group(1) if op else ""}
 
 
 def trace_summary(trace_dir: str, top: int = 25) -> dict:

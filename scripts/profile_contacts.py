@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+import benchlib  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
@@ -45,9 +46,14 @@ def states(env: PursuitEnv, batch: int, physics=None):
     return d.replace(ctrl=ctrl)
 
 
+def scanned(fn, steps: int):
+    """`fn` vmapped and applied `steps` times in one `lax.scan`, jitted."""
+    return jax.jit(lambda d: jax.lax.scan(lambda d, _: (jax.vmap(fn)(d), None), d, None, length=steps)[0])
+
+
 def time_fn(fn, d, steps: int, repeats: int = 3) -> dict:
     """Best seconds per substep-call over `repeats` calls of a scan of `steps` applications."""
-    run = jax.jit(lambda d: jax.lax.scan(lambda d, _: (jax.vmap(fn)(d), None), d, None, length=steps)[0])
+    run = scanned(fn, steps)
     t0 = time.perf_counter()
     compiled = run.lower(d).compile()
     compile_s = time.perf_counter() - t0
@@ -60,11 +66,30 @@ def time_fn(fn, d, steps: int, repeats: int = 3) -> dict:
     return {"compile_s": compile_s, "best_s": min(times), "per_substep_s": min(times) / steps}
 
 
+def kernels(fn, d, steps: int, top: int, trace_dir: str) -> dict:
+    """The kernels (on a CPU: XLA's ops) that took the most time in one traced call of
+    `scanned(fn, steps)`, summed by name (`benchlib.trace_summary`), each with the shape
+    and JAX op it computes (`benchlib.hlo_op`). On a CPU a `while` row holds the ops of
+    its body too."""
+    compiled = scanned(fn, steps).lower(d).compile()
+    jax.block_until_ready(compiled(d))
+    with jax.profiler.trace(trace_dir):
+        jax.block_until_ready(compiled(d))
+    summary = benchlib.trace_summary(trace_dir, top)
+    hlo = compiled.as_text()
+    for row in summary["top"]:
+        row.update(benchlib.hlo_op(hlo, row["name"]))
+    return summary
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batch", type=int, default=65536 if jax.default_backend() == "gpu" else 1024)
     p.add_argument("--steps", type=int, default=20, help="substeps per timed call")
     p.add_argument("--scene", default=None)
+    p.add_argument("--kernels", type=int, default=0, metavar="K",
+                   help="also trace the env substep and report its K costliest kernels, then stop")
+    p.add_argument("--trace-dir", default="outputs/profile_contacts_trace")
     p.add_argument("--out", default="outputs/profile_contacts.json")
     args = p.parse_args()
     env = PursuitEnv(EnvConfig(scene=args.scene), check_placement=False)
@@ -92,6 +117,15 @@ def main():
               f"(compile {res['compile_s']:.1f} s)", flush=True)
         out.write_text(json.dumps(report, indent=2))
 
+    if args.kernels:
+        report["kernels"] = got = kernels(physics.substep, d, args.steps, args.kernels, args.trace_dir)
+        out.write_text(json.dumps(report, indent=2))
+        substeps = args.steps
+        for row in got["top"]:
+            print(f"{row['ms'] / substeps:8.3f} ms per substep {row['count'] // substeps:>3}x  {row['name']:<32} "
+                  f"{row.get('shape', ''):<26} {row.get('op', '')[-70:]}")
+        print(f"wrote {out}")
+        return
     for how, label in (("rounds", "solver in rounds"), ("fused", "solver in rounds, Cholesky in JAX")):
         other = PursuitEnv(EnvConfig(scene=args.scene, mjx_substep=how), check_placement=False).physics
         pieces[f"env substep, {label}"] = other.substep
