@@ -20,9 +20,8 @@
 #      (e.g. "--scene FILE"), DEMOS_OUT is its run folder (default /tmp/demos)
 #   C  the swarm's compile at SWARM_N (default 32) on SWARM_BATCH envs: each env piece alone
 #      (scripts/profile_compile.py, PIECE_S seconds each, default 90), then, COMPILE_S
-#      seconds each (default 150), the env step with XLA's modules named like its slow one
-#      and the reset after XLA's passes dumped (OUT/slow_modules.tgz), then env step and
-#      MAPPO iteration with XLA's autotuning off
+#      seconds each (default 150), the env step with XLA's autotuning off and the reset's
+#      optimised HLO dumped (OUT/slow_modules.tgz), then env step and MAPPO iteration as run
 #   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
@@ -94,22 +93,21 @@ if [[ $parts == *S* ]]; then
     --steps 10 --train-batch ${SWARM_TRAIN_BATCH:-2048} --out "$out/bench_swarm.json" > "$out/bench_swarm.log" 2>&1; quiet "$out/bench_swarm.log" 8
 fi
 if [[ $parts == *C* ]]; then
-  # The swarm's compile at SWARM_N: each env piece alone; the env step with XLA's modules
-  # named like its slow one and the reset dumped (the reset's optimised HLO is written before
-  # code generation, where the slow compile was, so a cut-off run keeps it); then env step
-  # and MAPPO iteration with XLA's autotuning off.
+  # The swarm's compile at SWARM_N: each env piece alone; the env step with autotuning off
+  # and the reset's modules dumped (with autotuning off XLA writes the reset's optimised HLO
+  # before code generation, where its slow compile was, so a cut-off run keeps it); then env
+  # step and MAPPO iteration as a user runs them, autotuning on.
   timeout $(( ${PIECE_S:-90} * 6 + 60 )) python3 scripts/profile_compile.py --pursuers ${SWARM_N:-32} \
     --batch ${SWARM_BATCH:-8192} --timeout ${PIECE_S:-90} --pieces place,nearest_obstacles_ranks,nearest_obstacles_top_k,observe,global_state,reset \
     --out "$out/profile_compile.json" > "$out/profile_compile.log" 2>&1; quiet "$out/profile_compile.log" 8
-  timeout ${COMPILE_S:-150} env XLA_FLAGS="${XLA_FLAGS:-} --xla_dump_to=/tmp/slow_modules --xla_dump_hlo_module_re=.*reduce_fusion.*|jit_reset" \
+  timeout ${COMPILE_S:-150} env XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0 --xla_dump_to=/tmp/slow_modules --xla_dump_hlo_module_re=jit_reset" \
     python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
-    --no-train --out "$out/swarm_compile.json" > "$out/swarm_compile.log" 2>&1
-  quiet "$out/swarm_compile.log" 6
-  [[ -d /tmp/slow_modules ]] && (cd /tmp && find slow_modules -type f ! -name "*config.pbtxt" -size -20M | head -40 | tar czf "$out/slow_modules.tgz" -T -)
-  timeout ${COMPILE_S:-150} env XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=0" \
-    python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
-    --train-batch ${SWARM_TRAIN_BATCH:-8192} --out "$out/swarm_compile_no_autotune.json" > "$out/swarm_compile_no_autotune.log" 2>&1
+    --no-train --out "$out/swarm_compile_no_autotune.json" > "$out/swarm_compile_no_autotune.log" 2>&1
   quiet "$out/swarm_compile_no_autotune.log" 6
+  [[ -d /tmp/slow_modules ]] && (cd /tmp && find slow_modules -type f ! -name "*config.pbtxt" -size -20M | head -40 | tar czf "$out/slow_modules.tgz" -T -)
+  timeout ${COMPILE_S:-150} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
+    --train-batch ${SWARM_TRAIN_BATCH:-8192} --out "$out/swarm_compile.json" > "$out/swarm_compile.log" 2>&1
+  quiet "$out/swarm_compile.log" 6
 fi
 # swarm NAME RUN SECONDS INIT ENT BUILDER-ARGS...: train (or resume) one swarm run, entropy
 # coefficient ENT (empty: the preset's), and archive it.
