@@ -104,7 +104,7 @@ if [[ $parts == *C* ]]; then
     python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
     --no-train --out "$out/swarm_compile_no_autotune.json" > "$out/swarm_compile_no_autotune.log" 2>&1
   quiet "$out/swarm_compile_no_autotune.log" 6
-  [[ -d /tmp/slow_modules ]] && (cd /tmp && find slow_modules -type f ! -name "*config.pbtxt" -size -20M | head -40 | tar czf "$out/slow_modules.tgz" -T -)
+  [[ -d /tmp/slow_modules ]] && (cd /tmp && find slow_modules -type f -name "*jit_reset*optimizations*.txt" ! -name "*buffer-assignment*" ! -name "*memory-usage*" -size -40M | tar czf "$out/slow_modules.tgz" -T -)
   timeout ${COMPILE_S:-150} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} --steps 5 \
     --train-batch ${SWARM_TRAIN_BATCH:-8192} --out "$out/swarm_compile.json" > "$out/swarm_compile.log" 2>&1
   quiet "$out/swarm_compile.log" 6
