@@ -3,7 +3,7 @@ envs of the swarm scene at N pursuers (bench_swarm's scenes; N = 0: the default 
 
 Pieces: `reset` (a fresh episode: placement, observation, global state), `place` (the
 spawn placement alone), `observe` (every pursuer's observation), `nearest_obstacles_ranks` /
-`_top_k` (the nearest-obstacle selection inside `observe`, `observation.nearest_rows`, by
+`_top_k` (the nearest-obstacle selection inside `observe`, `observation.nearest`, by
 pairwise ranks and by `lax.top_k`),
 `global_state`, `substep` (one physics substep) and `step` (one control step). Each piece
 compiles in a process of its own under --timeout seconds, so one that XLA takes minutes
@@ -47,7 +47,7 @@ def piece_fn(env, piece: str):
     import jax
     import jax.numpy as jnp
 
-    from mjx_pursuit.env.observation import nearest_rows
+    from mjx_pursuit.env.observation import nearest, take_rows
 
     def starts(batch):
         """Placed bodies and obstacles [batch], moving at random: without `reset`, which
@@ -79,7 +79,7 @@ def piece_fn(env, piece: str):
                 s.pos, s.vel, s.obstacles, s.captured, s.body_on)
         if piece.startswith("nearest_obstacles"):
             by, k = piece.removeprefix("nearest_obstacles_"), env.obs_layout.k_obstacles
-            return (lambda surface, feat: nearest_rows(surface, feat, k, by)), obstacle_inputs(s)
+            return (lambda surface, feat: take_rows(feat, nearest(surface, k, by))), obstacle_inputs(s)
         if piece == "global_state":
             return (lambda pos, vel, obs, t, cap, on: env.global_state(pos, vel, obs, t, cap, on)), (
                 s.pos, s.vel, s.obstacles, s.t, s.captured, s.body_on)

@@ -10,7 +10,7 @@ from conftest import assert_steps_as_c_mujoco
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import CALIBRATED_VARIANTS, EnvConfig
-from mjx_pursuit.env.observation import RANK_LIMIT, nearest_rows
+from mjx_pursuit.env.observation import RANK_LIMIT, nearest
 from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
 from mjx_pursuit.env.rules import surrounded
 from mjx_pursuit.scene.builder import build_xml, write_scene
@@ -249,16 +249,14 @@ def test_obstacles_beyond_sensing_range_are_zero_padded(env):
 
 
 @pytest.mark.parametrize("m", [6, RANK_LIMIT + 8])
-def test_nearest_rows_by_ranks_and_by_top_k_pick_the_least_keys_ties_by_index(m):
-    """Both ways of selecting the nearest obstacles give a stable argsort's first k rows,
+def test_nearest_by_ranks_and_by_top_k_pick_the_least_keys_ties_by_index(m):
+    """Both ways of picking what a pursuer senses nearest give a stable argsort's first k,
     on either side of the limit where the env switches between them."""
     keys = jnp.round(jax.random.uniform(jax.random.PRNGKey(m), (5, m)), 1)  # rounded: many ties
-    values = jax.random.normal(jax.random.PRNGKey(1), (5, m, 3))
-    want = np.take_along_axis(np.asarray(values), np.argsort(np.asarray(keys), axis=1, kind="stable")[:, :4, None],
-                              axis=1)
+    keys = keys.at[0, :3].set(jnp.inf)  # as for bodies that sit out
+    want = np.argsort(np.asarray(keys), axis=1, kind="stable")[:, :4]
     for by in ("ranks", "top_k", None):
-        np.testing.assert_array_equal(np.asarray(jax.jit(nearest_rows, static_argnums=(2, 3))(keys, values, 4, by)),
-                                      want)
+        np.testing.assert_array_equal(np.asarray(jax.jit(nearest, static_argnums=(1, 2))(keys, 4, by)), want)
 
 
 def test_collision_count_and_penalty_on_hand_built_contact_states(env):

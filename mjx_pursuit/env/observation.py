@@ -119,7 +119,7 @@ class StateLayout:
 
 
 RANK_LIMIT = 32
-"""The most candidates `nearest_rows` ranks by pairwise comparison; above it, `lax.top_k`
+"""The most candidates `nearest` ranks by pairwise comparison; above it, `lax.top_k`
 selects. Pairwise ranks cost M^2 per row but fuse into elementwise code, far cheaper under
 vmap than a top_k for a scene's handful of obstacles; past 32 candidates XLA's CPU backend
 rewrites their reduction into a slower form and top_k wins (docs/performance.md)."""
@@ -134,18 +134,21 @@ def rank_rows(keys: jax.Array) -> jax.Array:
     return before.sum(-1)
 
 
-def nearest_rows(keys: jax.Array, values: jax.Array, k: int, by: str | None = None) -> jax.Array:
-    """values [R, M, F] of the k least keys [R, M] of each row, least first (ties by
-    index) -> [R, k, F]; `by` "ranks" (pairwise) or "top_k", both selecting the same rows
-    (None: ranks up to `RANK_LIMIT` candidates)."""
+def nearest(keys: jax.Array, k: int, by: str | None = None) -> jax.Array:
+    """The indices [R, k] of the k least keys [R, M] of each row, least first, ties by
+    index; `by` "ranks" (pairwise) or "top_k", both picking the same (None: ranks up to
+    `RANK_LIMIT` candidates). What each pursuer senses nearest goes through here."""
     by = by or ("top_k" if keys.shape[-1] > RANK_LIMIT else "ranks")
     if by not in ("ranks", "top_k"):
-        raise ValueError(f"nearest_rows: by must be 'ranks' or 'top_k', got {by!r}")
+        raise ValueError(f"nearest: by must be 'ranks' or 'top_k', got {by!r}")
     if by == "top_k":
-        pick = jax.lax.top_k(-keys, k)[1]
-    else:
-        pick = jnp.argmax(rank_rows(keys)[:, None, :] == jnp.arange(k)[None, :, None], axis=-1)  # [R, k]
-    return jnp.take_along_axis(values, pick[..., None], axis=1)
+        return jax.lax.top_k(-keys, k)[1]
+    return jnp.argmax(rank_rows(keys)[:, None, :] == jnp.arange(k)[None, :, None], axis=-1)
+
+
+def take_rows(values: jax.Array, pick: jax.Array) -> jax.Array:
+    """values [R, M, ...] at the indices pick [R, k] of each row -> [R, k, ...]."""
+    return jnp.take_along_axis(values, pick.reshape(pick.shape + (1,) * (values.ndim - 2)), axis=1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,7 +181,7 @@ class Observer:
         others_idx = jnp.array([[j for j in range(n) if j != i] for i in range(n)], jnp.int32).reshape(n, n - 1)
         if self.nearest_others:  # the nearest playing ones, nearest first
             gap = jnp.where(body_on[others_idx], jnp.linalg.norm(p[others_idx] - p[:, None], axis=-1), jnp.inf)
-            others_idx = jnp.take_along_axis(others_idx, jax.lax.top_k(-gap, lay.n_others)[1], axis=1)
+            others_idx = take_rows(others_idx, nearest(gap, lay.n_others))
         rel_p = p[others_idx] - p[:, None]  # [N, n_others, 2]
         rel_v = v[others_idx] - v[:, None]
         others = jnp.concatenate([rel_p, rel_v, self.radius[others_idx][..., None]], axis=-1)  # [N, n_others, 5]
@@ -190,8 +193,7 @@ class Observer:
         evaders = jnp.where(captured[None, :, None], 0.0, evaders)
         if self.nearest_evaders:  # the nearest free ones, nearest first (zero rows if fewer)
             gap = jnp.where(captured[None], jnp.inf, jnp.linalg.norm(evaders[..., :2], axis=-1))  # [N, K]
-            pick = jax.lax.top_k(-gap, lay.n_evaders)[1]
-            evaders = jnp.take_along_axis(evaders, pick[..., None], axis=1)
+            evaders = take_rows(evaders, nearest(gap, lay.n_evaders))
         seen = jnp.zeros((n, 0, ObsLayout.OBSTACLE), jnp.float32)
         if lay.k_obstacles:
             m = obstacles.shape[0]
@@ -199,7 +201,7 @@ class Observer:
             surface = jnp.linalg.norm(rel_o, axis=-1) - obstacles[None, :, 2]  # [N, M]
             feat = jnp.concatenate(
                 [rel_o, jnp.broadcast_to(obstacles[None, :, 2:], (n, m, 1)), surface[..., None]], axis=-1)  # [N, M, 4]
-            feat = nearest_rows(surface, feat, lay.k_obstacles)  # nearest first, [N, K, 4]
+            feat = take_rows(feat, nearest(surface, lay.k_obstacles))  # nearest first, [N, K, 4]
             seen = feat[..., :3] * (feat[..., 3:] <= self.sensing_range)
         obs = lay.join(own, others, seen, evaders).astype(jnp.float32)
         return jnp.where(body_on[:n, None], obs, 0.0)
