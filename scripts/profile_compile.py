@@ -5,7 +5,8 @@ Pieces: `reset` (a fresh episode: placement, observation, global state), `place`
 spawn placement alone), `observe` (every pursuer's observation), `nearest_obstacles_ranks` /
 `_top_k` (the nearest-obstacle selection inside `observe`, `observation.nearest`, by
 pairwise ranks and by `lax.top_k`),
-`global_state`, `substep` (one physics substep) and `step` (one control step). Each piece
+`global_state`, `substep` (one physics substep) and `step` (one control step; its inputs
+come from `reset`, so its process compiles the reset too, untimed). Each piece
 compiles in a process of its own under --timeout seconds, so one that XLA takes minutes
 over is reported as cut off and the others still run. Prints lower and compile seconds and
 the best of 5 calls per piece, and writes JSON.
@@ -47,39 +48,35 @@ def piece_fn(env, piece: str):
     import jax
     import jax.numpy as jnp
 
-    from mjx_pursuit.env.observation import nearest, take_rows
+    from mjx_pursuit.env.observation import nearest, obstacle_features, take_rows
+
+    def all_on(batch):
+        """Every body and obstacle in play [batch, N + K + M]."""
+        return jnp.ones((batch, env.n_agents + env.n_evaders + env.n_obstacles), bool)
 
     def starts(batch):
         """Placed bodies and obstacles [batch], moving at random: without `reset`, which
         compiles the pieces timed here."""
-        keys = jax.random.split(jax.random.PRNGKey(0), batch)
-        on = jnp.ones((batch, env.n_agents + env.n_evaders + env.n_obstacles), bool)
+        keys, on = jax.random.split(jax.random.PRNGKey(0), batch), all_on(batch)
         pos, obstacles, _ = jax.jit(jax.vmap(env.placement.place))(keys, on)
         vel = jax.random.uniform(jax.random.PRNGKey(2), pos.shape, minval=-1.0, maxval=1.0)
         return SimpleNamespace(pos=pos, vel=vel, obstacles=obstacles, t=jnp.zeros(batch, jnp.int32),
                                captured=jnp.zeros((batch, env.n_evaders), bool), body_on=on[:, :pos.shape[1]])
-
-    def obstacle_inputs(s):
-        rel = s.obstacles[:, None, :, :2] - s.pos[:, :env.n_agents, None]  # [B, N, M, 2]
-        surface = jnp.linalg.norm(rel, axis=-1) - s.obstacles[:, None, :, 2]
-        feat = jnp.concatenate([rel, jnp.broadcast_to(s.obstacles[:, None, :, 2:], surface.shape + (1,)),
-                                surface[..., None]], -1)
-        return surface, feat
 
     def build(batch):
         keys = jax.random.split(jax.random.PRNGKey(1), batch)
         if piece == "reset":
             return env.reset, (keys,)
         if piece == "place":
-            on = jnp.ones((batch, env.n_agents + env.n_evaders + env.n_obstacles), bool)
-            return env.placement.place, (keys, on)
+            return env.placement.place, (keys, all_on(batch))
         s = starts(batch)
         if piece == "observe":
             return (lambda pos, vel, obs, cap, on: env.observe(pos, vel, obs, cap, on)), (
                 s.pos, s.vel, s.obstacles, s.captured, s.body_on)
         if piece.startswith("nearest_obstacles"):
             by, k = piece.removeprefix("nearest_obstacles_"), env.obs_layout.k_obstacles
-            return (lambda surface, feat: take_rows(feat, nearest(surface, k, by))), obstacle_inputs(s)
+            inputs = jax.vmap(obstacle_features)(s.pos[:, :env.n_agents], s.obstacles)
+            return (lambda surface, feat: take_rows(feat, nearest(surface, k, by))), inputs
         if piece == "global_state":
             return (lambda pos, vel, obs, t, cap, on: env.global_state(pos, vel, obs, t, cap, on)), (
                 s.pos, s.vel, s.obstacles, s.t, s.captured, s.body_on)

@@ -151,6 +151,16 @@ def take_rows(values: jax.Array, pick: jax.Array) -> jax.Array:
     return jnp.take_along_axis(values, pick.reshape(pick.shape + (1,) * (values.ndim - 2)), axis=1)
 
 
+def obstacle_features(p: jax.Array, obstacles: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Each pursuer's view of every obstacle, for pursuer positions p [N, 2] and obstacles
+    [M, 3]: the distance to its surface [N, M] and the features [N, M, 4] (relative x, y,
+    radius, surface distance)."""
+    rel = obstacles[None, :, :2] - p[:, None]  # [N, M, 2]
+    surface = jnp.linalg.norm(rel, axis=-1) - obstacles[None, :, 2]
+    radius = jnp.broadcast_to(obstacles[None, :, 2:], surface.shape + (1,))
+    return surface, jnp.concatenate([rel, radius, surface[..., None]], axis=-1)
+
+
 @dataclasses.dataclass(frozen=True)
 class Observer:
     """Builds the observations and the global state of one scene. radius, max_speed:
@@ -196,11 +206,7 @@ class Observer:
             evaders = take_rows(evaders, nearest(gap, lay.n_evaders))
         seen = jnp.zeros((n, 0, ObsLayout.OBSTACLE), jnp.float32)
         if lay.k_obstacles:
-            m = obstacles.shape[0]
-            rel_o = obstacles[None, :, :2] - p[:, None]  # [N, M, 2]
-            surface = jnp.linalg.norm(rel_o, axis=-1) - obstacles[None, :, 2]  # [N, M]
-            feat = jnp.concatenate(
-                [rel_o, jnp.broadcast_to(obstacles[None, :, 2:], (n, m, 1)), surface[..., None]], axis=-1)  # [N, M, 4]
+            surface, feat = obstacle_features(p, obstacles)
             feat = take_rows(feat, nearest(surface, lay.k_obstacles))  # nearest first, [N, K, 4]
             seen = feat[..., :3] * (feat[..., 3:] <= self.sensing_range)
         obs = lay.join(own, others, seen, evaders).astype(jnp.float32)
