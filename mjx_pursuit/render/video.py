@@ -142,10 +142,12 @@ def _overlay_lines(episode: Episode, t: int) -> list[tuple[str, tuple[int, int, 
 
 
 def render_episode(env: PursuitEnv, episode: Episode, width: int = 480, height: int = 480, *,
-                   trails: bool = True, overlay: bool = True) -> np.ndarray:
+                   trails: bool = True, overlay: bool = True, shadows: bool = False) -> np.ndarray:
     """Frames uint8 [T + 1, height, width, 3] of an episode from the `top` camera: the
     scene with its obstacles, each body's trail and start square, and a text overlay of
-    the step, the capture status and the collision count."""
+    the step, the capture status and the collision count. Shadows are off by default: the
+    light is overhead, so they hide under the bodies, and they are most of a software
+    renderer's time per frame (scripts/bench_render.py)."""
     choose_gl_backend()
     lay = env.layout
     model = _episode_model(env, episode)
@@ -158,6 +160,7 @@ def render_episode(env: PursuitEnv, episode: Episode, width: int = 480, height: 
     frames = np.empty((episode.length + 1, height, width, 3), np.uint8)
     text_size = max(8, round(height / 30))
     with mujoco.Renderer(model, height, width) as renderer:
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         for t in range(episode.length + 1):
             data.qpos[lay.qpos_adr] = episode.pos[t]
             data.qvel[lay.qvel_adr] = episode.vel[t]
