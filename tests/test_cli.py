@@ -12,6 +12,7 @@ import pytest
 from mjx_pursuit.cli import main
 
 
+@pytest.mark.slow
 def test_eval_prints_the_json_summary(capsys, tmp_path):
     from mjx_pursuit.scene.builder import write_scene
 

@@ -72,7 +72,7 @@ def _drive(env, start, vel, accel, obstacles, steps):
 _PARKED = [[-0.85, 0.85], [-0.85, -0.85], [0.85, 0.85]]
 
 
-@pytest.mark.parametrize("shape", ["cylinder", "box"])
+@pytest.mark.parametrize("shape", ["cylinder", pytest.param("box", marks=pytest.mark.slow)])
 def test_pursuer_stops_at_an_obstacle_and_slides_past_it(env, tmp_path, shape):
     """Driven straight at obstacle0 it stops at the surface (the cylinder collides as a
     capsule; the box as MuJoCo collides boxes); driven along a line that grazes it, it
@@ -536,7 +536,7 @@ CALIBRATION_PIN = {"apf": (21, 5.703125, 45.7109375), "chase": (61, 16.53125, 39
 11: captures, collisions per episode, episode length."""
 
 
-@pytest.mark.parametrize("method", sorted(CALIBRATION_PIN))
+@pytest.mark.parametrize("method", ["apf", pytest.param("chase", marks=pytest.mark.slow)])
 def test_the_default_physics_keeps_the_calibration_figures(env, method):
     """A physics change that moves the calibrated experts' figures fails here: captures
     within one episode, collisions and episode length within 1 %."""

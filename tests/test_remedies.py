@@ -17,6 +17,7 @@ def _leaves_equal(a, b) -> bool:
                                                                            strict=True))
 
 
+@pytest.mark.slow
 def test_critic_warmup_leaves_the_actor_untouched_then_lets_it_learn(pass_env):
     cfg = mappo.PPOConfig(**SMALL, critic_warmup_updates=2)
     ts = mappo.init_train_state(pass_env, cfg, jax.random.PRNGKey(0))
@@ -44,6 +45,7 @@ def test_actor_learning_rate_ramps_after_the_warmup():
     np.testing.assert_allclose(steps[7], 1e-3, rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_kl_weight_follows_its_schedule_and_holds_the_policy_near_its_start(pass_env):
     """kl_coef * kl_decay**k at update k; with a heavy weight the policy stays closer to the
     actor it started from than the same updates without the term."""

@@ -167,6 +167,7 @@ def test_a_write_refused_by_the_os_after_the_checks_leaves_nothing(tmp_path, cap
 
 
 # ---------------------------------------------------------------------- full disk, out of memory
+@pytest.mark.slow
 def test_a_full_disk_during_a_checkpoint_is_one_line_and_resume_goes_on(smoke_run, tmp_path, capsys, monkeypatch):
     """A copy of the smoke run, its last step gone, resumes, and the disk fills as that step
     is saved again: one line saying so, no partial step left, the step before kept; once

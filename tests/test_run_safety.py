@@ -97,6 +97,7 @@ def test_resume_with_a_checkpoint_that_does_not_restore_is_refused_and_changes_n
     assert _files(run) == before
 
 
+@pytest.mark.slow
 def test_eval_checkpoint_works_from_another_working_directory(smoke_run, tmp_path, monkeypatch, capsys):
     """A run started with a relative --scene is evaluated from elsewhere on its own copy."""
     home = tmp_path / "home"

@@ -87,6 +87,7 @@ def _coloured(screen: np.ndarray) -> np.ndarray:
     return (s.max(axis=-1) - s.min(axis=-1)) > 80
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("Xvfb") is None, reason="needs Xvfb (scripts/test.sh installs it)")
 def test_viewer_opens_plays_and_closes_under_xvfb(tmp_path):
     r, w = os.pipe()
