@@ -187,7 +187,8 @@ def test_a_swarm_contact_budget_keeps_every_touching_contact(tmp_path):
     cap = swarm_max_contacts(n, k)
     env = PursuitEnv(EnvConfig(scene=str(write_scene(tmp_path / "swarm.xml", n, m, n_evaders=k, arena_half=0.8,
                                                      max_contacts=cap))), check_placement=False)
-    assert int(env.physics.contacts(jnp.zeros((n + k, 2)), jnp.zeros((m, 3)))[1].shape[0]) == cap  # of 125 pairs
+    kept = jax.eval_shape(env.physics.contacts, jnp.zeros((n + k, 2)), jnp.zeros((m, 3))).dist.shape
+    assert kept == (cap,)  # of 125 pairs
     # Two rows of five bodies driven into each other and into two obstacles between them.
     x = np.linspace(-0.6, 0.6, (n + k) // 2)
     pos = np.concatenate([np.stack([x, np.full_like(x, 0.2)], 1), np.stack([x, np.full_like(x, -0.2)], 1)])

@@ -156,7 +156,7 @@ def test_no_contact_pair_joins_two_static_geoms(env):
     moving = np.zeros(env.physics.model.ngeom, bool)
     moving[np.asarray(lay.body_geom)] = True
     pos = jnp.asarray([[-0.5, 0.5], [0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]], jnp.float32)
-    pairs = np.asarray(env.physics.contacts(pos, jnp.asarray([[0.0, 0.0, 0.1]] * 3, jnp.float32)).geom)
+    pairs = np.asarray(jax.jit(env.physics.contacts)(pos, jnp.asarray([[0.0, 0.0, 0.1]] * 3, jnp.float32)).geom)
     assert moving[pairs].any(axis=1).all()
     assert env.physics.contact_pairs == 6 + 4 * 4 + 4 * 3
 
