@@ -147,6 +147,7 @@ def test_an_ippo_loop_on_the_multiagentenv_api_alone_beats_random():
     assert out["ippo_success"] > out["random_success"] + 0.05, out
 
 
+@pytest.mark.slow
 def test_the_readme_python_example_runs(capsys):
     """The first Python block of the README's "Use it from your own code" runs as written."""
     import re

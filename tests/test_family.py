@@ -39,12 +39,13 @@ def test_what_sits_out_changes_nothing(env, scenes):
     captured = jnp.array([False])
     fs = fs.replace(pos=pos, vel=jnp.zeros_like(pos), obstacles=obst, captured=captured, body_on=on,
                     heading=s.heading, key=s.key,
-                    obs=fam.observe(pos, jnp.zeros_like(pos), obst, captured, on),
-                    global_state=fam.global_state(pos, jnp.zeros_like(pos), obst, fs.t, captured, on))
+                    obs=jax.jit(fam.observe)(pos, jnp.zeros_like(pos), obst, captured, on),
+                    global_state=jax.jit(fam.global_state)(pos, jnp.zeros_like(pos), obst, fs.t, captured, on))
     actor = make_actor_critic(plain, (16,), network="entity").actor
     actor_f = make_actor_critic(fam, (16,), network="entity").actor  # the same parameters, a wider input
-    params = actor.init(jax.random.PRNGKey(1), s.obs)
-    np.testing.assert_allclose(actor_f.apply(params, fs.obs)[:3], actor.apply(params, s.obs), atol=1e-5)
+    params = jax.jit(actor.init)(jax.random.PRNGKey(1), s.obs)
+    act, act_f = jax.jit(actor.apply), jax.jit(actor_f.apply)  # compiled once, not op by op
+    np.testing.assert_allclose(act_f(params, fs.obs)[:3], act(params, s.obs), atol=1e-5)
     np.testing.assert_array_equal(np.asarray(fs.obs[3:]), 0.0)  # those sitting out see nothing
     step_plain, step_fam = jax.jit(plain.step), jax.jit(fam.step)
     rng = np.random.default_rng(0)
@@ -56,9 +57,10 @@ def test_what_sits_out_changes_nothing(env, scenes):
         assert float(fs.reward) == pytest.approx(float(s.reward), abs=1e-3)
         assert int(fs.info.collisions) == int(s.info.collisions)
         assert bool(fs.info.captured) == bool(s.info.captured)
-        np.testing.assert_allclose(actor_f.apply(params, fs.obs)[:3], actor.apply(params, s.obs), atol=1e-3)
+        np.testing.assert_allclose(act_f(params, fs.obs)[:3], act(params, s.obs), atol=1e-3)
 
 
+@pytest.mark.slow
 def test_a_family_trains_an_epoch_with_counts_varying_in_one_batch(scenes, tmp_path):
     """MAPPO (entity networks) on a family, pass-through physics: the counts differ
     across the envs of one batch, the epoch runs to finite numbers, and evaluation reports
