@@ -18,10 +18,13 @@ default, or the APF expert's (env plus expert) with --policy apf. Compiled once 
 the first batch's compile time holds that trace and later batches' do not); the state
 buffer is donated; the best and the median of --repeats calls are reported. Out-of-memory
 at a batch is recorded in the JSON and the larger batches of that (physics, policy) are
-skipped.
+skipped. With --interleave the physics at one batch are all compiled first and then timed in
+rounds, one call of each per round, and each record holds its per-round ratio to the others
+(`benchlib.time_envs_interleaved`): on a CPU whose speed drifts from run to run, ratios
+between separate runs are not to be trusted.
 
     python scripts/bench_env.py [--batches 256,1024,4096] [--steps 100] [--repeats 3]
-                                [--physics mjx,mjx_step,pass_through] [--policy random[,apf]]
+                                [--physics mjx,mjx_step,pass_through] [--policy random[,apf]] [--interleave]
                                 [--out outputs/bench_env.json]
 
 Default batches: CPU 256,1024,4096; GPU 1024,4096,16384,65536,262144. Runs on JAX's
@@ -77,6 +80,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="comma-separated: " + ",".join(PHYSICS))
     p.add_argument("--policy", type=_csv(str), default=["random"],
                    help="comma-separated: random (env only), apf (env + APF expert)")
+    p.add_argument("--interleave", action="store_true",
+                   help="compile every --physics at a batch first, then time them in rounds of one call each "
+                        "(ratios that hold on a machine whose speed drifts; all programs in memory at once)")
     p.add_argument("--scene", default=None, help="MJCF path (default models/pursuit.xml)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="outputs/bench_env.json")
@@ -122,9 +128,13 @@ def print_table(results: list[dict], rows: list[dict], physics: list[str]) -> No
                 comp = f"[{r['compile_s']:.1f}]"
             line += f" | {cell:>28} {comp:>9}"
         if {"mjx", "pass_through"} <= set(physics):
-            line += f" | {_fmt(row.get('ratio_mjx_over_jax'), '{:.3f}'):>7}"
+            ratio = _fmt(row.get("ratio_mjx_over_pass_through"), "{:.4f}")
+            if "ratio_per_round_mjx_over_pass_through" in row:
+                ratio += f" ({row['ratio_per_round_mjx_over_pass_through']:.4f})"
+            line += f" | {ratio:>7}"
         print(line, flush=True)
-    print("mjx/pass = mjx env-steps/s divided by pass_through env-steps/s (below 1: MJX is slower)", flush=True)
+    print("mjx/pass = mjx env-steps/s divided by pass_through env-steps/s, best calls (below 1: MJX is slower); "
+          "with --interleave, in parentheses the median over rounds of the per-round ratio", flush=True)
 
 
 def main(argv=None) -> dict:
@@ -154,6 +164,7 @@ def main(argv=None) -> dict:
         "steps": args.steps,
         "repeats": args.repeats,
         "warmup": args.warmup,
+        "interleaved": args.interleave,
         "physics": args.physics,
         "policies": args.policy,
         "metric": "env_steps_per_s_best (= batch * steps / best call seconds)",
@@ -184,6 +195,27 @@ def main(argv=None) -> dict:
     failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped
     for batch in batches:
         for policy in args.policy:
+            if args.interleave:
+                print(f"[{policy:>6} B={batch:>7}] compiling {', '.join(args.physics)}, then timing in rounds ...",
+                      flush=True)
+                live = {ph: envs[ph] for ph in args.physics if (ph, policy) not in failed}
+                got = bench.time_envs_interleaved(live, batch, args.steps, args.repeats, policy=policy,
+                                                  seed=args.seed, warmup=args.warmup)
+                for ph, rec in got.items():
+                    rec["physics"] = ph
+                    if rec["status"] == "ok":
+                        ratios = ", ".join(f"{r:.4f} of {o}" for o, r in rec["ratio_per_round"].items())
+                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] compile {rec['compile_s']:.1f}s, "
+                              f"{rec['env_steps_per_s_best']:,.0f} env-steps/s (best), "
+                              f"{rec['env_steps_per_s_median']:,.0f} (median); per round {ratios}", flush=True)
+                    else:
+                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] {rec['status'].upper()}: "
+                              f"{rec['error'].splitlines()[0][:300]}", flush=True)
+                        if rec["status"] == "oom":
+                            failed.add((ph, policy))
+                    report["results"].append(rec)
+                save()
+                continue
             for ph in args.physics:
                 if (ph, policy) in failed:
                     rec = {"status": "skipped", "physics": ph, "policy": policy, "batch": batch,

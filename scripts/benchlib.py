@@ -130,50 +130,55 @@ def physics_fields(env: PursuitEnv) -> dict:
             "ls_iterations": int(m.ls_iterations)}
 
 
-def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: str = "random",
-             seed: int = 0, warmup: int = 1) -> dict:
-    """Compile and time `steps` env steps on `batch` envs, `repeats` times (after
-    `warmup` untimed calls). Returns a dict with compile_s, the per-call times, and
-    env-steps/s of the best and the median call (env-steps = batch * steps per call).
-    Raises what XLA raises (e.g. out of memory); see `safe_time_env`."""
-    _check_args(batch, steps, repeats, policy)
+def prepare_env(env: PursuitEnv, batch: int, steps: int, policy: str = "random", seed: int = 0,
+                warmup: int = 1) -> dict:
+    """The compiled rollout of `steps` env steps on `batch` envs, its first states and key,
+    warmed up by `warmup` untimed calls: what `call_once` times. Raises what XLA raises."""
+    _check_args(batch, steps, 1, policy)
     key = jax.random.PRNGKey(seed)
     k_reset, k_run = jax.random.split(key)
-
     t0 = time.perf_counter()
     reset = jax.jit(jax.vmap(env.reset))
     states = jax.block_until_ready(reset(jax.random.split(k_reset, batch)))
     reset_s = time.perf_counter() - t0
-
     run = jax.jit(make_rollout(env, batch, steps, policy), donate_argnums=(0,))
     t0 = time.perf_counter()
     compiled = run.lower(states, k_run).compile()
     compile_s = time.perf_counter() - t0
-
     for _ in range(warmup):
         states, k_run = jax.block_until_ready(compiled(states, k_run))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        states, k_run = jax.block_until_ready(compiled(states, k_run))
-        times.append(time.perf_counter() - t0)
+    return {"env": env, "batch": batch, "steps": steps, "policy": policy, "warmup": warmup, "compiled": compiled,
+            "states": states, "key": k_run, "reset_s": reset_s, "compile_s": compile_s, "call_s": []}
+
+
+def call_once(prep: dict) -> float:
+    """One timed call of a `prepare_env` rollout (its states move on); the seconds it took."""
+    t0 = time.perf_counter()
+    prep["states"], prep["key"] = jax.block_until_ready(prep["compiled"](prep["states"], prep["key"]))
+    prep["call_s"].append(time.perf_counter() - t0)
+    return prep["call_s"][-1]
+
+
+def env_record(prep: dict) -> dict:
+    """The record of a `prepare_env` rollout's timed calls (and its buffers freed)."""
+    env, states, times = prep["env"], prep.pop("states"), prep["call_s"]
     finite = bool(jnp.all(jnp.isfinite(states.pos)))
     episodes_done = int(states.done.sum())  # done flags of the last step only
-    del states, compiled
+    del states
+    prep.pop("compiled")
     gc.collect()
-
     best, median = min(times), statistics.median(times)
-    work = batch * steps
+    work = prep["batch"] * prep["steps"]
     return {
         "status": "ok",
         **physics_fields(env),
-        "policy": policy,
-        "batch": batch,
-        "steps": steps,
-        "repeats": repeats,
-        "warmup": warmup,
-        "reset_s": reset_s,  # compile and run of the batched reset
-        "compile_s": compile_s,
+        "policy": prep["policy"],
+        "batch": prep["batch"],
+        "steps": prep["steps"],
+        "repeats": len(times),
+        "warmup": prep["warmup"],
+        "reset_s": prep["reset_s"],  # compile and run of the batched reset
+        "compile_s": prep["compile_s"],
         "call_s": times,
         "best_s": best,
         "median_s": median,
@@ -183,6 +188,49 @@ def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: s
         "state_finite": finite,
         "done_last_step": episodes_done,
     }
+
+
+def time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, *, policy: str = "random",
+             seed: int = 0, warmup: int = 1) -> dict:
+    """Compile and time `steps` env steps on `batch` envs, `repeats` times (after
+    `warmup` untimed calls). Returns a dict with compile_s, the per-call times, and
+    env-steps/s of the best and the median call (env-steps = batch * steps per call).
+    Raises what XLA raises (e.g. out of memory); see `safe_time_env`."""
+    _check_args(batch, steps, repeats, policy)
+    prep = prepare_env(env, batch, steps, policy, seed, warmup)
+    for _ in range(repeats):
+        call_once(prep)
+    return env_record(prep)
+
+
+def time_envs_interleaved(envs: dict, batch: int, steps: int, repeats: int, *, policy: str = "random",
+                          seed: int = 0, warmup: int = 1) -> dict[str, dict]:
+    """`time_env` of each of `envs` (name -> env), all compiled first, then timed in
+    rounds, one call of each per round: a machine whose speed drifts between runs (a
+    shared CPU) slows every env of a round alike, so their ratios hold where separate
+    runs' do not. Each record also holds `ratio_per_round` against every other env: its
+    env-steps/s over the other's in each round (the other's call time over its own), the
+    median over rounds. An XLA error at compile is returned as that env's record (status
+    oom or error)."""
+    preps, out = {}, {}
+    for name, env in envs.items():
+        try:
+            preps[name] = prepare_env(env, batch, steps, policy, seed, warmup)
+        except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
+            gc.collect()
+            out[name] = {"status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
+                         **physics_fields(env), "policy": policy, "batch": batch, "steps": steps,
+                         "repeats": repeats, "error": f"{type(err).__name__}: {str(err)[:2000]}"}
+    for _ in range(repeats):
+        for prep in preps.values():
+            call_once(prep)
+    times = {name: list(prep["call_s"]) for name, prep in preps.items()}
+    for name, prep in preps.items():
+        out[name] = env_record(prep) | {
+            "interleaved": True,
+            "ratio_per_round": {other: statistics.median(o / t for o, t in zip(times[other], times[name], strict=True))
+                                for other in times if other != name}}
+    return {name: out[name] for name in envs}
 
 
 def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -> dict:
@@ -209,7 +257,8 @@ def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -
 def ratio_table(results: list[dict], num: str = "mjx", den: str = "pass_through",
                 metric: str = "env_steps_per_s_best") -> list[dict]:
     """For each (policy, batch) measured ok under both physics: throughputs and their
-    ratio num/den (below 1: `num` is slower)."""
+    ratio num/den (below 1: `num` is slower); timed interleaved, also the median of the
+    per-round ratios (`time_envs_interleaved`)."""
     by = {(r["physics"], r["policy"], r["batch"]): r for r in results if r.get("status") == "ok"}
     rows = []
     keys = sorted({(r["policy"], r["batch"]) for r in results}, key=lambda k: (POLICIES.index(k[0]), k[1]))
@@ -221,6 +270,8 @@ def ratio_table(results: list[dict], num: str = "mjx", den: str = "pass_through"
             f"{num}_{metric}": a[metric] if a else None,
             f"{den}_{metric}": b[metric] if b else None,
             f"ratio_{num}_over_{den}": (a[metric] / b[metric]) if a and b else None,
+            **({f"ratio_per_round_{num}_over_{den}": a["ratio_per_round"][den]}
+               if a and b and den in a.get("ratio_per_round", {}) else {}),
         })
     return rows
 

@@ -46,3 +46,20 @@ def test_part_variants_parse_and_refuse_unknown_tokens():
         bench_train.parse_part_variant("default+fp8")
     with pytest.raises(ValueError, match="two matmul precisions"):
         bench_train.parse_part_variant("bfloat16+float32")
+
+
+def test_interleaved_timing_calls_each_env_once_a_round_and_gives_reciprocal_ratios(tmp_path):
+    from mjx_pursuit.env.config import EnvConfig
+    from mjx_pursuit.env.pursuit import PursuitEnv
+    from mjx_pursuit.scene.builder import write_scene
+
+    scene = str(write_scene(tmp_path / "tiny.xml", 2, 0))
+    env = PursuitEnv(EnvConfig(scene=scene, physics="pass_through", max_steps=5))
+    got = bench.time_envs_interleaved({"a": env, "b": env}, batch=4, steps=3, repeats=3, warmup=0)  # one program
+    assert list(got) == ["a", "b"]
+    for name, other in (("a", "b"), ("b", "a")):
+        rec = got[name]
+        assert rec["status"] == "ok" and rec["interleaved"] and rec["repeats"] == 3 and len(rec["call_s"]) == 3
+        assert rec["env_steps_per_s_best"] == 4 * 3 / min(rec["call_s"]) and rec["state_finite"]
+        assert list(rec["ratio_per_round"]) == [other]
+    assert got["a"]["ratio_per_round"]["b"] * got["b"]["ratio_per_round"]["a"] == pytest.approx(1.0)
