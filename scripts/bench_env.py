@@ -193,51 +193,43 @@ def main(argv=None) -> dict:
               f"stages computed once {envs[ph].physics.constant_stages}", flush=True)
 
     failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped
+    def record(rec: dict, ph: str, policy: str, batch: int) -> None:
+        """Print one measurement, keep it, and note a (physics, policy) out of memory."""
+        rec["physics"] = ph
+        where = f"[{ph:>7} {policy:>6} B={batch:>7}]"
+        if rec["status"] == "ok":
+            rounds = rec.get("ratio_per_round")
+            tail = ("; per round " + ", ".join(f"{r:.4f} of {o}" for o, r in rounds.items()) if rounds else "")
+            print(f"{where} compile {rec['compile_s']:.1f}s, calls {', '.join(f'{t:.3f}' for t in rec['call_s'])}s "
+                  f"-> {rec['env_steps_per_s_best']:,.0f} env-steps/s (best), "
+                  f"{rec['env_steps_per_s_median']:,.0f} (median){tail}", flush=True)
+        elif rec["status"] == "skipped":
+            print(f"{where} skipped (smaller batch ran out of memory)", flush=True)
+        else:
+            print(f"{where} {rec['status'].upper()}: {rec['error'].splitlines()[0][:300]}", flush=True)
+            if rec["status"] == "oom":
+                failed.add((ph, policy))
+        report["results"].append(rec)
+
     for batch in batches:
         for policy in args.policy:
+            skipped = [ph for ph in args.physics if (ph, policy) in failed]
+            for ph in skipped:
+                record({"status": "skipped", "policy": policy, "batch": batch,
+                        "reason": "a smaller batch ran out of memory"}, ph, policy, batch)
+            live = [ph for ph in args.physics if ph not in skipped]
             if args.interleave:
-                print(f"[{policy:>6} B={batch:>7}] compiling {', '.join(args.physics)}, then timing in rounds ...",
-                      flush=True)
-                live = {ph: envs[ph] for ph in args.physics if (ph, policy) not in failed}
-                got = bench.time_envs_interleaved(live, batch, args.steps, args.repeats, policy=policy,
-                                                  seed=args.seed, warmup=args.warmup)
+                print(f"[{policy:>6} B={batch:>7}] compiling {', '.join(live)}, then timing in rounds ...", flush=True)
+                got = bench.time_envs_interleaved({ph: envs[ph] for ph in live}, batch, args.steps, args.repeats,
+                                                  policy=policy, seed=args.seed, warmup=args.warmup)
                 for ph, rec in got.items():
-                    rec["physics"] = ph
-                    if rec["status"] == "ok":
-                        ratios = ", ".join(f"{r:.4f} of {o}" for o, r in rec["ratio_per_round"].items())
-                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] compile {rec['compile_s']:.1f}s, "
-                              f"{rec['env_steps_per_s_best']:,.0f} env-steps/s (best), "
-                              f"{rec['env_steps_per_s_median']:,.0f} (median); per round {ratios}", flush=True)
-                    else:
-                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] {rec['status'].upper()}: "
-                              f"{rec['error'].splitlines()[0][:300]}", flush=True)
-                        if rec["status"] == "oom":
-                            failed.add((ph, policy))
-                    report["results"].append(rec)
+                    record(rec, ph, policy, batch)
                 save()
                 continue
-            for ph in args.physics:
-                if (ph, policy) in failed:
-                    rec = {"status": "skipped", "physics": ph, "policy": policy, "batch": batch,
-                           "reason": "a smaller batch ran out of memory"}
-                    print(f"[{ph:>7} {policy:>6} B={batch:>7}] skipped (smaller batch ran out of memory)",
-                          flush=True)
-                else:
-                    print(f"[{ph:>7} {policy:>6} B={batch:>7}] compiling and timing ...", flush=True)
-                    rec = bench.safe_time_env(envs[ph], batch, args.steps, args.repeats, policy=policy,
-                                              seed=args.seed, warmup=args.warmup)
-                    rec["physics"] = ph
-                    if rec["status"] == "ok":
-                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] compile {rec['compile_s']:.1f}s, "
-                              f"calls {', '.join(f'{t:.3f}' for t in rec['call_s'])}s -> "
-                              f"{rec['env_steps_per_s_best']:,.0f} env-steps/s (best), "
-                              f"{rec['env_steps_per_s_median']:,.0f} (median)", flush=True)
-                    else:
-                        print(f"[{ph:>7} {policy:>6} B={batch:>7}] {rec['status'].upper()}: "
-                              f"{rec['error'].splitlines()[0][:300]}", flush=True)
-                        if rec["status"] == "oom":
-                            failed.add((ph, policy))
-                report["results"].append(rec)
+            for ph in live:
+                print(f"[{ph:>7} {policy:>6} B={batch:>7}] compiling and timing ...", flush=True)
+                record(bench.safe_time_env(envs[ph], batch, args.steps, args.repeats, policy=policy,
+                                           seed=args.seed, warmup=args.warmup), ph, policy, batch)
                 save()
 
     report["complete"] = True
