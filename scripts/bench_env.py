@@ -5,7 +5,8 @@ pass-through reference in plain JAX.
 whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step` per
 substep, mjx_substep="step"), mjx_rounds (no loop inside a control step,
 mjx_substep="rounds"), mjx_fused (as rounds, the Newton Hessian factorised in plain JAX),
-mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS:
+mjx_own_rows (as mjx, the frictionless contact rows built by MJX's own function, not
+`physics.frictionless_rows`), mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS:
 mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds, mjx_<variant>_fused),
 pass_through (no contacts, closed-form kinematics in plain
 JAX: not the task, the floor of what an env step costs).
@@ -57,6 +58,10 @@ PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_step": {"physics": "mjx", "mjx_subste
                                                   ("_fused", {"mjx_substep": "fused"}))}}
 """--physics name -> EnvConfig fields; mjx_<variant> is the env under a PHYSICS_VARIANTS entry,
 a `_rounds` or `_fused` ending its substeps with that mjx_substep."""
+PHYSICS["mjx_own_rows"] = PHYSICS["mjx"]
+OWN_ROWS = {"mjx_own_rows"}
+"""Envs whose substeps build the frictionless contact rows by MJX's own function
+(`Physics.normal_rows` off): the same numbers, the cost of MJX's way."""
 
 
 def _csv(kind):
@@ -188,6 +193,7 @@ def main(argv=None) -> dict:
     for ph in args.physics:
         t0 = time.perf_counter()
         envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **PHYSICS[ph]), check_placement=False)
+        envs[ph].physics.normal_rows = ph not in OWN_ROWS
         print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
               f"M={envs[ph].n_obstacles} obstacles, {envs[ph].physics.n_substeps} substeps, "
               f"stages computed once {envs[ph].physics.constant_stages}", flush=True)

@@ -60,6 +60,26 @@ def test_constant_stages_equal_mjx_step(env):
         np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
 
 
+def test_frictionless_rows_are_mjx_s_own(env):
+    """The lean substep's contact rows (`frictionless_rows`: the normal dotted into the
+    Jacobian difference) are the rows MJX's own function builds, with contacts active."""
+    from mujoco.mjx._src import collision_driver, constraint, smooth
+
+    from mjx_pursuit.env.physics import frictionless_rows
+
+    m = env.physics.mjx_model
+    collide = jax.jit(lambda d: collision_driver.collision(m, smooth.kinematics(m, d)))
+    ours, mjx_own = (jax.jit(lambda d, f=f: f(m, d)) for f in (frictionless_rows, constraint._efc_contact_frictionless))
+    touching = 0
+    for d in _contact_states(env.physics):
+        d = collide(d)
+        a, b = ours(d), mjx_own(d)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+        touching += int(np.sum(np.abs(np.asarray(a.J)).sum(axis=1) > 0))
+    assert touching > 0
+
+
 @pytest.mark.parametrize("solver,written_out", [("newton", False), ("newton", True),
                                                 pytest.param("cg", False, marks=pytest.mark.slow)])
 def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, written_out):

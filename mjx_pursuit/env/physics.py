@@ -56,6 +56,12 @@ MJX_INTERNALS = {
     "forward.euler": (forward, "euler", ("m", "d")),
 }
 """The private MJX functions the lean substep calls: (module, name, leading parameters)."""
+ROWS_INTERNALS = {
+    "constraint._efc_contact_frictionless": (constraint, "_efc_contact_frictionless", ("m", "d")),
+    "constraint._row": (constraint, "_row", ("j",)),
+    "support.jac": (support, "jac", ("m", "d", "point", "body_id")),
+}
+"""What `frictionless_rows` calls, and the MJX function it stands in for."""
 ROUNDS_INTERNALS = {
     "solver.Context.create": (solver.Context, "create", ("m", "d", "grad")),
     "solver._linesearch": (solver, "_linesearch", ("m", "d", "ctx")),
@@ -117,6 +123,44 @@ def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
         (np.any(model.actuator_trntype != mujoco.mjtTrn.mjTRN_JOINT), "a non-joint transmission"),
     ]
     return next((why for bad, why in checks if bad), None)
+
+
+def frictionless_rows(m: mjx.Model, d: mjx.Data):
+    """The constraint rows of the frictionless contacts, as MJX's own
+    (`constraint._efc_contact_frictionless`) with each row's Jacobian written as the contact
+    normal dotted into the difference of the two bodies' point Jacobians, by multiply and
+    sum. MJX multiplies the whole 3 x 3 contact frame into that difference and keeps the
+    first row: the same numbers, but on XLA's CPU backend a small matrix product per
+    contact, the costliest op of a substep (docs/performance.md, "On the 2-core CPU")."""
+    contact = d._impl.contact
+    ids = np.nonzero(contact.dim == 1)[0]
+    if ids.size == 0:
+        return None
+    c = jax.tree_util.tree_map(lambda x: x[ids], contact)
+    bodies = jnp.asarray(m.geom_bodyid)[c.geom]  # [C, 2]
+
+    def row(point, normal, body, depth, margin, solref, solimp):
+        touching = depth < 0
+        apart = support.jac(m, d, point, body[1])[0] - support.jac(m, d, point, body[0])[0]  # [nv, 3]
+        j = jnp.sum(apart * normal, axis=1)
+        invweight = m.body_invweight0[body[0], 0] + m.body_invweight0[body[1], 0]
+        return constraint._row(j * touching, depth * touching, depth, invweight, solref, solimp, margin,
+                               jnp.zeros_like(depth))
+
+    return jax.vmap(row)(c.pos, c.frame[:, 0], bodies, c.dist - c.includemargin, c.includemargin, c.solref,
+                         c.solimp)
+
+
+@contextlib.contextmanager
+def _rows_by_normal():
+    """`constraint.make_constraint` building its frictionless contact rows by
+    `frictionless_rows` (MJX looks the function up when it is called, i.e. while tracing)."""
+    own = constraint._efc_contact_frictionless
+    constraint._efc_contact_frictionless = frictionless_rows
+    try:
+        yield
+    finally:
+        constraint._efc_contact_frictionless = own
 
 
 def cholesky_solve(h: jax.Array, g: jax.Array) -> jax.Array:
@@ -289,6 +333,10 @@ class Physics:
     Bodies are `[N + K, ...]` (pursuers, then evaders), obstacles `[M, 3]` (x, y, radius;
     radius 0 is an obstacle that sits out)."""
 
+    normal_rows = True
+    """Whether a lean substep builds its frictionless contact rows by `frictionless_rows`
+    (False: by MJX's own function, the same numbers; `scripts/bench_env.py` times both)."""
+
     def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
         self.layout, self.config, self.source = layout, config, mj_model
         model = self._model(PHYSICS_VARIANTS[config.physics_variant])
@@ -331,7 +379,7 @@ class Physics:
         self.constant_stages = self.config.mjx_substep != "step" and constant_stages_blocker(self.model) is None
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         if self.constant_stages:
-            check_mjx(MJX_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
+            check_mjx(MJX_INTERNALS | ROWS_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
         check_mjx({}, self.template)
@@ -355,7 +403,13 @@ class Physics:
 
     def stages(self) -> dict[str, object]:
         """The pieces of a lean substep by name, each (m, d) -> d, for profiling."""
-        return {name: getattr(module, fn) for name, (module, fn, _) in MJX_INTERNALS.items()}
+        pieces = {name: getattr(module, fn) for name, (module, fn, _) in MJX_INTERNALS.items()}
+
+        def make_constraint(m, d):  # as the substep builds its constraints
+            with _rows_by_normal() if self.normal_rows else contextlib.nullcontext():
+                return constraint.make_constraint(m, d)
+
+        return pieces | {"constraint.make_constraint": make_constraint}
 
     def data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
         """MJX data holding bodies at pos, vel [N + K, 2] and obstacles [M, 3]."""
@@ -385,13 +439,15 @@ class Physics:
     def substep(self, d: mjx.Data, m: mjx.Model | None = None) -> mjx.Data:
         """One physics step of model m (default: the scene's): `mjx.step`, or, where the
         constant stages hold, the stages of it that can change: kinematics, collision,
-        constraints, actuation, acceleration, the constraint solver and the Euler update
-        (tests/test_physics.py: equal to `mjx.step`)."""
+        constraints (the frictionless contacts' rows by `frictionless_rows`), actuation,
+        acceleration, the constraint solver and the Euler update (tests/test_physics.py:
+        equal to `mjx.step`)."""
         m = self.mjx_model if m is None else m
         if not self.constant_stages:
             return mjx.step(m, d)
         d = collision_driver.collision(m, smooth.kinematics(m, d))
-        d = constraint.make_constraint(m, d)
+        with _rows_by_normal() if self.normal_rows else contextlib.nullcontext():
+            d = constraint.make_constraint(m, d)
         d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
         how = self.config.mjx_substep
         d = solver.solve(m, d) if how == "auto" else solve_in_rounds(m, d, written_out_factor=how == "fused")
