@@ -404,12 +404,13 @@ class Physics:
     def stages(self) -> dict[str, object]:
         """The pieces of a lean substep by name, each (m, d) -> d, for profiling."""
         pieces = {name: getattr(module, fn) for name, (module, fn, _) in MJX_INTERNALS.items()}
+        return pieces | {"constraint.make_constraint": self.constraints}
 
-        def make_constraint(m, d):  # as the substep builds its constraints
-            with _rows_by_normal() if self.normal_rows else contextlib.nullcontext():
-                return constraint.make_constraint(m, d)
-
-        return pieces | {"constraint.make_constraint": make_constraint}
+    def constraints(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """MJX's constraint assembly, the frictionless contacts' rows by `frictionless_rows`
+        where `normal_rows`."""
+        with _rows_by_normal() if self.normal_rows else contextlib.nullcontext():
+            return constraint.make_constraint(m, d)
 
     def data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
         """MJX data holding bodies at pos, vel [N + K, 2] and obstacles [M, 3]."""
@@ -446,8 +447,7 @@ class Physics:
         if not self.constant_stages:
             return mjx.step(m, d)
         d = collision_driver.collision(m, smooth.kinematics(m, d))
-        with _rows_by_normal() if self.normal_rows else contextlib.nullcontext():
-            d = constraint.make_constraint(m, d)
+        d = self.constraints(m, d)
         d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
         how = self.config.mjx_substep
         d = solver.solve(m, d) if how == "auto" else solve_in_rounds(m, d, written_out_factor=how == "fused")
