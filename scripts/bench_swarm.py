@@ -133,7 +133,7 @@ def main(argv=None) -> dict:
                     row["train"] = {"network": args.network, "dtype": args.dtype, "compile_s": t["compile_s"],
                                     "env_steps_per_s_best": t["env_steps_per_s_best"],
                                     "agent_steps_per_s_best": t["env_steps_per_s_best"] * n}
-                except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
+                except benchlib.XLA_ERRORS as err:
                     row["train"] = {"status": "oom" if benchlib.is_oom(err) else "error", "error": str(err)[:500]}
             row.update(peak_memory())
             rows.append(row)

@@ -130,6 +130,24 @@ def physics_fields(env: PursuitEnv) -> dict:
             "ls_iterations": int(m.ls_iterations)}
 
 
+XLA_ERRORS = (jax.errors.JaxRuntimeError, MemoryError, RuntimeError)
+"""What compiling or running a program raises when it cannot (out of memory above all)."""
+
+
+def error_record(env: PursuitEnv, err: BaseException, policy: str, batch: int, steps: int, repeats: int) -> dict:
+    """The record of a measurement that XLA refused: status "oom" or "error", and why."""
+    gc.collect()
+    return {
+        "status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
+        **physics_fields(env),
+        "policy": policy,
+        "batch": batch,
+        "steps": steps,
+        "repeats": repeats,
+        "error": f"{type(err).__name__}: {str(err)[:2000]}",
+    }
+
+
 def prepare_env(env: PursuitEnv, batch: int, steps: int, policy: str = "random", seed: int = 0,
                 warmup: int = 1) -> dict:
     """The compiled rollout of `steps` env steps on `batch` envs, its first states and key,
@@ -212,15 +230,13 @@ def time_envs_interleaved(envs: dict, batch: int, steps: int, repeats: int, *, p
     env-steps/s over the other's in each round (the other's call time over its own), the
     median over rounds. An XLA error at compile is returned as that env's record (status
     oom or error)."""
+    _check_args(batch, steps, repeats, policy)
     preps, out = {}, {}
     for name, env in envs.items():
         try:
             preps[name] = prepare_env(env, batch, steps, policy, seed, warmup)
-        except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
-            gc.collect()
-            out[name] = {"status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
-                         **physics_fields(env), "policy": policy, "batch": batch, "steps": steps,
-                         "repeats": repeats, "error": f"{type(err).__name__}: {str(err)[:2000]}"}
+        except XLA_ERRORS as err:
+            out[name] = error_record(env, err, policy, batch, steps, repeats)
     for _ in range(repeats):
         for prep in preps.values():
             call_once(prep)
@@ -236,22 +252,13 @@ def time_envs_interleaved(envs: dict, batch: int, steps: int, repeats: int, *, p
 def safe_time_env(env: PursuitEnv, batch: int, steps: int, repeats: int, **kw) -> dict:
     """`time_env`, but an XLA error (out of memory above all) is returned as a record
     with status "oom" or "error" instead of raised."""
-    _check_args(batch, steps, repeats, kw.get("policy", "random"))
+    policy = kw.get("policy", "random")
+    _check_args(batch, steps, repeats, policy)
     t0 = time.perf_counter()
     try:
         return time_env(env, batch, steps, repeats, **kw)
-    except (jax.errors.JaxRuntimeError, MemoryError, RuntimeError) as err:
-        gc.collect()
-        return {
-            "status": "oom" if isinstance(err, MemoryError) or is_oom(err) else "error",
-            **physics_fields(env),
-            "policy": kw.get("policy", "random"),
-            "batch": batch,
-            "steps": steps,
-            "repeats": repeats,
-            "error": f"{type(err).__name__}: {str(err)[:2000]}",
-            "wall_s": time.perf_counter() - t0,
-        }
+    except XLA_ERRORS as err:
+        return error_record(env, err, policy, batch, steps, repeats) | {"wall_s": time.perf_counter() - t0}
 
 
 def ratio_table(results: list[dict], num: str = "mjx", den: str = "pass_through",
