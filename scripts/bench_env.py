@@ -3,11 +3,13 @@ pass-through reference in plain JAX.
 
 --physics names: mjx (the env as it runs: MJX substeps with contacts, skipping the stages
 whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step` per
-substep, mjx_substep="step"), mjx_rounds (no loop inside a control step,
+substep, mjx_substep="step"), mjx_rounds (no loop over substeps or Newton iterations,
 mjx_substep="rounds"), mjx_fused (as rounds, the Newton Hessian factorised in plain JAX),
 mjx_own_rows (as mjx, the frictionless contact rows built by MJX's own function, not
 `physics.frictionless_rows`), mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS:
-mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds, mjx_<variant>_fused),
+mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds, mjx_<variant>_fused), and a name in rounds
+or fused ending in _ls_out (the line search's loop written out too: mjx_rounds_ls_out,
+mjx_contacts12_fused_ls_out, ...),
 pass_through (no contacts, closed-form kinematics in plain
 JAX: not the task, the floor of what an env step costs).
 
@@ -62,6 +64,10 @@ PHYSICS["mjx_own_rows"] = PHYSICS["mjx"]
 OWN_ROWS = {"mjx_own_rows"}
 """Envs whose substeps build the frictionless contact rows by MJX's own function
 (`Physics.normal_rows` off): the same numbers, the cost of MJX's way."""
+LINE_SEARCH_OUT = {f"{name}_ls_out" for name in PHYSICS if name.endswith(("_rounds", "_fused"))}
+"""Envs of a physics in rounds with the line search's loop written out too
+(`Physics.written_out_line_search`): the same numbers, nothing left to loop over."""
+PHYSICS |= {name: PHYSICS[name.removesuffix("_ls_out")] for name in LINE_SEARCH_OUT}
 
 
 def _csv(kind):
@@ -194,6 +200,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **PHYSICS[ph]), check_placement=False)
         envs[ph].physics.normal_rows = ph not in OWN_ROWS
+        envs[ph].physics.written_out_line_search = ph in LINE_SEARCH_OUT
         print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
               f"M={envs[ph].n_obstacles} obstacles, {envs[ph].physics.n_substeps} substeps, "
               f"stages computed once {envs[ph].physics.constant_stages}", flush=True)

@@ -83,9 +83,9 @@ def test_frictionless_rows_are_mjx_s_own(env):
 @pytest.mark.parametrize("solver,written_out", [("newton", False), ("newton", True),
                                                 pytest.param("cg", False, marks=pytest.mark.slow)])
 def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, written_out):
-    """`solve_in_rounds` (mjx_substep='rounds', and 'fused' with Newton's Hessian factorised
-    in plain JAX) gives MJX's solve: the same accelerations and constraint forces, with
-    contacts active, for Newton and CG."""
+    """`solve_in_rounds` (mjx_substep='rounds'; and 'fused', Newton's Hessian factorised
+    in plain JAX, here with the line search's loop written out too) gives MJX's solve:
+    the same accelerations and constraint forces, with contacts active, for Newton and CG."""
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth
     from mujoco.mjx._src import solver as mjx_solver
 
@@ -97,7 +97,8 @@ def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, writt
     prepare = jax.jit(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, constraint.make_constraint(
         m, collision_driver.collision(m, smooth.kinematics(m, d))))))
     loop = jax.jit(lambda d: mjx_solver.solve(m, d))
-    rounds = jax.jit(lambda d: solve_in_rounds(m, d, written_out_factor=written_out))
+    rounds = jax.jit(lambda d: solve_in_rounds(m, d, written_out_factor=written_out,
+                                               written_out_line_search=written_out))
     active = 0
     for d in _contact_states(physics):
         d = prepare(d)
@@ -106,6 +107,29 @@ def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, writt
         np.testing.assert_allclose(np.asarray(b.qacc), np.asarray(a.qacc), rtol=1e-5, atol=1e-4)
         np.testing.assert_allclose(np.asarray(b._impl.efc_force), np.asarray(a._impl.efc_force), rtol=1e-5, atol=1e-4)
     assert active > 0
+
+
+def test_the_written_out_loop_stops_where_mjx_s_loop_stops():
+    """`written_out_loop` (the line search's loop in rounds) gives what MJX's
+    `_while_loop_scan` gives, for envs that stop after different numbers of steps, one
+    whose condition fails from the start and one that runs out of steps."""
+    from mujoco.mjx._src import solver as mjx_solver
+
+    from mjx_pursuit.env.physics import written_out_loop
+
+    def cond(c):
+        return c["x"] < c["stop"]
+
+    def body(c):
+        return {"x": c["x"] * 1.5 + 1.0, "stop": c["stop"], "n": c["n"] + 1}
+
+    start = {"x": jnp.asarray([0.0, 0.0, 5.0, 0.0]), "stop": jnp.asarray([2.0, 4.0, 1.0, 1e9]),
+             "n": jnp.zeros(4, jnp.int32)}
+    want = jax.jit(jax.vmap(lambda c: mjx_solver._while_loop_scan(cond, body, c, 4)))(start)
+    got = jax.jit(jax.vmap(lambda c: written_out_loop(cond, body, c, 4)))(start)
+    np.testing.assert_array_equal(np.asarray(got["n"]), [2, 3, 0, 4])
+    for k in want:
+        np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(want[k]))
 
 
 def test_the_written_out_cholesky_solves_as_lapack_does():

@@ -72,8 +72,8 @@ class EnvConfig(checks.Config):
     slide joints only and nothing else makes forces depend on the state
     (`physics.constant_stages_blocker`), the stages whose results are the same in every
     state are computed once and each substep runs the rest; otherwise `mjx.step`.
-    'rounds': as 'auto', with no loop inside a control step: the substeps written out and
-    the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). 'fused': as
+    'rounds': as 'auto', with no loop over substeps or solver iterations: the substeps
+    written out and the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). 'fused': as
     'rounds', Newton's Hessian factorised in plain JAX (`physics.cholesky_solve`), not by a
     LAPACK or cuSOLVER call per env. All give the same steps."""
 

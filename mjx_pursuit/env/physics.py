@@ -69,8 +69,10 @@ ROUNDS_INTERNALS = {
     "solver._update_gradient": (solver, "_update_gradient", ("m", "d", "ctx")),
     "solver._rescale": (solver, "_rescale", ("m", "d", "value")),
     "support.full_m": (support, "full_m", ("m", "d")),
+    "solver._while_loop_scan": (solver, "_while_loop_scan", ("cond_fun", "body_fun", "init_val", "max_iter")),
 }
-"""What `solve_in_rounds` calls of MJX's solver besides those."""
+"""What `solve_in_rounds` calls of MJX's solver besides those, and the loop of the line
+search that it writes out (`written_out_loop`)."""
 CONTACT_FIELDS = ("geom", "dist", "includemargin")
 """What `contacts` reads of `Data._impl.contact`."""
 
@@ -163,6 +165,31 @@ def _rows_by_normal():
         constraint._efc_contact_frictionless = own
 
 
+def written_out_loop(cond_fun, body_fun, init_val, max_iter: int):
+    """MJX's `solver._while_loop_scan` (body_fun at most max_iter times, while cond_fun
+    holds), the line search's loop, written out: each step computed and kept where the
+    condition holds, as the loop's `lax.cond` computes it under `vmap` (both branches,
+    then a select), but with no loop whose condition a GPU checks on the host."""
+    val, going = init_val, cond_fun(init_val)
+    for _ in range(max_iter):
+        step = body_fun(val)
+        val = jax.tree_util.tree_map(functools.partial(jnp.where, going), step, val)
+        going = going & cond_fun(step)
+    return val
+
+
+@contextlib.contextmanager
+def _line_search_written_out():
+    """MJX's line search (`solver._linesearch`) with its loop by `written_out_loop` (MJX
+    looks `_while_loop_scan` up when the line search is traced)."""
+    own = solver._while_loop_scan
+    solver._while_loop_scan = written_out_loop
+    try:
+        yield
+    finally:
+        solver._while_loop_scan = own
+
+
 def cholesky_solve(h: jax.Array, g: jax.Array) -> jax.Array:
     """x with h x = g, for a small symmetric positive definite h [n, n] and g [n], by a
     Cholesky factor written out column by column in plain JAX: it fuses with the ops
@@ -190,12 +217,15 @@ def _newton_gradient(m: mjx.Model, d: mjx.Data, ctx):
     return ctx.replace(grad=grad, Mgrad=cholesky_solve(0.5 * (h + h.T), grad))
 
 
-def solve_in_rounds(m: mjx.Model, d: mjx.Data, written_out_factor: bool = False) -> mjx.Data:
+def solve_in_rounds(m: mjx.Model, d: mjx.Data, written_out_factor: bool = False,
+                    written_out_line_search: bool = False) -> mjx.Data:
     """MJX's constraint solve (`solver.solve`, Newton or CG) with its convergence loop run
     as `m.opt.iterations` fixed rounds, in each of which an env that has converged keeps
     its state: the iterates of the loop, which on a GPU checks its condition on the host
     every iteration and closes the fusions around its body. `written_out_factor`: Newton
-    with pyramidal cones solves with its Hessian by `cholesky_solve` (others as MJX)."""
+    with pyramidal cones solves with its Hessian by `cholesky_solve` (others as MJX).
+    `written_out_line_search`: the line search's own loop is written out too
+    (`written_out_loop`), so nothing is left to loop over."""
     newton = m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
     gradient = _newton_gradient if (written_out_factor and newton and m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL) \
         else solver._update_gradient
@@ -206,7 +236,8 @@ def solve_in_rounds(m: mjx.Model, d: mjx.Data, written_out_factor: bool = False)
         return (improvement < m.opt.tolerance) | (slope < m.opt.tolerance)
 
     def iterate(ctx):
-        ctx = solver._linesearch(m, d, ctx)
+        with _line_search_written_out() if written_out_line_search else contextlib.nullcontext():
+            ctx = solver._linesearch(m, d, ctx)
         grad, mgrad = ctx.grad, ctx.Mgrad
         ctx = gradient(m, d, solver._update_constraint(m, d, ctx))
         if newton:
@@ -336,6 +367,9 @@ class Physics:
     normal_rows = True
     """Whether a lean substep builds its frictionless contact rows by `frictionless_rows`
     (False: by MJX's own function, the same numbers; `scripts/bench_env.py` times both)."""
+    written_out_line_search = False
+    """Whether a substep whose solver runs in rounds writes the line search's loop out too
+    (`solve_in_rounds`): the same numbers; on the CPU slower (docs/performance.md)."""
 
     def __init__(self, mj_model: mujoco.MjModel, layout: SceneLayout, config: EnvConfig):
         self.layout, self.config, self.source = layout, config, mj_model
@@ -366,7 +400,8 @@ class Physics:
 
     @property
     def written_out(self) -> bool:
-        """Whether a control step has no loop inside (mjx_substep 'rounds' or 'fused')."""
+        """Whether a control step writes its substeps and solver iterations out (mjx_substep
+        'rounds' or 'fused'; the line search keeps its loop unless `written_out_line_search`)."""
         return self.config.mjx_substep in ("rounds", "fused")
 
     @property
@@ -450,7 +485,8 @@ class Physics:
         d = self.constraints(m, d)
         d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
         how = self.config.mjx_substep
-        d = solver.solve(m, d) if how == "auto" else solve_in_rounds(m, d, written_out_factor=how == "fused")
+        d = solver.solve(m, d) if how == "auto" else solve_in_rounds(
+            m, d, written_out_factor=how == "fused", written_out_line_search=self.written_out_line_search)
         return forward.euler(m, d)
 
     def move(self, pos, vel, accel, obstacles, max_speed=None, body_on=None):
