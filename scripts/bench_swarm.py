@@ -11,12 +11,15 @@ growth this script shows beside it. For each N: the env step (MJX with contacts,
 actions, `benchlib.time_env`) and one MAPPO iteration (rollout + update, `bench_train.measure`), in
 env-steps/s and agent-steps/s (env-steps times N), and peak memory (the device's
 allocator on a GPU, the process's peak RSS on a CPU, which only grows). Each row reports
-the candidate pairs and the contacts MJX keeps.
+the candidate pairs and the contacts MJX keeps. To find what a slow compile comes from,
+`--rank-limit R` picks what is sensed nearest by `lax.top_k` above R candidates instead of
+`observation.RANK_LIMIT` (0: always), and `--own-rows` builds the contact rows by MJX's own
+function (`Physics.normal_rows` off); both select and step the same.
 
     python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
                                   [--sense 8] [--all-pursuers] [--max-contacts auto|all|C]
                                   [--network entity|mlp] [--dtype float32|bfloat16] [--touching]
-                                  [--out PATH]
+                                  [--rank-limit R] [--own-rows] [--out PATH]
 """
 
 from __future__ import annotations
@@ -34,7 +37,9 @@ if str(ROOT) not in sys.path:
 
 import jax  # noqa: E402
 
+from mjx_pursuit.env import observation  # noqa: E402
 from mjx_pursuit.env.config import EnvConfig  # noqa: E402
+from mjx_pursuit.env.physics import Physics  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv, autoreset  # noqa: E402
 from mjx_pursuit.scene.builder import max_contacts_arg, scaled_arena_half, write_scene  # noqa: E402
 
@@ -106,8 +111,17 @@ def main(argv=None) -> dict:
     p.add_argument("--no-train", action="store_true", help="time the env only")
     p.add_argument("--touching", action="store_true",
                    help="also report the most contacts active at once in 30 APF steps (one more compile per row)")
+    p.add_argument("--rank-limit", type=int, default=None,
+                   help=f"rank by pairwise comparison up to R candidates, top_k above (default "
+                        f"{observation.RANK_LIMIT}; 0: always top_k)")
+    p.add_argument("--own-rows", action="store_true", help="contact rows by MJX's own function")
     p.add_argument("--out", default="outputs/bench_swarm.json")
     args = p.parse_args(argv)
+    if args.rank_limit is not None:
+        if args.rank_limit < 0:
+            p.error("--rank-limit must be >= 0")
+        observation.RANK_LIMIT = args.rank_limit  # read when the observation is traced
+    Physics.normal_rows = not args.own_rows
     import benchlib
     from bench_train import measure
 
@@ -138,7 +152,8 @@ def main(argv=None) -> dict:
             row.update(peak_memory())
             rows.append(row)
             print(json.dumps(row), flush=True)
-            report = {"device": str(jax.devices()[0]), "batch": args.batch, "steps": args.steps, "rows": rows,
+            report = {"device": str(jax.devices()[0]), "batch": args.batch, "steps": args.steps,
+                      "rank_limit": observation.RANK_LIMIT, "own_rows": args.own_rows, "rows": rows,
                       **benchlib.environment_info()}
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps(report, indent=2))  # after each row: a cut-off run keeps them
