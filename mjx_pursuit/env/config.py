@@ -74,8 +74,9 @@ class EnvConfig(checks.Config):
     state are computed once and each substep runs the rest; otherwise `mjx.step`.
     'rounds': as 'auto', with no loop over substeps or solver iterations: the substeps
     written out and the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). 'fused': as
-    'rounds', Newton's Hessian factorised in plain JAX (`physics.cholesky_solve`), not by a
-    LAPACK or cuSOLVER call per env. All give the same steps."""
+    'rounds', Newton's Hessian built by multiply and sum and factorised in plain JAX
+    (`physics.cholesky_solve`), not by a matrix product and a LAPACK or cuSOLVER call per
+    env. All give the same steps."""
 
     # --- a scene family (docs/task.md): each episode plays part of the scene ---
     pursuer_counts: tuple[int, int] | None = None

@@ -210,10 +210,11 @@ def cholesky_solve(h: jax.Array, g: jax.Array) -> jax.Array:
 
 def _newton_gradient(m: mjx.Model, d: mjx.Data, ctx):
     """MJX's `solver._update_gradient` for Newton with pyramidal cones, the Hessian
-    M + J' D J solved by `cholesky_solve`."""
+    M + J' D J built by multiply and sum (a small matrix product per env otherwise, which
+    XLA does not fuse with the factor) and solved by `cholesky_solve`."""
     grad = ctx.Ma - d.qfrc_smooth - ctx.qfrc_constraint
-    jac = d._impl.efc_J
-    h = (jac.T * (d._impl.efc_D * ctx.active)) @ jac + support.full_m(m, d)
+    jac, weight = d._impl.efc_J, d._impl.efc_D * ctx.active  # [rows, nv], [rows]
+    h = jnp.sum(jac[:, :, None] * weight[:, None, None] * jac[:, None, :], axis=0) + support.full_m(m, d)
     return ctx.replace(grad=grad, Mgrad=cholesky_solve(0.5 * (h + h.T), grad))
 
 
