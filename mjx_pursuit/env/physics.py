@@ -51,7 +51,6 @@ MJX_INTERNALS = {
     "collision_driver.collision": (collision_driver, "collision", ("m", "d")),
     "constraint.make_constraint": (constraint, "make_constraint", ("m", "d")),
     "forward.fwd_actuation": (forward, "fwd_actuation", ("m", "d")),
-    "forward.fwd_acceleration": (forward, "fwd_acceleration", ("m", "d")),
     "solver.solve": (solver, "solve", ("m", "d")),
     "forward.euler": (forward, "euler", ("m", "d")),
 }
@@ -100,6 +99,15 @@ def check_mjx(internals=MJX_INTERNALS, data: mjx.Data | None = None) -> None:
         missing = [f for f in CONTACT_FIELDS if not hasattr(contact, f)]
         if missing:
             raise MJXMismatch(f"MJX {version}: Data._impl.contact lacks {missing}; install mujoco-mjx 3.17.0")
+
+
+def dense_mass(model: mujoco.MjModel) -> np.ndarray:
+    """The mass matrix [nv, nv] of `model` at its reference pose, by C MuJoCo."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    dense = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, dense)
+    return dense
 
 
 def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
@@ -418,6 +426,9 @@ class Physics:
             check_mjx(MJX_INTERNALS | ROWS_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
+        if self.constant_stages:
+            self.inverse_mass = jnp.asarray(np.linalg.inv(dense_mass(self.model)), jnp.float32)
+            """The mass matrix's inverse [nv, nv], the same in every state (`smooth_acceleration`)."""
         check_mjx({}, self.template)
 
     def with_options(self, **options) -> Physics:
@@ -436,6 +447,16 @@ class Physics:
         data = mujoco.MjData(quiet)
         mujoco.mj_forward(quiet, data)
         return mjx.put_data(self.model, data)
+
+    def smooth_acceleration(self, d: mjx.Data) -> mjx.Data:
+        """MJX's `forward.fwd_acceleration` where the mass matrix is constant and no
+        Cartesian force is applied (the env applies none): qacc_smooth is the inverse mass,
+        computed once, times qfrc_smooth, by multiply and sum, where MJX solves with the
+        factor by two triangular solves per env, LAPACK or cuBLAS calls that XLA does not
+        fuse with the ops around them."""
+        qfrc_smooth = d.qfrc_passive - d.qfrc_bias + d.qfrc_actuator + d.qfrc_applied
+        qacc_smooth = jnp.sum(self.inverse_mass * qfrc_smooth[None, :], axis=1)
+        return d.replace(qfrc_smooth=qfrc_smooth, qacc_smooth=qacc_smooth)
 
     def stages(self) -> dict[str, object]:
         """The pieces of a lean substep by name, each (m, d) -> d, for profiling."""
@@ -477,14 +498,14 @@ class Physics:
         """One physics step of model m (default: the scene's): `mjx.step`, or, where the
         constant stages hold, the stages of it that can change: kinematics, collision,
         constraints (the frictionless contacts' rows by `frictionless_rows`), actuation,
-        acceleration, the constraint solver and the Euler update (tests/test_physics.py:
-        equal to `mjx.step`)."""
+        acceleration (by the constant inverse mass, `smooth_acceleration`), the constraint
+        solver and the Euler update (tests/test_physics.py: equal to `mjx.step`)."""
         m = self.mjx_model if m is None else m
         if not self.constant_stages:
             return mjx.step(m, d)
         d = collision_driver.collision(m, smooth.kinematics(m, d))
         d = self.constraints(m, d)
-        d = forward.fwd_acceleration(m, forward.fwd_actuation(m, d))
+        d = self.smooth_acceleration(forward.fwd_actuation(m, d))
         how = self.config.mjx_substep
         d = solver.solve(m, d) if how == "auto" else solve_in_rounds(
             m, d, written_out_factor=how == "fused", written_out_line_search=self.written_out_line_search)
