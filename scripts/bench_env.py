@@ -6,12 +6,14 @@ whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step`
 substep, mjx_substep="step"), mjx_rounds (no loop over substeps or Newton iterations,
 mjx_substep="rounds"), mjx_fused (as rounds, the Newton Hessian factorised in plain JAX),
 mjx_own_rows (as mjx, the frictionless contact rows built by MJX's own function, not
-`physics.frictionless_rows`), mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS:
-mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds, mjx_<variant>_fused), and a name in rounds
-or fused ending in _ls_out (the line search's loop written out too: mjx_rounds_ls_out,
-mjx_contacts12_fused_ls_out, ...),
-pass_through (no contacts, closed-form kinematics in plain
-JAX: not the task, the floor of what an env step costs).
+`physics.frictionless_rows`), mjx_own_acceleration (as mjx, the smooth acceleration by MJX's
+`forward.fwd_acceleration`, not `Physics.smooth_acceleration`), mjx_<variant> (the env under
+one of EnvConfig's PHYSICS_VARIANTS: mjx_ls1, mjx_contacts12, ...; mjx_<variant>_rounds,
+mjx_<variant>_fused), a name in rounds or fused ending in _ls_out (the line search's loop
+written out too: mjx_rounds_ls_out, mjx_contacts12_fused_ls_out, ...), pass_through (no
+contacts, closed-form kinematics in plain JAX: not the task, the floor of what an env step
+costs). The pass-through reference's calls are short: give --steps 100 or more, or a fixed
+cost per call weighs on its figure and inflates ratios to it.
 
 Each timed call is one compiled `lax.scan` of `jax.vmap(env.step)` over --steps steps on
 --batches envs (physics, evader, observation, reward, collisions, auto-reset), with the
@@ -60,10 +62,11 @@ PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_step": {"physics": "mjx", "mjx_subste
                                                   ("_fused", {"mjx_substep": "fused"}))}}
 """--physics name -> EnvConfig fields; mjx_<variant> is the env under a PHYSICS_VARIANTS entry,
 a `_rounds` or `_fused` ending its substeps with that mjx_substep."""
-PHYSICS["mjx_own_rows"] = PHYSICS["mjx"]
-OWN_ROWS = {"mjx_own_rows"}
-"""Envs whose substeps build the frictionless contact rows by MJX's own function
-(`Physics.normal_rows` off): the same numbers, the cost of MJX's way."""
+PHYSICS["mjx_own_rows"] = PHYSICS["mjx_own_acceleration"] = PHYSICS["mjx"]
+OWN_ROWS, OWN_ACCELERATION = {"mjx_own_rows"}, {"mjx_own_acceleration"}
+"""Envs whose substeps build the frictionless contact rows (`Physics.normal_rows` off), or
+compute the smooth acceleration (`Physics.constant_mass` off), by MJX's own function: the
+same numbers, the cost of MJX's way."""
 LINE_SEARCH_OUT = {f"{name}_ls_out" for name in PHYSICS if name.endswith(("_rounds", "_fused"))}
 """Envs of a physics in rounds with the line search's loop written out too
 (`Physics.written_out_line_search`): the same numbers, nothing left to loop over."""
@@ -200,6 +203,7 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **PHYSICS[ph]), check_placement=False)
         envs[ph].physics.normal_rows = ph not in OWN_ROWS
+        envs[ph].physics.constant_mass = ph not in OWN_ACCELERATION
         envs[ph].physics.written_out_line_search = ph in LINE_SEARCH_OUT
         print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
               f"M={envs[ph].n_obstacles} obstacles, {envs[ph].physics.n_substeps} substeps, "

@@ -10,7 +10,9 @@ EnvConfig's PHYSICS_VARIANTS, per substep and per env step (its substeps); and t
 substep with the solver in fixed rounds (mjx_substep="rounds", and "fused"). States are
 bodies spread at random among the obstacles, many in contact.
 
-    python scripts/profile_contacts.py [--batch 65536] [--steps 20] [--out outputs/profile_contacts.json]
+    python scripts/profile_contacts.py [--batch 65536] [--steps 20] [--kernels K]
+                                       [--physics-variant V] [--mjx-substep auto|rounds|fused]
+                                       [--out outputs/profile_contacts.json]
 """
 
 from __future__ import annotations
@@ -87,12 +89,17 @@ def main():
     p.add_argument("--batch", type=int, default=65536 if jax.default_backend() == "gpu" else 1024)
     p.add_argument("--steps", type=int, default=20, help="substeps per timed call")
     p.add_argument("--scene", default=None)
+    p.add_argument("--physics-variant", default="scene", choices=tuple(PHYSICS_VARIANTS),
+                   help="the env's physics (EnvConfig.physics_variant) that is profiled")
+    p.add_argument("--mjx-substep", default="auto", choices=("auto", "rounds", "fused"),
+                   help="the env's substep (EnvConfig.mjx_substep), for --kernels above all")
     p.add_argument("--kernels", type=int, default=0, metavar="K",
                    help="also trace the env substep and report its K costliest kernels, then stop")
     p.add_argument("--trace-dir", default="outputs/profile_contacts_trace")
     p.add_argument("--out", default="outputs/profile_contacts.json")
     args = p.parse_args()
-    env = PursuitEnv(EnvConfig(scene=args.scene), check_placement=False)
+    env = PursuitEnv(EnvConfig(scene=args.scene, physics_variant=args.physics_variant, mjx_substep=args.mjx_substep),
+                     check_placement=False)
     physics = env.physics
     m, stage = physics.mjx_model, physics.stages()
     kinematics, collision = stage["smooth.kinematics"], stage["collision_driver.collision"]
@@ -107,6 +114,7 @@ def main():
     }
     report = {"device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(), "jax": jax.__version__,
               "batch": args.batch, "steps": args.steps, "contacts": physics.contact_pairs,
+              "physics_variant": args.physics_variant, "mjx_substep": args.mjx_substep,
               "substeps_per_env_step": physics.n_substeps, "pieces": {}, "variants": {}, "physics_variants": {}}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

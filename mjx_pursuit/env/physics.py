@@ -51,6 +51,7 @@ MJX_INTERNALS = {
     "collision_driver.collision": (collision_driver, "collision", ("m", "d")),
     "constraint.make_constraint": (constraint, "make_constraint", ("m", "d")),
     "forward.fwd_actuation": (forward, "fwd_actuation", ("m", "d")),
+    "forward.fwd_acceleration": (forward, "fwd_acceleration", ("m", "d")),
     "solver.solve": (solver, "solve", ("m", "d")),
     "forward.euler": (forward, "euler", ("m", "d")),
 }
@@ -376,6 +377,9 @@ class Physics:
     normal_rows = True
     """Whether a lean substep builds its frictionless contact rows by `frictionless_rows`
     (False: by MJX's own function, the same numbers; `scripts/bench_env.py` times both)."""
+    constant_mass = True
+    """Whether a lean substep computes qacc_smooth by the constant inverse mass
+    (`smooth_acceleration`; False: by MJX's `forward.fwd_acceleration`, the same numbers)."""
     written_out_line_search = False
     """Whether a substep whose solver runs in rounds writes the line search's loop out too
     (`solve_in_rounds`): the same numbers; on the CPU slower (docs/performance.md)."""
@@ -505,7 +509,8 @@ class Physics:
             return mjx.step(m, d)
         d = collision_driver.collision(m, smooth.kinematics(m, d))
         d = self.constraints(m, d)
-        d = self.smooth_acceleration(forward.fwd_actuation(m, d))
+        d = forward.fwd_actuation(m, d)
+        d = self.smooth_acceleration(d) if self.constant_mass else forward.fwd_acceleration(m, d)
         how = self.config.mjx_substep
         d = solver.solve(m, d) if how == "auto" else solve_in_rounds(
             m, d, written_out_factor=how == "fused", written_out_line_search=self.written_out_line_search)
