@@ -4,6 +4,7 @@ substep relies on (a stand-in module shows it can), MJX makes no contact pair be
 static geoms, and every physics variant steps as C MuJoCo does within the penetration bound."""
 
 import types
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -47,17 +48,29 @@ def _contact_states(physics, count=3, seed=3):
         yield d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32))
 
 
-def test_constant_stages_equal_mjx_step(env):
+def test_constant_stages_equal_mjx_step(tmp_path):
     """A substep that skips the stages whose results cannot change equals `mjx.step`, in
-    states far from the reference pose those stages were computed at, with contacts."""
+    states far from the reference pose those stages were computed at, with contacts: on the
+    default scene with its bodies given other masses, so that the inverse mass the substep
+    multiplies by is not 1 (the default scene's own steps are checked against C MuJoCo)."""
     from mujoco import mjx
 
+    masses = (0.5, 0.8, 1.0, 0.7)
+    xml = (Path(__file__).resolve().parents[1] / "mjx_pursuit" / "models" / "pursuit.xml").read_text()
+    assert xml.count('mass="1"') == len(masses), "the default scene's bodies are no longer given mass 1"
+    for m in masses:
+        xml = xml.replace('mass="1"', f'mass="{m}"', 1)
+    (tmp_path / "masses.xml").write_text(xml)
+    env = PursuitEnv(EnvConfig(scene=str(tmp_path / "masses.xml")), check_placement=False)
+    np.testing.assert_allclose(np.sort(np.diag(np.asarray(env.physics.inverse_mass))),
+                               np.sort([1 / m for m in masses for _ in range(2)]), rtol=1e-6)
     assert env.physics.constant_stages and constant_stages_blocker(env.physics.model) is None
     lean, full = jax.jit(env.physics.substep), jax.jit(lambda d: mjx.step(env.physics.mjx_model, d))
     for d in _contact_states(env.physics):
         a, b = lean(d), full(d)
         np.testing.assert_allclose(np.asarray(a.qpos), np.asarray(b.qpos), atol=1e-6)
         np.testing.assert_allclose(np.asarray(a.qvel), np.asarray(b.qvel), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(a.qacc_smooth), np.asarray(b.qacc_smooth), rtol=1e-5, atol=1e-5)
 
 
 def test_frictionless_rows_are_mjx_s_own(env):
@@ -80,11 +93,13 @@ def test_frictionless_rows_are_mjx_s_own(env):
     assert touching > 0
 
 
-@pytest.mark.parametrize("solver,written_out", [("newton", False), ("newton", True),
-                                                pytest.param("cg", False, marks=pytest.mark.slow)])
-def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, written_out):
-    """`solve_in_rounds` (mjx_substep='rounds'; and 'fused', Newton's Hessian factorised
-    in plain JAX, here with the line search's loop written out too) gives MJX's solve:
+@pytest.mark.parametrize("solver,written_out,line_search_out", [
+    ("newton", False, False), ("newton", True, False),
+    pytest.param("newton", True, True, marks=pytest.mark.slow),
+    pytest.param("cg", False, False, marks=pytest.mark.slow)])
+def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, written_out, line_search_out):
+    """`solve_in_rounds` (mjx_substep='rounds'; 'fused', Newton's Hessian built and
+    factorised in plain JAX; and the line search's loop written out too) gives MJX's solve:
     the same accelerations and constraint forces, with contacts active, for Newton and CG."""
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth
     from mujoco.mjx._src import solver as mjx_solver
@@ -98,7 +113,7 @@ def test_the_solver_in_fixed_rounds_finds_what_its_loop_finds(env, solver, writt
         m, collision_driver.collision(m, smooth.kinematics(m, d))))))
     loop = jax.jit(lambda d: mjx_solver.solve(m, d))
     rounds = jax.jit(lambda d: solve_in_rounds(m, d, written_out_factor=written_out,
-                                               written_out_line_search=written_out))
+                                               written_out_line_search=line_search_out))
     active = 0
     for d in _contact_states(physics):
         d = prepare(d)

@@ -73,10 +73,10 @@ class EnvConfig(checks.Config):
     (`physics.constant_stages_blocker`), the stages whose results are the same in every
     state are computed once and each substep runs the rest; otherwise `mjx.step`.
     'rounds': as 'auto', with no loop over substeps or solver iterations: the substeps
-    written out and the solver's iterations run as fixed rounds (`physics.solve_in_rounds`). 'fused': as
-    'rounds', Newton's Hessian built by multiply and sum and factorised in plain JAX
-    (`physics.cholesky_solve`), not by a matrix product and a LAPACK or cuSOLVER call per
-    env. All give the same steps."""
+    written out and the solver's iterations run as fixed rounds (`physics.solve_in_rounds`).
+    'fused': as 'rounds', Newton's Hessian built by multiply and sum and factorised in plain
+    JAX (`physics.cholesky_solve`), not by a matrix product and a LAPACK or cuSOLVER call
+    per env. All give the same steps."""
 
     # --- a scene family (docs/task.md): each episode plays part of the scene ---
     pursuer_counts: tuple[int, int] | None = None
