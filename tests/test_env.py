@@ -111,6 +111,8 @@ def test_mjx_with_contacts_matches_c_mujoco(env):
     assert_steps_as_c_mujoco(env)
 
 
+# Slow: the penetration bound is checked for every physics variant in the default set (tests/test_physics.py).
+@pytest.mark.slow
 def test_long_random_rollout_never_ends_inside_an_obstacle_or_outside_the_arena(env):
     """64 envs, 100 steps of random actions (past the episode's end: `step` never resets):
     after every step no body is deeper than the bound inside an obstacle, a wall or

@@ -118,6 +118,8 @@ def test_eval_checkpoint_works_from_another_working_directory(smoke_run, tmp_pat
 
 
 # ---------------------------------------------------------------------- no silent fallback
+# Slow: load_policy's fallback by name is in the default set (tests/test_training.py); this is the eval CLI over it.
+@pytest.mark.slow
 def test_eval_names_the_step_it_uses_when_the_newest_is_corrupt(smoke_run, tmp_path, capsys):
     run = _copy(smoke_run, tmp_path)
     steps = Checkpointer(run / "checkpoints").steps()
