@@ -52,7 +52,7 @@ budget=""
 [[ -n $steps ]] && budget="--total-env-steps $steps"
 quiet() { grep -v -i warp "$1" | tail -${2:-12}; }
 if [[ $parts == *E* ]]; then
-  timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-4096,65536,262144} --steps 20 --repeats 2 \
+  timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-4096,65536,262144} --steps 100 --repeats 2 \
     --physics ${ENV_PHYSICS:-mjx,mjx_step,pass_through} --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; quiet "$out/bench_env.log" 16
   timeout ${PROFILE_S:-150} python3 scripts/profile_contacts.py --batch 65536 --steps 10 \
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
