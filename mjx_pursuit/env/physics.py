@@ -163,15 +163,15 @@ def frictionless_rows(m: mjx.Model, d: mjx.Data):
 
 
 @contextlib.contextmanager
-def _rows_by_normal():
-    """`constraint.make_constraint` building its frictionless contact rows by
-    `frictionless_rows` (MJX looks the function up when it is called, i.e. while tracing)."""
-    own = constraint._efc_contact_frictionless
-    constraint._efc_contact_frictionless = frictionless_rows
+def _standing_in(module, name: str, replacement):
+    """MJX's `module.name` replaced by `replacement` while the block runs: MJX looks its
+    functions up when it calls them, i.e. while the caller is traced."""
+    own = getattr(module, name)
+    setattr(module, name, replacement)
     try:
         yield
     finally:
-        constraint._efc_contact_frictionless = own
+        setattr(module, name, own)
 
 
 def written_out_loop(cond_fun, body_fun, init_val, max_iter: int):
@@ -185,18 +185,6 @@ def written_out_loop(cond_fun, body_fun, init_val, max_iter: int):
         val = jax.tree_util.tree_map(functools.partial(jnp.where, going), step, val)
         going = going & cond_fun(step)
     return val
-
-
-@contextlib.contextmanager
-def _line_search_written_out():
-    """MJX's line search (`solver._linesearch`) with its loop by `written_out_loop` (MJX
-    looks `_while_loop_scan` up when the line search is traced)."""
-    own = solver._while_loop_scan
-    solver._while_loop_scan = written_out_loop
-    try:
-        yield
-    finally:
-        solver._while_loop_scan = own
 
 
 def cholesky_solve(h: jax.Array, g: jax.Array) -> jax.Array:
@@ -246,7 +234,8 @@ def solve_in_rounds(m: mjx.Model, d: mjx.Data, written_out_factor: bool = False,
         return (improvement < m.opt.tolerance) | (slope < m.opt.tolerance)
 
     def iterate(ctx):
-        with _line_search_written_out() if written_out_line_search else contextlib.nullcontext():
+        with (_standing_in(solver, "_while_loop_scan", written_out_loop) if written_out_line_search
+              else contextlib.nullcontext()):
             ctx = solver._linesearch(m, d, ctx)
         grad, mgrad = ctx.grad, ctx.Mgrad
         ctx = gradient(m, d, solver._update_constraint(m, d, ctx))
@@ -470,7 +459,8 @@ class Physics:
     def constraints(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """MJX's constraint assembly, the frictionless contacts' rows by `frictionless_rows`
         where `normal_rows`."""
-        with _rows_by_normal() if self.normal_rows else contextlib.nullcontext():
+        with (_standing_in(constraint, "_efc_contact_frictionless", frictionless_rows) if self.normal_rows
+              else contextlib.nullcontext()):
             return constraint.make_constraint(m, d)
 
     def data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
