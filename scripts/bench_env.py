@@ -6,10 +6,12 @@ whose results cannot change; EnvConfig.mjx_substep="auto"), mjx_step (`mjx.step`
 substep, mjx_substep="step"), mjx_rounds (no loop over substeps or Newton iterations,
 mjx_substep="rounds"), mjx_fused (as rounds, the Newton Hessian factorised in plain JAX),
 mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS: mjx_ls1, mjx_contacts12,
-...; mjx_<variant>_rounds, mjx_<variant>_fused), any of these with endings that switch one
-piece of the substep to another way of computing the same numbers (`SWITCHES`: _own_rows,
-_own_acceleration, _own_impedance, _own_gradient, _top_k, _full_carry, _ls_out; e.g.
-mjx_own_rows, mjx_contacts12_fused_ls_out), pass_through (no contacts, closed-form
+...; mjx_<variant>_rounds, mjx_<variant>_fused), mjx_warp and mjx_<variant>_warp (MuJoCo Warp
+steps the scene, EnvConfig.mjx_impl="warp"; needs warp-lang; variants without a contact
+budget), any of these with endings that switch one piece of the substep to another way of
+computing the same numbers (`SWITCHES`: _own_rows, _own_acceleration, _own_impedance,
+_own_gradient, _top_k, _full_carry, _ls_out; e.g. mjx_own_rows,
+mjx_contacts12_fused_ls_out), pass_through (no contacts, closed-form
 kinematics in plain JAX: not the task, the floor of what an env step
 costs). The pass-through reference's calls are short: give --steps 100 or more, or a fixed
 cost per call weighs on its figure and inflates ratios to it.
@@ -58,9 +60,13 @@ PHYSICS = {"mjx": {"physics": "mjx"}, "mjx_step": {"physics": "mjx", "mjx_subste
            "pass_through": {"physics": "pass_through"},
            **{f"mjx_{v}{tail}": {"physics": "mjx", "physics_variant": v, **extra} for v in PHYSICS_VARIANTS
               if v != "scene" for tail, extra in (("", {}), ("_rounds", {"mjx_substep": "rounds"}),
-                                                  ("_fused", {"mjx_substep": "fused"}))}}
+                                                  ("_fused", {"mjx_substep": "fused"}))},
+           "mjx_warp": {"physics": "mjx", "mjx_impl": "warp"},
+           **{f"mjx_{v}_warp": {"physics": "mjx", "physics_variant": v, "mjx_impl": "warp"} for v in PHYSICS_VARIANTS
+              if v != "scene" and "max_contacts" not in PHYSICS_VARIANTS[v]}}
 """--physics name -> EnvConfig fields; mjx_<variant> is the env under a PHYSICS_VARIANTS entry,
-a `_rounds` or `_fused` ending its substeps with that mjx_substep."""
+a `_rounds` or `_fused` ending its substeps with that mjx_substep, a `_warp` ending on MuJoCo
+Warp (EnvConfig.mjx_impl 'warp', its pool of contacts sized for the batch timed)."""
 SWITCHES = {"_own_rows": ("normal_rows", False), "_own_acceleration": ("constant_mass", False),
             "_ls_out": ("written_out_line_search", True), "_top_k": ("rank_selection", False),
             "_full_carry": ("state_carry", False), "_own_gradient": ("loop_gradient", False),
@@ -217,16 +223,27 @@ def main(argv=None) -> dict:
         out_path.write_text(json.dumps(report, indent=2))
 
     t_start = time.perf_counter()
-    envs = {}
-    for ph in args.physics:
-        t0 = time.perf_counter()
+    built = {}
+
+    def env_at(ph: str, batch: int) -> PursuitEnv:
+        """The env of --physics ph, built once; on MuJoCo Warp once per batch, its pool of
+        contacts sized for that batch."""
         fields, switches = physics_name(ph)
-        envs[ph] = PursuitEnv(EnvConfig(scene=args.scene, **fields), check_placement=False)
-        for attr, value in switches.items():
-            setattr(envs[ph].physics, attr, value)
-        print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={envs[ph].n_agents} pursuers, "
-              f"M={envs[ph].n_obstacles} obstacles, {envs[ph].physics.n_substeps} substeps, "
-              f"stages computed once {envs[ph].physics.constant_stages}", flush=True)
+        warp = {"warp_envs": batch} if fields.get("mjx_impl") == "warp" else {}
+        key = (ph, batch if warp else None)
+        if key not in built:
+            t0 = time.perf_counter()
+            built[key] = env = PursuitEnv(EnvConfig(scene=args.scene, **fields, **warp), check_placement=False)
+            for attr, value in switches.items():
+                setattr(env.physics, attr, value)
+            print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={env.n_agents} pursuers, "
+                  f"M={env.n_obstacles} obstacles, {env.physics.n_substeps} substeps, "
+                  f"stages computed once {env.physics.constant_stages}", flush=True)
+        return built[key]
+
+    for ph in args.physics:
+        if physics_name(ph)[0].get("mjx_impl") != "warp":
+            env_at(ph, 0)
 
     failed = set()  # (physics, policy) that ran out of memory: larger batches are skipped
     def record(rec: dict, ph: str, policy: str, batch: int) -> None:
@@ -256,15 +273,15 @@ def main(argv=None) -> dict:
             live = [ph for ph in args.physics if ph not in skipped]
             if args.interleave:
                 print(f"[{policy:>6} B={batch:>7}] compiling {', '.join(live)}, then timing in rounds ...", flush=True)
-                got = bench.time_envs_interleaved({ph: envs[ph] for ph in live}, batch, args.steps, args.repeats,
-                                                  policy=policy, seed=args.seed, warmup=args.warmup)
+                got = bench.time_envs_interleaved({ph: env_at(ph, batch) for ph in live}, batch, args.steps,
+                                                  args.repeats, policy=policy, seed=args.seed, warmup=args.warmup)
                 for ph, rec in got.items():
                     record(rec, ph, policy, batch)
                 save()
                 continue
             for ph in live:
                 print(f"[{ph:>7} {policy:>6} B={batch:>7}] compiling and timing ...", flush=True)
-                record(bench.safe_time_env(envs[ph], batch, args.steps, args.repeats, policy=policy,
+                record(bench.safe_time_env(env_at(ph, batch), batch, args.steps, args.repeats, policy=policy,
                                            seed=args.seed, warmup=args.warmup), ph, policy, batch)
                 save()
 

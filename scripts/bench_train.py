@@ -161,6 +161,8 @@ def main():
                    help="EnvConfig.physics_variant of the env trained on")
     p.add_argument("--mjx-substep", default="auto", choices=("auto", "step", "rounds", "fused"),
                    help="EnvConfig.mjx_substep of the env trained on")
+    p.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"),
+                   help="EnvConfig.mjx_impl of the env trained on (warp: its pool of contacts sized per batch)")
     p.add_argument("--parts", default=None, metavar="P1,P2",
                    help="instead: time rollout and update apart under these variants, each "
                         "'+'-joined tokens (default; bfloat16, tensorfloat32, float32: matmul precision; "
@@ -169,8 +171,13 @@ def main():
                    help="PPOConfig.compute_dtype of the timed training")
     p.add_argument("--out", default="outputs/bench_train.json")
     args = p.parse_args()
-    env = PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant,
-                                  mjx_substep=args.mjx_substep), check_placement=False)
+    def env_for(batch: int) -> PursuitEnv:
+        warp = {"warp_envs": batch} if args.mjx_impl == "warp" else {}
+        return PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant,
+                                    mjx_substep=args.mjx_substep, mjx_impl=args.mjx_impl, **warp),
+                          check_placement=False)
+
+    env = env_for(max(int(x) for x in args.batches.split(",")))
     if args.parts:
         rows = []
         for b in [int(x) for x in args.batches.split(",")]:
@@ -197,14 +204,15 @@ def main():
     rows = []
     for b in [int(x) for x in args.batches.split(",")]:
         try:
-            row = measure(env, b, args.repeats, args.updates, args.minibatches, args.compute_dtype)
+            row = measure(env_for(b) if args.mjx_impl == "warp" else env, b, args.repeats, args.updates,
+                          args.minibatches, args.compute_dtype)
         except jax.errors.JaxRuntimeError as e:  # out of memory at large batches
             row = {"batch": b, "error": str(e)[:300]}
         rows.append(row)
         print(json.dumps(row), flush=True)
     out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
            "jax": jax.__version__, "physics": args.physics, "physics_variant": args.physics_variant,
-           "mjx_substep": args.mjx_substep, "rows": rows}
+           "mjx_substep": args.mjx_substep, "mjx_impl": args.mjx_impl, "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")

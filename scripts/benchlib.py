@@ -76,6 +76,7 @@ def environment_info() -> dict:
         "jaxlib": getattr(jaxlib, "__version__", None) or _version("jaxlib"),
         "mujoco": mujoco.__version__,
         "mujoco_mjx": _version("mujoco-mjx"),
+        "warp_lang": _version("warp-lang"),
         "python": platform.python_version(),
         "host_cpus": os.cpu_count(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),

@@ -8,7 +8,8 @@
 #      as the env runs it, mjx.step per substep, and the pass-through reference; mjx_<variant>
 #      for a physics variant), and what the contacts cost, piece by piece and per variant
 #   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
-#      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep
+#      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep, or
+#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, see WARP_PARTS)
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), METHODS' rows, NETWORK (default mlp)
 #      networks for the MAPPO rows
@@ -60,9 +61,10 @@ fi
 if [[ $parts == *T* ]]; then
   for spec in ${TRAIN_PHYSICS:-scene}; do  # VARIANT or VARIANT@SUBSTEP (EnvConfig.mjx_substep)
     variant=${spec%@*}; substep=auto; [[ $spec == *@* ]] && substep=${spec#*@}
-    name=bench_train; [[ $spec != scene ]] && name=bench_train_${variant}_${substep}
+    impl=jax; [[ $substep == warp ]] && impl=warp && substep=auto
+    name=bench_train; [[ $spec != scene ]] && name=bench_train_${variant}_${substep}_${impl}
     timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches 65536 --repeats 2 --updates 5 \
-      --physics-variant "$variant" --mjx-substep "$substep" --out "$out/$name.json" > "$out/$name.log" 2>&1
+      --physics-variant "$variant" --mjx-substep "$substep" --mjx-impl $impl --out "$out/$name.json" > "$out/$name.log" 2>&1
     quiet "$out/$name.log" 4
   done
 fi

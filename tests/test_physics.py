@@ -3,6 +3,7 @@ gets it, `check_mjx` fails where the installed MJX no longer has a private piece
 substep relies on (a stand-in module shows it can), MJX makes no contact pair between two
 static geoms, and every physics variant steps as C MuJoCo does within the penetration bound."""
 
+import sys
 import types
 from pathlib import Path
 
@@ -298,3 +299,58 @@ def test_each_physics_variant_keeps_penetration_within_the_bound(variant_env):
 
     report = measure(variant_env, box=False, steps=12)
     assert max(r["max_penetration"] for r in report.values()) < 0.015, report
+
+
+@pytest.mark.parametrize("fields,named", [({"mjx_substep": "rounds"}, "mjx_substep"),
+                                          ({"physics_variant": "contacts12"}, "physics_variant"),
+                                          ({"warp_envs": 0}, "warp_envs")])
+def test_what_mujoco_warp_cannot_step_is_refused_by_name(fields, named):
+    with pytest.raises(ValueError, match=f"EnvConfig.{named}"):
+        EnvConfig(mjx_impl="warp", **fields)
+
+
+def test_mujoco_warp_without_warp_lang_is_one_named_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "warp", None)  # import warp fails
+    with pytest.raises(ValueError, match=r"warp-lang.*mjx_pursuit\[warp\]"):
+        PursuitEnv(EnvConfig(mjx_impl="warp"), check_placement=False)
+
+
+def test_a_step_mapped_over_more_envs_than_allowed_is_refused_when_traced():
+    from mjx_pursuit.env.physics import at_most
+
+    guarded = lambda x: at_most(6, "the limit")(x) + 1
+    assert jax.vmap(jax.vmap(guarded))(jnp.zeros((2, 3))).shape == (2, 3)
+    assert float(guarded(jnp.zeros(()))) == 1.0
+    with pytest.raises(ValueError, match="over 8 envs at once, more than the limit = 6"):
+        jax.vmap(jax.vmap(guarded))(jnp.zeros((2, 4)))
+    with pytest.raises(ValueError, match="over 7 envs"):
+        jax.jit(jax.vmap(guarded))(jnp.zeros(7))
+
+
+@pytest.mark.slow
+def test_mujoco_warp_steps_as_c_mujoco_and_as_mjx_in_jax_does():
+    """On MuJoCo Warp (its CPU backend here) the env passes the push test against C MuJoCo,
+    moves a batch of bodies pressed into obstacles and each other as MJX in JAX does, and
+    refuses a batch larger than its pool of contacts."""
+    pytest.importorskip("warp")
+    batch = 8
+    warp = PursuitEnv(EnvConfig(mjx_impl="warp", warp_envs=batch), check_placement=False)
+    assert not warp.physics.constant_stages and warp.physics.step_model.impl.value == "warp"
+    assert_steps_as_c_mujoco(warp)
+    starts = jax.vmap(warp.reset)(jax.random.split(jax.random.PRNGKey(0), batch))
+    obstacles = starts.obstacles
+    n = warp.layout.n_pursuers + warp.layout.n_evaders
+    pos = obstacles[:, jnp.arange(n) % obstacles.shape[1], :2] + jnp.array([0.13, 0.0])  # touching, side by side
+    pos = pos.at[:, -1].set(pos[:, 0] + jnp.array([0.0, 0.11]))  # the evader against pursuer 0
+    push = jnp.broadcast_to(jnp.array([-2.0, 0.0]), pos.shape).at[:, -1].set(jnp.array([0.0, -2.0]))
+    paths = {}
+    for name, physics in (("warp", warp.physics), ("jax", PursuitEnv(EnvConfig(), check_placement=False).physics)):
+        def roll(p, v, physics=physics):
+            step = lambda c, _: (jax.vmap(physics.move)(c[0], c[1], push, obstacles), c[0])
+            return jax.lax.scan(step, (p, v), None, length=10)[1]
+        paths[name] = np.asarray(jax.jit(roll)(pos, jnp.zeros_like(pos)))
+    np.testing.assert_allclose(paths["warp"], paths["jax"], atol=5e-4)  # two implementations, pressed hard
+    contacts = jax.vmap(warp.physics.contacts)(jnp.asarray(paths["jax"][-1]), obstacles)
+    assert np.all(np.sum(np.asarray(contacts.dist) < np.asarray(contacts.margin), axis=1) >= 2)  # pressed in every env
+    with pytest.raises(ValueError, match="warp_envs"):
+        jax.jit(jax.vmap(warp.physics.move)).lower(*(jnp.concatenate([x, x[:1]]) for x in (pos, pos, push, obstacles)))

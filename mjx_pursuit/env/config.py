@@ -78,6 +78,16 @@ class EnvConfig(checks.Config):
     iterations: the substeps written out and the solver's iterations run as fixed rounds
     (`physics.solve_in_rounds`), Newton's step as MJX takes it. 'fused': as 'rounds', Newton's
     step as 'auto' takes it. All give the same steps."""
+    mjx_impl: Literal["jax", "warp"] = "jax"
+    """Which implementation of MJX steps the scene. 'jax': MJX in JAX, on any device, with
+    the substeps `mjx_substep` names. 'warp': MuJoCo Warp, which mujoco-mjx brings, through
+    `mjx.step` per substep (mjx_substep 'auto' or 'step'), on a CUDA GPU or, slowly, the CPU;
+    needs warp-lang (the `warp` extra) and a scene without a contact budget. The env's
+    collision checks use MJX's JAX collision either way."""
+    warp_envs: int = 4096
+    """Under mjx_impl 'warp', the most envs stepped at once (under `vmap`, all levels
+    together): MuJoCo Warp holds one pool of contacts for all of them, sized for this many
+    envs; a step mapped over more is refused when it is traced."""
 
     # --- a scene family (docs/task.md): each episode plays part of the scene ---
     pursuer_counts: tuple[int, int] | None = None
@@ -187,6 +197,15 @@ class EnvConfig(checks.Config):
         checks.require_one_of(self, "mjx_substep", ("auto", "step", "rounds", "fused"))
         checks.require_one_of(self, "physics", ("mjx", "pass_through"))
         checks.require_one_of(self, "physics_variant", tuple(PHYSICS_VARIANTS))
+        checks.require_one_of(self, "mjx_impl", ("jax", "warp"))
+        checks.require_int(self, ["warp_envs"])
+        if self.mjx_impl == "warp" and self.mjx_substep not in ("auto", "step"):
+            raise ValueError(f"EnvConfig.mjx_substep {self.mjx_substep!r} runs MJX's JAX solver in rounds; with "
+                             "mjx_impl 'warp' use 'auto' or 'step'")
+        if self.mjx_impl == "warp" and "max_contacts" in PHYSICS_VARIANTS[self.physics_variant]:
+            raise ValueError(f"EnvConfig.physics_variant {self.physics_variant!r} keeps only the nearest contacts, "
+                             "which MuJoCo Warp does not apply; with mjx_impl 'warp' use a variant without "
+                             "max_contacts")
         for name in ("observed_obstacles", "observed_pursuers", "observed_evaders"):
             if getattr(self, name) is not None:
                 checks.require_int(self, [name], low=0)

@@ -234,6 +234,26 @@ def top_k_by_rank(x: jax.Array, k: int, block: int = 16) -> tuple[jax.Array, jax
     return jnp.sum(jnp.where(pick, first, 0), axis=-2), jnp.sum(jnp.where(pick, i[:, None], 0), axis=-2)
 
 
+def at_most(count: int, name: str, so_far: int = 1):
+    """The identity on an array, refused where it is traced under `vmap` over more than
+    `count` entries, all levels together (`name`: what sets count, for the error; `so_far`:
+    the entries of the levels already counted)."""
+
+    @jax.custom_batching.custom_vmap
+    def same(x):
+        return x
+
+    @same.def_vmap
+    def mapped(axis_size, in_batched, x):
+        total = so_far * axis_size
+        if total > count:
+            raise ValueError(f"the physics is stepped over {total} envs at once, more than {name} = {count}; "
+                             f"set {name} to at least {total}")
+        return at_most(count, name, total)(x), in_batched[0]
+
+    return same
+
+
 def written_out_loop(cond_fun, body_fun, init_val, max_iter: int):
     """MJX's `solver._while_loop_scan` (body_fun at most max_iter times, while cond_fun
     holds), the line search's loop, written out: each step computed and kept where the
@@ -499,7 +519,9 @@ class Physics:
 
     def _build(self):
         self.mjx_model = mjx.put_model(self.model)
-        self.constant_stages = self.config.mjx_substep != "step" and constant_stages_blocker(self.model) is None
+        warp = self.config.mjx_impl == "warp"
+        self.constant_stages = (not warp and self.config.mjx_substep != "step"
+                                and constant_stages_blocker(self.model) is None)
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         if self.constant_stages:
             check_mjx(MJX_INTERNALS | ROWS_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
@@ -511,6 +533,31 @@ class Physics:
         self.solimp = uniform_solimp(self.model)
         """The impedance parameters every constraint row has, or None (`constant_impedance`)."""
         check_mjx({}, self.template)
+        self.step_model, self.step_template = self._warp() if warp else (self.mjx_model, self.template)
+        """The model and data the substeps step: MJX's in JAX, or MuJoCo Warp's (`_warp`)."""
+
+    def _warp(self) -> tuple[mjx.Model, mjx.Data]:
+        """MuJoCo Warp's model and data of the scene (EnvConfig.mjx_impl 'warp'): its one pool
+        of contacts holds as many per env as MJX's JAX collision makes (one or more per
+        candidate pair), for `EnvConfig.warp_envs` envs, and each env as many rows."""
+        if self.budget is not None:
+            raise SceneError(f"{self.layout.path}: the scene keeps only its {self.budget} nearest contacts per "
+                             f"step ({BUDGET}), which MuJoCo Warp does not apply; set EnvConfig.mjx_impl='jax'")
+        try:
+            import warp  # noqa: F401
+        except ImportError:
+            raise ValueError("EnvConfig.mjx_impl 'warp' needs warp-lang: pip install 'mjx_pursuit[warp]', "
+                             "or set mjx_impl='jax'") from None
+        from mujoco.mjx.third_party.mujoco_warp import OverflowType
+
+        rows = int(mjx.make_data(self.mjx_model)._impl.efc_J.shape[0])
+        with contextlib.redirect_stdout(io.StringIO()):  # Warp prints its devices when it starts
+            model = mjx.put_model(self.model, impl="warp")
+            data = mjx.make_data(self.model, impl="warp", naconmax=self.contact_pairs * self.config.warp_envs,
+                                 njmax=max(rows, 1))
+        # the scene's solver stops at its iteration limits by design, as C MuJoCo's does, silently
+        warn = OverflowType(model.opt._impl.warn_overflow) & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        return model.tree_replace({"opt._impl.warn_overflow": int(warn)}), data
 
     def with_options(self, **options) -> Physics:
         """A copy whose model has other solver or contact settings, as a PHYSICS_VARIANTS
@@ -577,9 +624,10 @@ class Physics:
         with _standing_in(solver, "_update_gradient", _newton_gradient, when=written_out):
             return solver.solve(m, d)
 
-    def data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array) -> mjx.Data:
-        """MJX data holding bodies at pos, vel [N + K, 2] and obstacles [M, 3]."""
-        lay, d = self.layout, self.template
+    def data(self, pos: jax.Array, vel: jax.Array, obstacles: jax.Array, template: mjx.Data | None = None) -> mjx.Data:
+        """MJX data (`template`'s, default MJX's in JAX) holding bodies at pos, vel [N + K, 2]
+        and obstacles [M, 3]."""
+        lay, d = self.layout, self.template if template is None else template
         return d.replace(
             qpos=d.qpos.at[lay.qpos_adr].set(pos),
             qvel=d.qvel.at[lay.qvel_adr].set(vel),
@@ -589,18 +637,20 @@ class Physics:
     def _playing(self, body_on: jax.Array | None) -> jax.Array:
         return jnp.ones(self.radius.shape, bool) if body_on is None else body_on
 
-    def model_for(self, body_on: jax.Array | None, obstacles: jax.Array) -> mjx.Model:
-        """The MJX model one env steps: the scene's, where the geoms of the bodies not
-        `body_on` [N + K] and of the absent obstacles (radius 0) never touch."""
-        lay, margin, playing = self.layout, self.mjx_model.geom_margin, self._playing(body_on)
+    def model_for(self, body_on: jax.Array | None, obstacles: jax.Array, model: mjx.Model | None = None) -> mjx.Model:
+        """The MJX model (`model`, default MJX's in JAX) of one env: the scene's, where the
+        geoms of the bodies not `body_on` [N + K] and of the absent obstacles (radius 0)
+        never touch."""
+        model = self.mjx_model if model is None else model
+        lay, margin, playing = self.layout, model.geom_margin, self._playing(body_on)
         margin = margin.at[lay.body_geom].set(jnp.where(playing, margin[lay.body_geom], OFF_MARGIN))
         margin = margin.at[lay.obstacle_geom].set(
             jnp.where(obstacles[:, 2] > 0, margin[lay.obstacle_geom], OFF_MARGIN))
         if self.budget is None:
-            return self.mjx_model.replace(geom_margin=margin)
-        size = self.mjx_model.geom_size
+            return model.replace(geom_margin=margin)
+        size = model.geom_size
         size = size.at[lay.body_geom, 0].set(jnp.where(playing, size[lay.body_geom, 0], OFF_RADIUS))
-        return self.mjx_model.replace(geom_margin=margin, geom_size=size)
+        return model.replace(geom_margin=margin, geom_size=size)
 
     def substep(self, d: mjx.Data, m: mjx.Model | None = None) -> mjx.Data:
         """One physics step of model m (default: the scene's): `mjx.step`, or, where the
@@ -626,9 +676,11 @@ class Physics:
             return self.pass_through(pos, vel, accel, cap, body_on)
         lay, h = self.layout, self.physics_dt
         per_accel = jnp.asarray(lay.ctrl_per_accel)
-        m = self.model_for(body_on, obstacles)
+        if self.step_template is not self.template:  # MuJoCo Warp's pool of contacts holds warp_envs envs
+            pos = at_most(self.config.warp_envs, "EnvConfig.warp_envs")(pos)
+        m = self.model_for(body_on, obstacles, self.step_model)
 
-        first = self.data(pos, vel, obstacles)
+        first = self.data(pos, vel, obstacles, self.step_template)
         lean = self.state_carry and self.constant_stages
 
         def substep(d, _):
