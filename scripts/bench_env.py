@@ -10,7 +10,7 @@ mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS: mjx_ls1, mjx_c
 steps the scene, EnvConfig.mjx_impl="warp"; needs warp-lang; variants without a contact
 budget), any of these with endings that switch one piece of the substep to another way of
 computing the same numbers (`SWITCHES`: _own_rows, _own_acceleration, _own_impedance,
-_own_gradient, _top_k, _full_carry, _ls_out; e.g. mjx_own_rows,
+_own_gradient, _top_k, _full_carry, _ls_out, _all_solved, _acting_only; e.g. mjx_own_rows,
 mjx_contacts12_fused_ls_out), pass_through (no contacts, closed-form
 kinematics in plain JAX: not the task, the floor of what an env step
 costs). The pass-through reference's calls are short: give --steps 100 or more, or a fixed
@@ -70,7 +70,8 @@ Warp (EnvConfig.mjx_impl 'warp', its pool of contacts sized for the batch timed)
 SWITCHES = {"_own_rows": ("normal_rows", False), "_own_acceleration": ("constant_mass", False),
             "_ls_out": ("written_out_line_search", True), "_top_k": ("rank_selection", False),
             "_full_carry": ("state_carry", False), "_own_gradient": ("loop_gradient", False),
-            "_own_impedance": ("constant_solimp", False)}
+            "_own_impedance": ("constant_solimp", False), "_all_solved": ("acting_rows_only", False),
+            "_acting_only": ("acting_rows_only", True)}
 """A --physics name's endings that set a `Physics` switch (attribute, value), each the same
 numbers computed another way: `_own_rows` the frictionless contact rows by MJX's own
 function (`normal_rows` off), `_own_acceleration` the smooth acceleration by MJX's
@@ -79,7 +80,9 @@ rounds or fused (`written_out_line_search`), `_top_k` the contact budget's neare
 by `jax.lax.top_k` (`rank_selection` off), `_full_carry` all of MJX's data handed from
 substep to substep (`state_carry` off), `_own_gradient` Newton's step in MJX's own loop by
 MJX's function (`loop_gradient` off), `_own_impedance` the rows' impedance by MJX's
-(`constant_solimp` off)."""
+(`constant_solimp` off), `_all_solved` the constraint solve run in every env, not only where
+rows can act (`acting_rows_only` off; on by default on the CPU only), `_acting_only` only
+where they can (on)."""
 
 
 def physics_name(name: str) -> tuple[dict, dict] | None:

@@ -214,6 +214,47 @@ def test_a_control_step_handing_on_the_state_alone_steps_as_one_handing_on_all_d
         np.testing.assert_array_equal(np.asarray(lean), np.asarray(full))
 
 
+def test_the_envs_whose_rows_cannot_act_take_the_unconstrained_acceleration(env):
+    """Under `vmap` the solve runs only in the envs with a constraint row that can act
+    (`Physics.acting_rows_only`); the others take qacc_smooth and no force, which is where
+    MJX's solve ends up: a batch of bodies pressed into obstacles, walls and each other and
+    of bodies in the open steps as with every env solved, in one map and in two."""
+    from mujoco import mjx
+
+    physics = env.physics
+    pressed = list(_contact_states(physics, count=3))
+    rng = np.random.default_rng(5)
+    corners = np.array([[-0.6, -0.6], [0.6, -0.6], [-0.6, 0.6], [0.6, 0.6]], np.float32)
+    obst = jnp.array([[0.0, 0.0, 0.1], [0.0, 0.5, 0.1], [0.0, -0.5, 0.1]], jnp.float32)
+    free = [physics.data(jnp.asarray(corners + rng.uniform(-0.05, 0.05, (4, 2)), jnp.float32),
+                         jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32), obst) for _ in range(5)]
+    free = [d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32)) for d in free]
+    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *(pressed[:2] + free[:3] + pressed[2:] + free[3:]))
+    m = physics.mjx_model
+    rows = jax.vmap(lambda d: physics.constraints(m, physics.collision(m, mjx.kinematics(m, d))))(batch)
+    acts = np.any(np.asarray(rows._impl.efc_J).reshape(8, -1) != 0, axis=1)
+    assert acts.tolist() == [True, True, False, False, False, True, False, False]
+    stepped = {}
+    for only, nested in ((False, False), (True, False), (True, True)):
+        physics.acting_rows_only = only
+        try:
+            if nested:
+                halves = jax.tree_util.tree_map(lambda x: x.reshape((2, 4) + x.shape[1:]), batch)
+                out = jax.jit(jax.vmap(jax.vmap(physics.substep)))(halves)
+                out = jax.tree_util.tree_map(lambda x: x.reshape((8,) + x.shape[2:]), out)
+            else:
+                out = jax.jit(jax.vmap(physics.substep))(batch)
+        finally:
+            del physics.acting_rows_only  # back to the class's default
+        stepped[only, nested] = out
+    every = stepped[False, False]
+    for key in ((True, False), (True, True)):
+        for f in ("qpos", "qvel", "qacc", "qfrc_constraint"):
+            np.testing.assert_allclose(getattr(stepped[key], f), getattr(every, f), atol=1e-5, err_msg=f"{key} {f}")
+        np.testing.assert_array_equal(np.asarray(stepped[key].qacc)[~acts], np.asarray(every.qacc_smooth)[~acts])
+    assert np.abs(np.asarray(every.qfrc_constraint)[acts]).max() > 0.1  # forces acted where rows could
+
+
 def test_a_body_that_sits_out_takes_no_kept_contact():
     """Under a contact budget MJX keeps the contacts of least distance; a body parked outside
     the arena lies behind a wall's plane, at a negative distance, and must not take the place

@@ -254,6 +254,76 @@ def at_most(count: int, name: str, so_far: int = 1):
     return same
 
 
+SOLVER_READS = ("qacc_smooth", "qacc_warmstart", "qfrc_smooth", "_impl.efc_J", "_impl.efc_D", "_impl.efc_aref",
+                "_impl.efc_frictionloss")
+"""What MJX's constraint solve reads of the data that changes from state to state (besides
+what the constant stages hold: the mass matrix)."""
+SOLVER_WRITES = ("qacc", "qfrc_constraint", "_impl.efc_force")
+"""What it writes that the substep keeps."""
+
+
+def _field(d, path: str):
+    return functools.reduce(getattr, path.split("."), d)
+
+
+def _mapped_all(axis_size: int, in_batched, reads: dict) -> dict:
+    return {k: v if in_batched[0][k] else jnp.broadcast_to(v, (axis_size,) + v.shape) for k, v in reads.items()}
+
+
+def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125) -> mjx.Data:
+    """`solve(d)` (MJX's constraint solve, the scene's model fixed), where under `vmap` only
+    the envs with a constraint row that can act are solved: in an env whose every row has a
+    zero Jacobian and a zero reference acceleration, no force can act, and the solve's
+    minimum is the unconstrained acceleration qacc_smooth, with no force (MJX reaches it up
+    to rounding, at the full cost). The acting envs are gathered to the front and solved in
+    parts of `part` of the batch, as many as they fill, by a loop on the batch, not per env;
+    nested maps are solved as one batch. `template`: unbatched data that supplies
+    everything else the solve reads (the constant stages)."""
+    def solved(reads: dict) -> dict:
+        out = solve(template.tree_replace(reads))
+        return {k: _field(out, k) for k in SOLVER_WRITES}
+
+    def over_batch(reads: dict) -> dict:
+        """The solve of a batch [B, ...] of every field."""
+        size = reads["qacc_smooth"].shape[0]
+        j, aref = reads["_impl.efc_J"], reads["_impl.efc_aref"]
+        act = jnp.any(j.reshape(size, -1) != 0, axis=1) | jnp.any(aref != 0, axis=1)
+        k = max(1, math.ceil(size * part))
+        parts = -(-size // k)
+        order = jnp.full(parts * k, size).at[jnp.where(act, jnp.cumsum(act) - 1, size)].set(jnp.arange(size),
+                                                                                          mode="drop")
+        free = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
+                "_impl.efc_force": jnp.zeros_like(aref)}
+
+        def one_part(i, out):
+            ids = jax.lax.dynamic_slice_in_dim(order, i * k, k)
+            got = jax.vmap(solved)(jax.tree_util.tree_map(lambda x: jnp.take(x, ids, axis=0, mode="clip"), reads))
+            return jax.tree_util.tree_map(lambda full, x: full.at[ids].set(x, mode="drop"), out, got)
+
+        return jax.lax.fori_loop(0, -(-jnp.sum(act) // k), one_part, free)
+
+    @jax.custom_batching.custom_vmap
+    def flat(reads):  # every field [B, ...]
+        return over_batch(reads)
+
+    @flat.def_vmap
+    def flat_mapped(axis_size, in_batched, reads):  # mapped again: one batch of both levels
+        full = _mapped_all(axis_size, in_batched, reads)
+        out = flat({k: v.reshape((-1,) + v.shape[2:]) for k, v in full.items()})
+        lead = full["qacc_smooth"].shape[:2]
+        return {k: v.reshape(lead + v.shape[1:]) for k, v in out.items()}, {k: True for k in SOLVER_WRITES}
+
+    @jax.custom_batching.custom_vmap
+    def one(reads):  # a single env
+        return solved(reads)
+
+    @one.def_vmap
+    def one_mapped(axis_size, in_batched, reads):
+        return flat(_mapped_all(axis_size, in_batched, reads)), {k: True for k in SOLVER_WRITES}
+
+    return d.tree_replace(one({k: _field(d, k) for k in SOLVER_READS}))
+
+
 def written_out_loop(cond_fun, body_fun, init_val, max_iter: int):
     """MJX's `solver._while_loop_scan` (body_fun at most max_iter times, while cond_fun
     holds), the line search's loop, written out: each step computed and kept where the
@@ -474,6 +544,12 @@ class Physics:
     rank_selection = True
     """Whether a lean substep under a contact budget picks the nearest contacts by
     `top_k_by_rank` (False: by `jax.lax.top_k`, as MJX; the same contacts, in the same order)."""
+    acting_rows_only: bool | None = None
+    """Whether, under `vmap`, a lean substep solves for the constraint forces only in the
+    envs with a row that can act, the others taking the unconstrained acceleration
+    (`solve_where_rows_act`; False: every env solved; the same numbers to rounding). None:
+    where JAX's default backend is the CPU, whose time goes by the work; on a GPU, parts of
+    the batch may fill it less well than the whole (docs/performance.md)."""
     state_carry = True
     """Whether the substeps of a control step hand each other only the state they read of
     the step before (positions, velocities, the solver's warm start) and rebuild the rest
@@ -615,7 +691,16 @@ class Physics:
 
     def solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """The constraint solve as `EnvConfig.mjx_substep` asks: MJX's loop ('auto'; Newton's
-        step by `_newton_gradient` where `loop_gradient`) or `solve_in_rounds`."""
+        step by `_newton_gradient` where `loop_gradient`) or `solve_in_rounds`; under `vmap`,
+        of the envs whose rows can act alone where `acting_rows_only`
+        (`solve_where_rows_act`, with the scene's model: the solve reads none of what
+        `model_for` changes per env)."""
+        only = self.acting_rows_only
+        if jax.default_backend() == "cpu" if only is None else only:
+            return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d)
+        return self._solve(m, d)
+
+    def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         how = self.config.mjx_substep
         if how != "auto":
             return solve_in_rounds(m, d, written_out_factor=how == "fused",
