@@ -216,43 +216,46 @@ def test_a_control_step_handing_on_the_state_alone_steps_as_one_handing_on_all_d
 
 def test_the_envs_whose_rows_cannot_act_take_the_unconstrained_acceleration(env):
     """Under `vmap` the solve runs only in the envs with a constraint row that can act
-    (`Physics.acting_rows_only`); the others take qacc_smooth and no force, which is where
-    MJX's solve ends up: a batch of bodies pressed into obstacles, walls and each other and
-    of bodies in the open steps as with every env solved, in one map and in two."""
-    from mujoco import mjx
+    (`physics.solve_where_rows_act`), in parts of the batch gathered to the front; the
+    others take qacc_smooth and no force, the solve's minimum where no row can act. With a
+    stand-in solve that marks each env by its own numbers, a batch with acting envs spread
+    through it, and one where all act, comes out as the stand-in's where rows can act and
+    unconstrained elsewhere, in one map and in two. (The env's own batched steps, with MJX's
+    solve, are pinned by the calibration test and checked against C MuJoCo's.)"""
+    from mjx_pursuit.env.physics import solve_where_rows_act
 
-    physics = env.physics
-    pressed = list(_contact_states(physics, count=3))
-    rng = np.random.default_rng(5)
-    corners = np.array([[-0.6, -0.6], [0.6, -0.6], [-0.6, 0.6], [0.6, 0.6]], np.float32)
-    obst = jnp.array([[0.0, 0.0, 0.1], [0.0, 0.5, 0.1], [0.0, -0.5, 0.1]], jnp.float32)
-    free = [physics.data(jnp.asarray(corners + rng.uniform(-0.05, 0.05, (4, 2)), jnp.float32),
-                         jnp.asarray(rng.uniform(-1, 1, (4, 2)), jnp.float32), obst) for _ in range(5)]
-    free = [d.replace(ctrl=jnp.asarray(rng.uniform(-2, 2, d.ctrl.shape), jnp.float32)) for d in free]
-    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *(pressed[:2] + free[:3] + pressed[2:] + free[3:]))
-    m = physics.mjx_model
-    rows = jax.vmap(lambda d: physics.constraints(m, physics.collision(m, mjx.kinematics(m, d))))(batch)
-    acts = np.any(np.asarray(rows._impl.efc_J).reshape(8, -1) != 0, axis=1)
-    assert acts.tolist() == [True, True, False, False, False, True, False, False]
-    stepped = {}
-    for only, nested in ((False, False), (True, False), (True, True)):
-        physics.acting_rows_only = only
-        try:
-            if nested:
-                halves = jax.tree_util.tree_map(lambda x: x.reshape((2, 4) + x.shape[1:]), batch)
-                out = jax.jit(jax.vmap(jax.vmap(physics.substep)))(halves)
-                out = jax.tree_util.tree_map(lambda x: x.reshape((8,) + x.shape[2:]), out)
-            else:
-                out = jax.jit(jax.vmap(physics.substep))(batch)
-        finally:
-            del physics.acting_rows_only  # back to the class's default
-        stepped[only, nested] = out
-    every = stepped[False, False]
-    for key in ((True, False), (True, True)):
-        for f in ("qpos", "qvel", "qacc", "qfrc_constraint"):
-            np.testing.assert_allclose(getattr(stepped[key], f), getattr(every, f), atol=1e-5, err_msg=f"{key} {f}")
-        np.testing.assert_array_equal(np.asarray(stepped[key].qacc)[~acts], np.asarray(every.qacc_smooth)[~acts])
-    assert np.abs(np.asarray(every.qfrc_constraint)[acts]).max() > 0.1  # forces acted where rows could
+    template = env.physics.template
+    rows, nv = template._impl.efc_J.shape
+
+    def stand_in(d):
+        force = d._impl.efc_D * jnp.sum(d._impl.efc_J, axis=1) + d._impl.efc_aref
+        return d.tree_replace({"qacc": d.qacc_smooth + jnp.sum(force) + d.qacc_warmstart,
+                               "qfrc_constraint": d._impl.efc_J.T @ force, "_impl.efc_force": force})
+
+    rng = np.random.default_rng(0)
+    for acts in (np.isin(np.arange(20), [1, 2, 6, 7, 11, 17, 19]), np.ones(20, bool)):
+        j = rng.normal(size=(20, rows, nv)) * acts[:, None, None]
+        aref = rng.normal(size=(20, rows)) * acts[:, None]
+        j[3], aref[3] = 0.0, 0.0
+        if not acts[4]:
+            aref[4, 0], acts = 1.5, acts | (np.arange(20) == 4)  # a reference acceleration alone acts
+        f32 = lambda x: jnp.asarray(x, jnp.float32)
+        batch = jax.vmap(lambda j, aref, smooth, warm, d_: template.tree_replace({
+            "_impl.efc_J": j, "_impl.efc_aref": aref, "qacc_smooth": smooth, "qacc_warmstart": warm,
+            "_impl.efc_D": d_}))(f32(j), f32(aref), f32(rng.normal(size=(20, nv))), f32(rng.normal(size=(20, nv))),
+                                 f32(rng.uniform(1, 2, (20, rows))))
+        every = jax.vmap(stand_in)(batch)
+        confined = lambda d: solve_where_rows_act(stand_in, template, d)
+        once = jax.jit(jax.vmap(confined))(batch)
+        halves = jax.tree_util.tree_map(lambda x: x.reshape((4, 5) + x.shape[1:]), batch)
+        twice = jax.jit(jax.vmap(jax.vmap(confined)))(halves)
+        twice = jax.tree_util.tree_map(lambda x: x.reshape((20,) + x.shape[2:]), twice)
+        for got in (once, twice):
+            np.testing.assert_allclose(got.qacc[acts], every.qacc[acts], rtol=1e-6)
+            np.testing.assert_allclose(got._impl.efc_force[acts], every._impl.efc_force[acts], rtol=1e-6)
+            np.testing.assert_array_equal(got.qacc[~acts], batch.qacc_smooth[~acts])
+            np.testing.assert_array_equal(got.qfrc_constraint[~acts], 0.0)
+            np.testing.assert_array_equal(got._impl.efc_force[~acts], 0.0)
 
 
 def test_a_body_that_sits_out_takes_no_kept_contact():
