@@ -9,7 +9,7 @@
 #      for a physics variant), and what the contacts cost, piece by piece and per variant
 #   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
 #      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep, or
-#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, see WARP_PARTS)
+#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, e.g. its wheel in .whl/)
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), METHODS' rows, NETWORK (default mlp)
 #      networks for the MAPPO rows
@@ -51,7 +51,7 @@ mkdir -p "$out"
 steps=${STEPS:-}
 budget=""
 [[ -n $steps ]] && budget="--total-env-steps $steps"
-quiet() { grep -v -i warp "$1" | tail -${2:-12}; }
+quiet() { grep -v "Failed to import" "$1" | tail -${2:-12}; }  # MJX's note when warp-lang is absent
 if [[ $parts == *E* ]]; then
   timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-4096,65536,262144} --steps 100 --repeats 2 \
     --physics ${ENV_PHYSICS:-mjx,mjx_step,pass_through} --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; quiet "$out/bench_env.log" 16
