@@ -42,6 +42,8 @@ def test_how_mjx_steps_the_task_may_be_chosen():
     cfg = apply_overrides(PRESETS["paper"], ["env.physics_variant=contacts12", "env.mjx_substep=rounds"])
     assert (cfg.env.physics_variant, cfg.env.mjx_substep) == ("contacts12", "rounds")
     assert cfg.env.replace(physics_variant="scene", mjx_substep="auto") == PRESETS["paper"].env
+    cfg = apply_overrides(PRESETS["paper"], ["env.mjx_impl=warp", "env.warp_envs=65536"])
+    assert (cfg.env.mjx_impl, cfg.env.warp_envs) == ("warp", 65536)
 
 
 def test_variant_names_are_checked():

@@ -3,7 +3,8 @@
 
 The task itself (`env.*`) cannot be overridden: it is frozen (docs/task.md), and a sweep
 exists to compare ways of learning it. Only how MJX computes it may be chosen
-(`HOW_PHYSICS_RUNS`): `env.mjx_substep`, and `env.physics_variant` among the variants that
+(`HOW_PHYSICS_RUNS`): `env.mjx_substep`, `env.mjx_impl` with `env.warp_envs` (MuJoCo Warp
+and the envs its pool of contacts holds), and `env.physics_variant` among the variants that
 leave the calibration where it is (`CALIBRATED_VARIANTS`). Values are read as the type the field has now: ints
 accept `3e6`, floats `none` only where the field may be None, tuples of ints as `a/b/c`.
 """
@@ -17,7 +18,7 @@ import typing
 from mjx_pursuit import checks
 from mjx_pursuit.env.config import CALIBRATED_VARIANTS
 
-HOW_PHYSICS_RUNS = ("mjx_substep", "physics_variant")
+HOW_PHYSICS_RUNS = ("mjx_substep", "physics_variant", "mjx_impl", "warp_envs")
 """The env fields an override may set: how MJX steps the task, not what the task is."""
 
 
@@ -71,7 +72,7 @@ def apply_overrides(cfg, overrides: list[str]):
         names = path.strip().split(".")
         if names[0] == "env" and (len(names) != 2 or names[1] not in HOW_PHYSICS_RUNS):
             raise ValueError(f"override {item!r}: the task (env.*) is frozen (docs/task.md); sweep the learning only "
-                             f"(of env, only {' and '.join(HOW_PHYSICS_RUNS)} may be set)")
+                             f"(of env, only {', '.join(HOW_PHYSICS_RUNS)} may be set)")
         if names == ["env", "physics_variant"] and text.strip() not in CALIBRATED_VARIANTS:
             raise ValueError(f"override {item!r}: that physics variant moves the frozen calibration; choose one of "
                              f"{', '.join(CALIBRATED_VARIANTS)}")
