@@ -489,8 +489,10 @@ def _os_error_text(e: OSError) -> str:
 
 def _error(args, e: BaseException, text: str) -> int:
     """Print the one line of a failed command: its error and the error's notes (what was
-    kept and how to go on); exit code 2."""
-    text = "; ".join([text, *getattr(e, "__notes__", ())])
+    kept and how to go on, not JAX's note on the frames it hid from a traced error); exit
+    code 2."""
+    notes = [n for n in getattr(e, "__notes__", ()) if "JAX has removed its internal frames" not in n]
+    text = "; ".join([text, *notes])
     print(f"mjx-pursuit {args.command}: error: {' '.join(text.split())}", file=sys.stderr)
     return 2
 

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 
 import pytest
 
@@ -36,6 +37,26 @@ def test_bad_arguments_exit_2(argv, capsys):
         main(argv)
     assert e.value.code == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_an_error_raised_while_jax_traces_is_one_line_without_jax_s_note(capsys):
+    """An error raised inside a traced function (the Warp pool's limit, say) reaches the
+    command line with JAX's note on the frames it hid; the one line keeps the other notes."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_pursuit.cli import _error
+
+    def refuse(x):
+        raise ValueError("stepped over 128 envs; set EnvConfig.warp_envs to at least 128")
+
+    with pytest.raises(ValueError) as caught:
+        jax.jit(refuse)(jnp.zeros(3))
+    caught.value.add_note("nothing of the run was kept")
+    assert any("JAX has removed" in n for n in getattr(caught.value, "__notes__", ())), "JAX no longer adds its note"
+    assert _error(types.SimpleNamespace(command="train"), caught.value, str(caught.value)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "JAX has removed" not in err and "nothing of the run was kept" in err
 
 
 def test_train_set_overrides_the_preset_and_refuses_the_task(tmp_path, capsys, monkeypatch):
