@@ -9,6 +9,9 @@ sit an episode out (`playing`) touch nothing: their geoms' contact margin is set
 below zero in that env's model that no contact of theirs is ever active. Where the scene
 or the physics variant sets a contact budget (MJX keeps only the nearest contacts), their
 radius is set so far below zero too, so their contacts are never among the nearest.
+Under `vmap` the constraint solve runs only in the envs whose rows can act
+(`solve_where_rows_act`; on the CPU by default), and MuJoCo Warp can step the substeps in
+place of MJX in JAX (`EnvConfig.mjx_impl`).
 
 Every use of MJX's internals (`mujoco.mjx._src`, `Data._impl`) in the package is in this
 module, and `check_mjx` says whether the installed MJX still has each piece it relies on.
