@@ -236,7 +236,7 @@ def test_the_envs_whose_rows_cannot_act_take_the_unconstrained_acceleration(env)
     for acts in (np.isin(np.arange(20), [1, 2, 6, 7, 11, 17, 19]), np.ones(20, bool)):
         j = rng.normal(size=(20, rows, nv)) * acts[:, None, None]
         aref = rng.normal(size=(20, rows)) * acts[:, None]
-        j[3], aref[3] = 0.0, 0.0
+        j[3], aref[3], acts = 0.0, 0.0, acts & (np.arange(20) != 3)  # a free env, among all others acting too
         if not acts[4]:
             aref[4, 0], acts = 1.5, acts | (np.arange(20) == 4)  # a reference acceleration alone acts
         f32 = lambda x: jnp.asarray(x, jnp.float32)

@@ -293,8 +293,9 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         act = jnp.any(j.reshape(size, -1) != 0, axis=1) | jnp.any(aref != 0, axis=1)
         k = max(1, math.ceil(size * part))
         parts = -(-size // k)
-        order = jnp.full(parts * k, size).at[jnp.where(act, jnp.cumsum(act) - 1, size)].set(jnp.arange(size),
-                                                                                          mode="drop")
+        slots = parts * k  # the acting envs' ids first, then `size` (no env): a free env's slot is past the end
+        order = jnp.full(slots, size).at[jnp.where(act, jnp.cumsum(act) - 1, slots)].set(jnp.arange(size),
+                                                                                     mode="drop")
         free = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
                 "_impl.efc_force": jnp.zeros_like(aref)}
 
