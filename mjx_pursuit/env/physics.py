@@ -630,7 +630,7 @@ class Physics:
                              "or set mjx_impl='jax'") from None
         from mujoco.mjx.third_party.mujoco_warp import OverflowType
 
-        rows = int(mjx.make_data(self.mjx_model)._impl.efc_J.shape[0])
+        rows = int(self.template._impl.efc_J.shape[0])  # MJX's own data: Warp's substeps are mjx.step's
         with contextlib.redirect_stdout(io.StringIO()):  # Warp prints its devices when it starts
             model = mjx.put_model(self.model, impl="warp")
             data = mjx.make_data(self.model, impl="warp", naconmax=self.contact_pairs * self.config.warp_envs,
@@ -700,7 +700,7 @@ class Physics:
         (`solve_where_rows_act`, with the scene's model: the solve reads none of what
         `model_for` changes per env)."""
         only = self.acting_rows_only
-        if jax.default_backend() == "cpu" if only is None else only:
+        if (jax.default_backend() == "cpu") if only is None else only:
             return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d)
         return self._solve(m, d)
 
@@ -765,7 +765,7 @@ class Physics:
             return self.pass_through(pos, vel, accel, cap, body_on)
         lay, h = self.layout, self.physics_dt
         per_accel = jnp.asarray(lay.ctrl_per_accel)
-        if self.step_template is not self.template:  # MuJoCo Warp's pool of contacts holds warp_envs envs
+        if self.config.mjx_impl == "warp":  # its pool of contacts holds warp_envs envs
             pos = at_most(self.config.warp_envs, "EnvConfig.warp_envs")(pos)
         m = self.model_for(body_on, obstacles, self.step_model)
 
