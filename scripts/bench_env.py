@@ -71,7 +71,8 @@ SWITCHES = {"_own_rows": ("normal_rows", False), "_own_acceleration": ("constant
             "_ls_out": ("written_out_line_search", True), "_top_k": ("rank_selection", False),
             "_full_carry": ("state_carry", False), "_own_gradient": ("loop_gradient", False),
             "_own_impedance": ("constant_solimp", False), "_all_solved": ("acting_rows_only", False),
-            "_acting_only": ("acting_rows_only", True)}
+            "_acting_only": ("acting_rows_only", True), "_parts2": ("acting_part", 0.5),
+            "_parts4": ("acting_part", 0.25), "_parts16": ("acting_part", 0.0625)}
 """A --physics name's endings that set a `Physics` switch (attribute, value), each the same
 numbers computed another way: `_own_rows` the frictionless contact rows by MJX's own
 function (`normal_rows` off), `_own_acceleration` the smooth acceleration by MJX's
@@ -82,7 +83,8 @@ substep to substep (`state_carry` off), `_own_gradient` Newton's step in MJX's o
 MJX's function (`loop_gradient` off), `_own_impedance` the rows' impedance by MJX's
 (`constant_solimp` off), `_all_solved` the constraint solve run in every env, not only where
 rows can act (`acting_rows_only` off; on by default on the CPU only), `_acting_only` only
-where they can (on)."""
+where they can (on), `_parts2`, `_parts4`, `_parts16` their solve in halves, quarters or
+sixteenths of the batch at a time (`acting_part`; default eighths)."""
 
 
 def physics_name(name: str) -> tuple[dict, dict] | None:

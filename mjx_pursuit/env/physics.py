@@ -289,9 +289,11 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
     def over_batch(reads: dict) -> dict:
         """The solve of a batch [B, ...] of every field."""
         size = reads["qacc_smooth"].shape[0]
+        k = max(1, math.ceil(size * part))
+        if k >= size:  # one part of all: no gathering
+            return jax.vmap(solved)(reads)
         j, aref = reads["_impl.efc_J"], reads["_impl.efc_aref"]
         act = jnp.any(j.reshape(size, -1) != 0, axis=1) | jnp.any(aref != 0, axis=1)
-        k = max(1, math.ceil(size * part))
         parts = -(-size // k)
         slots = parts * k  # the acting envs' ids first, then `size` (no env): a free env's slot is past the end
         order = jnp.full(slots, size).at[jnp.where(act, jnp.cumsum(act) - 1, slots)].set(jnp.arange(size),
@@ -554,6 +556,9 @@ class Physics:
     (`solve_where_rows_act`; False: every env solved; the same numbers to rounding). None:
     where JAX's default backend is the CPU, whose time goes by the work; on a GPU, parts of
     the batch may fill it less well than the whole (docs/performance.md)."""
+    acting_part = 0.125
+    """The part of the batch whose acting envs are solved at a time where `acting_rows_only`
+    (`solve_where_rows_act`): the loop runs as many parts as the acting envs fill."""
     state_carry = True
     """Whether the substeps of a control step hand each other only the state they read of
     the step before (positions, velocities, the solver's warm start) and rebuild the rest
@@ -701,7 +706,7 @@ class Physics:
         `model_for` changes per env)."""
         only = self.acting_rows_only
         if (jax.default_backend() == "cpu") if only is None else only:
-            return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d)
+            return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part)
         return self._solve(m, d)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
