@@ -220,7 +220,8 @@ def test_the_envs_whose_rows_cannot_act_take_the_unconstrained_acceleration(env)
     others take qacc_smooth and no force, the solve's minimum where no row can act. With a
     stand-in solve that marks each env by its own numbers, a batch with acting envs spread
     through it, and one where all act, comes out as the stand-in's where rows can act and
-    unconstrained elsewhere, in one map and in two. (The env's own batched steps, with MJX's
+    unconstrained elsewhere, in one map and in two; a batch whose parts would hold fewer
+    than `min_part` envs is solved whole. (The env's own batched steps, with MJX's
     solve, are pinned by the calibration test and checked against C MuJoCo's.)"""
     from mjx_pursuit.env.physics import solve_where_rows_act
 
@@ -256,6 +257,8 @@ def test_the_envs_whose_rows_cannot_act_take_the_unconstrained_acceleration(env)
             np.testing.assert_array_equal(got.qacc[~acts], batch.qacc_smooth[~acts])
             np.testing.assert_array_equal(got.qfrc_constraint[~acts], 0.0)
             np.testing.assert_array_equal(got._impl.efc_force[~acts], 0.0)
+    whole = jax.jit(jax.vmap(lambda d: solve_where_rows_act(stand_in, template, d, min_part=4)))(batch)
+    np.testing.assert_allclose(whole.qacc, every.qacc, rtol=1e-6)  # parts of 3 < min_part: all solved
 
 
 def test_a_body_that_sits_out_takes_no_kept_contact():

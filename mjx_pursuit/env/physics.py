@@ -10,8 +10,8 @@ below zero in that env's model that no contact of theirs is ever active. Where t
 or the physics variant sets a contact budget (MJX keeps only the nearest contacts), their
 radius is set so far below zero too, so their contacts are never among the nearest.
 Under `vmap` the constraint solve runs only in the envs whose rows can act
-(`solve_where_rows_act`; on the CPU by default), and MuJoCo Warp can step the substeps in
-place of MJX in JAX (`EnvConfig.mjx_impl`).
+(`solve_where_rows_act`; by default on the CPU, and on large batches elsewhere), and
+MuJoCo Warp can step the substeps in place of MJX in JAX (`EnvConfig.mjx_impl`).
 
 Every use of MJX's internals (`mujoco.mjx._src`, `Data._impl`) in the package is in this
 module, and `check_mjx` says whether the installed MJX still has each piece it relies on.
@@ -273,15 +273,16 @@ def _mapped_all(axis_size: int, in_batched, reads: dict) -> dict:
     return {k: v if in_batched[0][k] else jnp.broadcast_to(v, (axis_size,) + v.shape) for k, v in reads.items()}
 
 
-def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125) -> mjx.Data:
+def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125, min_part: int = 1) -> mjx.Data:
     """`solve(d)` (MJX's constraint solve, the scene's model fixed), where under `vmap` only
     the envs with a constraint row that can act are solved: in an env whose every row has a
     zero Jacobian and a zero reference acceleration, no force can act, and the solve's
     minimum is the unconstrained acceleration qacc_smooth, with no force (MJX reaches it up
     to rounding, at the full cost). The acting envs are gathered to the front and solved in
     parts of `part` of the batch, as many as they fill, by a loop on the batch, not per env;
-    nested maps are solved as one batch. `template`: unbatched data that supplies
-    everything else the solve reads (the constant stages)."""
+    nested maps are solved as one batch; a batch whose part would hold fewer than
+    `min_part` envs is solved whole. `template`: unbatched data that supplies everything
+    else the solve reads (the constant stages)."""
     def solved(reads: dict) -> dict:
         out = solve(template.tree_replace(reads))
         return {k: _field(out, k) for k in SOLVER_WRITES}
@@ -290,7 +291,7 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         """The solve of a batch [B, ...] of every field."""
         size = reads["qacc_smooth"].shape[0]
         k = max(1, math.ceil(size * part))
-        if k >= size:  # one part of all: no gathering
+        if k >= size or k < min_part:  # the whole batch at once: no gathering
             return jax.vmap(solved)(reads)
         j, aref = reads["_impl.efc_J"], reads["_impl.efc_aref"]
         act = jnp.any(j.reshape(size, -1) != 0, axis=1) | jnp.any(aref != 0, axis=1)
@@ -436,6 +437,10 @@ def cap_norm(v: jax.Array, cap: jax.Array) -> jax.Array:
     return v * jnp.minimum(1.0, cap[..., None] / jnp.maximum(norm, 1e-9))
 
 
+ACCELERATOR_MIN_PART = 8192
+"""The fewest envs a part of the batch holds where the acting envs' solve is on by default
+off the CPU (`Physics.acting_rows_only`)."""
+
 MAX_SUBSTEPS = 1000
 """The most physics steps one control step may take: a timestep finer than control_dt /
 MAX_SUBSTEPS is refused, since every env step would pay that many MJX steps."""
@@ -554,8 +559,10 @@ class Physics:
     """Whether, under `vmap`, a lean substep solves for the constraint forces only in the
     envs with a row that can act, the others taking the unconstrained acceleration
     (`solve_where_rows_act`; False: every env solved; the same numbers to rounding). None:
-    where JAX's default backend is the CPU, whose time goes by the work; on a GPU, parts of
-    the batch may fill it less well than the whole (docs/performance.md)."""
+    where JAX's default backend is the CPU, whose time goes by the work, at any batch;
+    elsewhere where a part of the batch (`acting_part`) holds at least `ACCELERATOR_MIN_PART`
+    envs, since on a GPU small parts fill it less well than the whole batch
+    (docs/performance.md)."""
     acting_part = 0.125
     """The part of the batch whose acting envs are solved at a time where `acting_rows_only`
     (`solve_where_rows_act`): the loop runs as many parts as the acting envs fill."""
@@ -705,9 +712,11 @@ class Physics:
         (`solve_where_rows_act`, with the scene's model: the solve reads none of what
         `model_for` changes per env)."""
         only = self.acting_rows_only
-        if (jax.default_backend() == "cpu") if only is None else only:
-            return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part)
-        return self._solve(m, d)
+        if only is False:
+            return self._solve(m, d)
+        min_part = 1 if only or jax.default_backend() == "cpu" else ACCELERATOR_MIN_PART
+        return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part,
+                                    min_part)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         how = self.config.mjx_substep
