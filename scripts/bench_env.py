@@ -70,7 +70,8 @@ Warp (EnvConfig.mjx_impl 'warp', its pool of contacts sized for the batch timed)
 SWITCHES = {"_own_rows": ("normal_rows", False), "_own_acceleration": ("constant_mass", False),
             "_ls_out": ("written_out_line_search", True), "_top_k": ("rank_selection", False),
             "_full_carry": ("state_carry", False), "_own_gradient": ("loop_gradient", False),
-            "_own_impedance": ("constant_solimp", False), "_all_solved": ("acting_rows_only", False),
+            "_own_impedance": ("constant_solimp", False), "_own_jacobians": ("constant_jacobians", False),
+            "_own_kinematics": ("closed_kinematics", False), "_all_solved": ("acting_rows_only", False),
             "_acting_only": ("acting_rows_only", True), "_parts2": ("acting_part", 0.5),
             "_parts4": ("acting_part", 0.25), "_parts16": ("acting_part", 0.0625)}
 """A --physics name's endings that set a `Physics` switch (attribute, value), each the same
@@ -81,10 +82,13 @@ rounds or fused (`written_out_line_search`), `_top_k` the contact budget's neare
 by `jax.lax.top_k` (`rank_selection` off), `_full_carry` all of MJX's data handed from
 substep to substep (`state_carry` off), `_own_gradient` Newton's step in MJX's own loop by
 MJX's function (`loop_gradient` off), `_own_impedance` the rows' impedance by MJX's
-(`constant_solimp` off), `_all_solved` the constraint solve run in every env, not only where
-rows can act (`acting_rows_only` off; on by default on the CPU only), `_acting_only` only
-where they can (on), `_parts2`, `_parts4`, `_parts16` their solve in halves, quarters or
-sixteenths of the batch at a time (`acting_part`; default eighths)."""
+(`constant_solimp` off), `_own_jacobians` the rows' point Jacobians by MJX's per contact
+(`constant_jacobians` off), `_own_kinematics` kinematics by MJX's (`closed_kinematics`
+off), `_all_solved` the constraint solve run in every env, not only where rows can act
+(`acting_rows_only` off; on by default on the CPU, and elsewhere from parts of 8,192
+envs), `_acting_only` only where they can at any batch (on), `_parts2`, `_parts4`,
+`_parts16` their solve in halves, quarters or sixteenths of the batch at a time
+(`acting_part`; default eighths)."""
 
 
 def physics_name(name: str) -> tuple[dict, dict] | None:

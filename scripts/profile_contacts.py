@@ -111,6 +111,7 @@ def main():
         "mjx.step": lambda d: mjx.step(m, d),
         "env substep": physics.substep,
         "kinematics": lambda d: kinematics(m, d),
+        "kinematics by MJX": lambda d: mjx.kinematics(m, d),
         "kinematics + collision": lambda d: collision(m, kinematics(m, d)),
     }
     report = {"device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(), "jax": jax.__version__,

@@ -83,15 +83,46 @@ def test_frictionless_rows_are_mjx_s_own(env):
 
     m = env.physics.mjx_model
     collide = jax.jit(lambda d: collision_driver.collision(m, smooth.kinematics(m, d)))
+    tables = jax.jit(lambda d: frictionless_rows(m, d, env.physics.jacobians))
     ours, mjx_own = (jax.jit(lambda d, f=f: f(m, d)) for f in (frictionless_rows, constraint._efc_contact_frictionless))
     touching = 0
     for d in _contact_states(env.physics):
         d = collide(d)
-        a, b = ours(d), mjx_own(d)
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        a, b, c = ours(d), mjx_own(d), tables(d)
+        for x, y, z in zip(jax.tree.leaves(a), jax.tree.leaves(b), jax.tree.leaves(c), strict=True):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-6)
+            np.testing.assert_array_equal(np.asarray(z), np.asarray(x))
         touching += int(np.sum(np.abs(np.asarray(a.J)).sum(axis=1) > 0))
     assert touching > 0
+
+
+def test_kinematics_in_closed_form_is_mjx_s(env):
+    """`slide_kinematics` (every frame's orientation that of the reference pose, positions
+    the reference's plus the slides' travel) gives what MJX's `smooth.kinematics` gives, on
+    bodies in contact and obstacles moved; a scene with a body on another's slides, where the
+    closed form does not apply, gets None."""
+    import mujoco
+    from mujoco import mjx
+    from mujoco.mjx._src import smooth
+
+    from mjx_pursuit.env.physics import slide_kinematics
+
+    physics = env.physics
+    m = physics.mjx_model
+    closed, mjx_own = (jax.jit(lambda d, f=f: f(m, d)) for f in (physics.slide_kinematics, smooth.kinematics))
+    fields = ("qpos", "xanchor", "xaxis", "xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat",
+              "site_xpos", "site_xmat")
+    for d in _contact_states(physics):
+        d = d.replace(mocap_pos=d.mocap_pos + 0.3, qpos=d.qpos + 0.01)
+        a, b = closed(d), mjx_own(d)
+        assert not np.allclose(np.asarray(a.xpos), np.asarray(physics.template.xpos))
+        for f in fields:
+            np.testing.assert_allclose(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), atol=1e-6, err_msg=f)
+    nested = mujoco.MjModel.from_xml_string(
+        '<mujoco><worldbody><body><joint type="slide" axis="1 0 0"/><geom size=".1"/>'
+        '<body pos=".5 0 0"><joint type="slide" axis="0 1 0"/><geom size=".1"/></body></body>'
+        '</worldbody></mujoco>')
+    assert slide_kinematics(nested, mjx.put_data(nested, mujoco.MjData(nested))) is None
 
 
 @pytest.mark.parametrize("solver,written_out,line_search_out", [

@@ -141,13 +141,86 @@ def constant_stages_blocker(model: mujoco.MjModel) -> str | None:
     return next((why for bad, why in checks if bad), None)
 
 
-def frictionless_rows(m: mjx.Model, d: mjx.Data):
+def slide_jacobians(model: mujoco.MjModel, cdof: np.ndarray) -> np.ndarray:
+    """The point Jacobians [nbody, nv, 3] of a scene whose joints all slide, `cdof` [nv, 6]
+    its motion axes: MJX's `support.jac` of any point on body b is each dof's axis where the
+    dof moves b or an ancestor of b, since a slide's motion has no rotational part, so the
+    point's offset from the com drops out; the same in every state, where MJX computes it
+    per contact with a scan over the body tree."""
+    moves = np.zeros((model.nbody, model.nbody), bool)  # [b, a]: a is b or an ancestor of b
+    for b in range(model.nbody):
+        a = b
+        while True:
+            moves[b, a] = True
+            if a == 0:
+                break
+            a = model.body_parentid[a]
+    return np.asarray(cdof, np.float32)[None, :, 3:] * moves[:, model.dof_bodyid][:, :, None]
+
+
+def slide_kinematics(model: mujoco.MjModel, template: mjx.Data):
+    """MJX's `smooth.kinematics`, (m, d) -> d, for a scene whose joints all slide on bodies
+    that are children of the world, and whose mocap bodies have no children, or None: then
+    nothing turns, every frame keeps the orientation it has at the reference pose
+    (`template`, C MuJoCo's forward pass there), and every position is that pose's plus
+    each slide's axis times its travel, or a mocap body's position: a few multiply-adds,
+    where MJX walks the body tree."""
+    child_of = model.body_parentid
+    mocap = np.nonzero(model.body_mocapid >= 0)[0]
+    if (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE) or np.any(child_of[model.jnt_bodyid] != 0)
+            or np.any(np.isin(child_of[1:], mocap))):
+        return None
+    cdof = np.asarray(template.cdof, np.float32)
+    dof_qpos = model.jnt_qposadr[model.dof_jntid]
+    # a joint's anchor moves with the slides before it on its body (MJX's order)
+    before = (model.dof_bodyid[None, :] == model.dof_bodyid[:, None]) & (np.arange(model.nv)[None, :] <
+                                                                         np.arange(model.nv)[:, None])
+    xpos0 = template.xpos
+    return functools.partial(_slide_kinematics, SlideFrames(
+        jnp.asarray(slide_jacobians(model, cdof)), jnp.asarray(cdof[None, :, 3:] * before[:, :, None]),
+        jnp.asarray(dof_qpos), jnp.asarray(model.qpos0[dof_qpos], jnp.float32), xpos0, template.xanchor,
+        template.xipos - xpos0, jnp.asarray(model.geom_bodyid), template.geom_xpos - xpos0[model.geom_bodyid],
+        jnp.asarray(model.site_bodyid), template.site_xpos - xpos0[model.site_bodyid],
+        jnp.asarray(mocap), jnp.asarray(model.body_mocapid[mocap])))
+
+
+class SlideFrames(NamedTuple):
+    """What `slide_kinematics` reads: the slides' axes per body [nbody, nv, 3] and per
+    joint's anchor [njnt, nv, 3], each dof's qpos address and reference value, and the
+    reference pose's positions and offsets; where the mocap bodies are and their slots."""
+    axes: jax.Array
+    anchor_axes: jax.Array
+    dof_qpos: jax.Array
+    qpos0: jax.Array
+    xpos0: jax.Array
+    xanchor0: jax.Array
+    ipos: jax.Array
+    geom_body: jax.Array
+    geom_pos: jax.Array
+    site_body: jax.Array
+    site_pos: jax.Array
+    mocap_body: jax.Array
+    mocap_slot: jax.Array
+
+
+def _slide_kinematics(f: SlideFrames, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    travel = d.qpos[f.dof_qpos] - f.qpos0  # [nv]
+    xpos = f.xpos0 + jnp.sum(f.axes * travel[None, :, None], axis=1)
+    xpos = xpos.at[f.mocap_body].set(d.mocap_pos[f.mocap_slot])
+    return d.replace(xpos=xpos, xipos=xpos + f.ipos, geom_xpos=xpos[f.geom_body] + f.geom_pos,
+                     site_xpos=xpos[f.site_body] + f.site_pos,
+                     xanchor=f.xanchor0 + jnp.sum(f.anchor_axes * travel[None, :, None], axis=1))
+
+
+def frictionless_rows(m: mjx.Model, d: mjx.Data, jacobians: jax.Array | None = None):
     """The constraint rows of the frictionless contacts, as MJX's own
     (`constraint._efc_contact_frictionless`) with each row's Jacobian written as the contact
     normal dotted into the difference of the two bodies' point Jacobians, by multiply and
     sum. MJX multiplies the whole 3 x 3 contact frame into that difference and keeps the
     first row: the same numbers, but on XLA's CPU backend a small matrix product per
-    contact, the costliest op of a substep (docs/performance.md, "On the 2-core CPU")."""
+    contact, the costliest op of a substep (docs/performance.md, "On the 2-core CPU").
+    `jacobians` [nbody, nv, 3]: the point Jacobians where they are the same for every point
+    and state (`slide_jacobians`), read per body; None: by MJX's `support.jac`."""
     contact = d._impl.contact
     ids = np.nonzero(contact.dim == 1)[0]
     if ids.size == 0:
@@ -155,9 +228,12 @@ def frictionless_rows(m: mjx.Model, d: mjx.Data):
     c = jax.tree_util.tree_map(lambda x: x[ids], contact)
     bodies = jnp.asarray(m.geom_bodyid)[c.geom]  # [C, 2]
 
+    def jac(point, body):
+        return support.jac(m, d, point, body)[0] if jacobians is None else jacobians[body]
+
     def row(point, normal, body, depth, margin, solref, solimp):
         touching = depth < 0
-        apart = support.jac(m, d, point, body[1])[0] - support.jac(m, d, point, body[0])[0]  # [nv, 3]
+        apart = jac(point, body[1]) - jac(point, body[0])  # [nv, 3]
         j = jnp.sum(apart * normal, axis=1)
         invweight = m.body_invweight0[body[0], 0] + m.body_invweight0[body[1], 0]
         return constraint._row(j * touching, depth * touching, depth, invweight, solref, solimp, margin,
@@ -538,6 +614,13 @@ class Physics:
     normal_rows = True
     """Whether a lean substep builds its frictionless contact rows by `frictionless_rows`
     (False: by MJX's own function, the same numbers; `scripts/bench_env.py` times both)."""
+    constant_jacobians = True
+    """Whether those rows read each body's point Jacobian from `slide_jacobians`, computed
+    once (False: by MJX's `support.jac` per contact, the same numbers)."""
+    closed_kinematics = True
+    """Whether a lean substep computes kinematics by `slide_kinematics` where the scene
+    allows it (False, or where it does not: by MJX's `smooth.kinematics`; the same numbers
+    to float rounding)."""
     constant_mass = True
     """Whether a lean substep computes qacc_smooth by the constant inverse mass
     (`smooth_acceleration`; False: by MJX's `forward.fwd_acceleration`, the same numbers)."""
@@ -622,6 +705,10 @@ class Physics:
         if self.constant_stages:
             self.inverse_mass = jnp.asarray(np.linalg.inv(dense_mass(self.model)), jnp.float32)
             """The mass matrix's inverse [nv, nv], the same in every state (`smooth_acceleration`)."""
+            self.jacobians = jnp.asarray(slide_jacobians(self.model, np.asarray(self.template.cdof)))
+            """Every body's point Jacobian [nbody, nv, 3], the same for every point and state."""
+            self.slide_kinematics = slide_kinematics(self.model, self.template)
+            """`slide_kinematics` of the scene, or None where it does not apply."""
         self.solimp = uniform_solimp(self.model)
         """The impedance parameters every constraint row has, or None (`constant_impedance`)."""
         check_mjx({}, self.template)
@@ -682,8 +769,15 @@ class Physics:
         """The pieces of a lean substep by name, each (m, d) -> d, as the substep runs them,
         for profiling."""
         pieces = {name: getattr(module, fn) for name, (module, fn, _) in MJX_INTERNALS.items()}
-        return pieces | {"collision_driver.collision": self.collision, "constraint.make_constraint": self.constraints,
+        return pieces | {"smooth.kinematics": self.kinematics, "collision_driver.collision": self.collision,
+                         "constraint.make_constraint": self.constraints,
                          "forward.fwd_acceleration": self.acceleration, "solver.solve": self.solve}
+
+    def kinematics(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """MJX's kinematics, by `slide_kinematics` where `closed_kinematics` and the scene
+        allows it."""
+        closed = self.closed_kinematics and self.slide_kinematics is not None
+        return (self.slide_kinematics if closed else smooth.kinematics)(m, d)
 
     def collision(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """MJX's collision, the contact budget's nearest contacts by `top_k_by_rank` where
@@ -696,7 +790,8 @@ class Physics:
         where `normal_rows`, their impedance by `constant_impedance` where `constant_solimp`
         and every row has the same impedance parameters."""
         uniform = self.constant_solimp and self.solimp is not None
-        with (_standing_in(constraint, "_efc_contact_frictionless", frictionless_rows, when=self.normal_rows),
+        rows = functools.partial(frictionless_rows, jacobians=self.jacobians if self.constant_jacobians else None)
+        with (_standing_in(constraint, "_efc_contact_frictionless", rows, when=self.normal_rows),
               _standing_in(constraint, "_kbi", constant_impedance(self.solimp) if uniform else None, when=uniform)):
             return constraint.make_constraint(m, d)
 
@@ -765,7 +860,7 @@ class Physics:
         m = self.mjx_model if m is None else m
         if not self.constant_stages:
             return mjx.step(m, d)
-        d = self.constraints(m, self.collision(m, smooth.kinematics(m, d)))
+        d = self.constraints(m, self.collision(m, self.kinematics(m, d)))
         d = self.acceleration(m, forward.fwd_actuation(m, d))
         return forward.euler(m, self.solve(m, d))
 
