@@ -73,7 +73,8 @@ SWITCHES = {"_own_rows": ("normal_rows", False), "_own_acceleration": ("constant
             "_own_impedance": ("constant_solimp", False), "_own_jacobians": ("constant_jacobians", False),
             "_own_kinematics": ("closed_kinematics", False), "_all_solved": ("acting_rows_only", False),
             "_acting_only": ("acting_rows_only", True), "_parts2": ("acting_part", 0.5),
-            "_parts4": ("acting_part", 0.25), "_parts16": ("acting_part", 0.0625)}
+            "_parts4": ("acting_part", 0.25), "_parts16": ("acting_part", 0.0625),
+            "_all_rows": ("acting_rows_kept", None), "_rows8": ("acting_rows_kept", 8)}
 """A --physics name's endings that set a `Physics` switch (attribute, value), each the same
 numbers computed another way: `_own_rows` the frictionless contact rows by MJX's own
 function (`normal_rows` off), `_own_acceleration` the smooth acceleration by MJX's
@@ -88,7 +89,8 @@ off), `_all_solved` the constraint solve run in every env, not only where rows c
 (`acting_rows_only` off; on by default on the CPU, and elsewhere from parts of 8,192
 envs), `_acting_only` only where they can at any batch (on), `_parts2`, `_parts4`,
 `_parts16` their solve in halves, quarters or sixteenths of the batch at a time
-(`acting_part`; default eighths)."""
+(`acting_part`; default eighths), `_all_rows` an acting env solved with all its rows, not
+only the 4 that can act (`acting_rows_kept` None), `_rows8` with 8."""
 
 
 def physics_name(name: str) -> tuple[dict, dict] | None:

@@ -292,6 +292,55 @@ def test_the_envs_whose_rows_cannot_act_take_the_unconstrained_acceleration(env)
     np.testing.assert_allclose(whole.qacc, every.qacc, rtol=1e-6)  # parts of 3 < min_part: all solved
 
 
+def test_an_acting_env_is_solved_with_the_rows_that_can_act(env):
+    """`solve_where_rows_act` with `rows_kept`: an env with at most that many rows that can
+    act is solved on those rows alone (filled with rows that cannot), its forces put back in
+    their rows; an env with more, on all its rows. A stand-in solve that adds the row count
+    to the acceleration shows which; with MJX's own solve the result is the full solve's."""
+    from mjx_pursuit.env.physics import solve_where_rows_act
+
+    template = env.physics.template
+    rows, nv = template._impl.efc_J.shape
+
+    def stand_in(d):
+        force = d._impl.efc_D * jnp.sum(d._impl.efc_J, axis=1) + d._impl.efc_aref
+        return d.tree_replace({"qacc": d.qacc_smooth + jnp.sum(force) + d._impl.efc_J.shape[0],
+                               "qfrc_constraint": d._impl.efc_J.T @ force, "_impl.efc_force": force})
+
+    rng = np.random.default_rng(1)
+    counts = np.array([0, 1, 2, 3, 4, 6, 1, 3, 0, 5, 2, 1])
+    acting = np.zeros((12, rows), bool)
+    for i, c in enumerate(counts):
+        acting[i, rng.choice(rows, c, replace=False)] = True
+    j = rng.normal(size=(12, rows, nv)) * acting[:, :, None]
+    aref = rng.normal(size=(12, rows)) * acting
+    j[2, np.nonzero(acting[2])[0][0]] = 0.0  # a row acting by its reference acceleration alone
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    batch = jax.vmap(lambda j, aref, smooth, d_: template.tree_replace({
+        "_impl.efc_J": j, "_impl.efc_aref": aref, "qacc_smooth": smooth, "_impl.efc_D": d_}))(
+        f32(j), f32(aref), f32(rng.normal(size=(12, nv))), f32(rng.uniform(1, 2, (12, rows))))
+    got = jax.jit(jax.vmap(lambda d: solve_where_rows_act(stand_in, template, d, part=0.25, rows_kept=3)))(batch)
+    every = jax.vmap(stand_in)(batch)
+    count = np.where(counts > 3, rows, 3)[:, None]
+    on = counts > 0
+    np.testing.assert_allclose(got.qacc[on], every.qacc[on] - rows + count[on], rtol=1e-5)
+    np.testing.assert_allclose(got._impl.efc_force[on], every._impl.efc_force[on], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(got.qacc[~on], batch.qacc_smooth[~on])
+
+    m = env.physics.mjx_model
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth
+    prepare = jax.jit(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, constraint.make_constraint(
+        m, collision_driver.collision(m, smooth.kinematics(m, d))))))
+    states = jax.tree.map(lambda *x: jnp.stack(x), *[prepare(d) for d in _contact_states(env.physics, count=6)])
+    acting_rows = np.sum(np.any(np.asarray(states._impl.efc_J) != 0, axis=2), axis=1)
+    assert np.any(acting_rows == 3) and np.any(acting_rows > 3), acting_rows  # kept, and solved on all rows
+    solve = lambda d: env.physics._solve(m, d)
+    full = jax.jit(jax.vmap(solve))(states)
+    few = jax.jit(jax.vmap(lambda d: solve_where_rows_act(solve, template, d, 0.5, rows_kept=3)))(states)
+    np.testing.assert_allclose(few.qacc, full.qacc, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(few._impl.efc_force, full._impl.efc_force, rtol=1e-5, atol=1e-5)
+
+
 def test_a_body_that_sits_out_takes_no_kept_contact():
     """Under a contact budget MJX keeps the contacts of least distance; a body parked outside
     the arena lies behind a wall's plane, at a negative distance, and must not take the place

@@ -349,7 +349,12 @@ def _mapped_all(axis_size: int, in_batched, reads: dict) -> dict:
     return {k: v if in_batched[0][k] else jnp.broadcast_to(v, (axis_size,) + v.shape) for k, v in reads.items()}
 
 
-def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125, min_part: int = 1) -> mjx.Data:
+ROW_FIELDS = ("efc_type", "efc_J", "efc_pos", "efc_margin", "efc_frictionloss", "efc_D", "efc_aref", "efc_force")
+"""MJX data's fields of one entry per constraint row (`Data._impl`)."""
+
+
+def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125, min_part: int = 1,
+                         rows_kept: int | None = None) -> mjx.Data:
     """`solve(d)` (MJX's constraint solve, the scene's model fixed), where under `vmap` only
     the envs with a constraint row that can act are solved: in an env whose every row has a
     zero Jacobian and a zero reference acceleration, no force can act, and the solve's
@@ -357,11 +362,32 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
     to rounding, at the full cost). The acting envs are gathered to the front and solved in
     parts of `part` of the batch, as many as they fill, by a loop on the batch, not per env;
     nested maps are solved as one batch; a batch whose part would hold fewer than
-    `min_part` envs is solved whole. `template`: unbatched data that supplies everything
-    else the solve reads (the constant stages)."""
+    `min_part` envs is solved whole. `rows_kept`: an acting env with at most that many rows
+    that can act is solved with those rows alone (and others that cannot, to fill), which
+    is the same solve, since a row that cannot act adds nothing to its cost, gradient,
+    Hessian or line search; the others with all rows. Only where every row is a contact's
+    (no equality or friction-loss rows, which MJX keeps first and always active).
+    `template`: unbatched data that supplies everything else the solve reads (the constant
+    stages)."""
+    rows = int(template._impl.efc_J.shape[0])
+    if rows_kept is not None and (rows_kept >= rows or template._impl.ne or template._impl.nf):
+        rows_kept = None
+
     def solved(reads: dict) -> dict:
         out = solve(template.tree_replace(reads))
         return {k: _field(out, k) for k in SOLVER_WRITES}
+
+    def solved_on_kept_rows(reads: dict) -> dict:
+        """`solved` on the `rows_kept` rows that can act first, then ones that cannot."""
+        full = template.tree_replace(reads)
+        acts = _rows_acting(reads["_impl.efc_J"], reads["_impl.efc_aref"])
+        # the rows that can act first, then the others, each in order (a stable sort, by scatter)
+        slot = jnp.where(acts, jnp.cumsum(acts), jnp.sum(acts) + jnp.cumsum(~acts)) - 1
+        keep = jnp.zeros(rows_kept, jnp.int32).at[slot].set(jnp.arange(rows, dtype=jnp.int32), mode="drop")
+        impl = full._impl.replace(nefc=rows_kept, **{f: getattr(full._impl, f)[keep] for f in ROW_FIELDS})
+        out = solve(full.replace(_impl=impl))
+        force = jnp.zeros(rows, out._impl.efc_force.dtype).at[keep].set(out._impl.efc_force)
+        return {"qacc": out.qacc, "qfrc_constraint": out.qfrc_constraint, "_impl.efc_force": force}
 
     def over_batch(reads: dict) -> dict:
         """The solve of a batch [B, ...] of every field."""
@@ -369,21 +395,13 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         k = max(1, math.ceil(size * part))
         if k >= size or k < min_part:  # the whole batch at once: no gathering
             return jax.vmap(solved)(reads)
-        j, aref = reads["_impl.efc_J"], reads["_impl.efc_aref"]
-        act = jnp.any(j.reshape(size, -1) != 0, axis=1) | jnp.any(aref != 0, axis=1)
-        parts = -(-size // k)
-        slots = parts * k  # the acting envs' ids first, then `size` (no env): a free env's slot is past the end
-        order = jnp.full(slots, size).at[jnp.where(act, jnp.cumsum(act) - 1, slots)].set(jnp.arange(size),
-                                                                                     mode="drop")
-        free = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
-                "_impl.efc_force": jnp.zeros_like(aref)}
-
-        def one_part(i, out):
-            ids = jax.lax.dynamic_slice_in_dim(order, i * k, k)
-            got = jax.vmap(solved)(jax.tree_util.tree_map(lambda x: jnp.take(x, ids, axis=0, mode="clip"), reads))
-            return jax.tree_util.tree_map(lambda full, x: full.at[ids].set(x, mode="drop"), out, got)
-
-        return jax.lax.fori_loop(0, -(-jnp.sum(act) // k), one_part, free)
+        acting = jnp.sum(jax.vmap(_rows_acting)(reads["_impl.efc_J"], reads["_impl.efc_aref"]), axis=1)  # [B]
+        out = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
+               "_impl.efc_force": jnp.zeros_like(reads["_impl.efc_aref"])}
+        if rows_kept is None:
+            return _in_parts(solved, acting > 0, reads, out, k)
+        out = _in_parts(solved_on_kept_rows, (acting > 0) & (acting <= rows_kept), reads, out, k)
+        return _in_parts(solved, acting > rows_kept, reads, out, k)
 
     @jax.custom_batching.custom_vmap
     def flat(reads):  # every field [B, ...]
@@ -405,6 +423,29 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         return flat(_mapped_all(axis_size, in_batched, reads)), {k: True for k in SOLVER_WRITES}
 
     return d.tree_replace(one({k: _field(d, k) for k in SOLVER_READS}))
+
+
+def _rows_acting(j: jax.Array, aref: jax.Array) -> jax.Array:
+    """Which of an env's constraint rows (Jacobian j [rows, nv], reference acceleration aref
+    [rows]) can act: those with either nonzero."""
+    return jnp.any(j != 0, axis=1) | (aref != 0)
+
+
+def _in_parts(fn, which: jax.Array, reads: dict, out: dict, k: int) -> dict:
+    """`out` [B, ...] with the envs `which` [B] replaced by vmap(fn) of their `reads`: those
+    envs gathered to the front and mapped k at a time, in a loop of as many parts as they
+    fill."""
+    size = which.shape[0]
+    slots = -(-size // k) * k  # their ids first, then `size` (no env): another env's slot is past the end
+    order = jnp.full(slots, size).at[jnp.where(which, jnp.cumsum(which) - 1, slots)].set(jnp.arange(size),
+                                                                                     mode="drop")
+
+    def one_part(i, out):
+        ids = jax.lax.dynamic_slice_in_dim(order, i * k, k)
+        got = jax.vmap(fn)(jax.tree_util.tree_map(lambda x: jnp.take(x, ids, axis=0, mode="clip"), reads))
+        return jax.tree_util.tree_map(lambda full, x: full.at[ids].set(x, mode="drop"), out, got)
+
+    return jax.lax.fori_loop(0, -(-jnp.sum(which) // k), one_part, out)
 
 
 def written_out_loop(cond_fun, body_fun, init_val, max_iter: int):
@@ -646,6 +687,10 @@ class Physics:
     elsewhere where a part of the batch (`acting_part`) holds at least `ACCELERATOR_MIN_PART`
     envs, since on a GPU small parts fill it less well than the whole batch
     (docs/performance.md)."""
+    acting_rows_kept: int | None = 4
+    """How many rows an acting env is solved with where no more can act, where
+    `acting_rows_only` (`solve_where_rows_act`'s `rows_kept`; None: all rows); an env with
+    more is solved with all its rows (docs/performance.md counts how many act at once)."""
     acting_part = 0.125
     """The part of the batch whose acting envs are solved at a time where `acting_rows_only`
     (`solve_where_rows_act`): the loop runs as many parts as the acting envs fill."""
@@ -810,8 +855,9 @@ class Physics:
         if only is False:
             return self._solve(m, d)
         min_part = 1 if only or jax.default_backend() == "cpu" else ACCELERATOR_MIN_PART
+        pyramidal = self.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL  # elliptic cones group rows per contact
         return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part,
-                                    min_part)
+                                    min_part, self.acting_rows_kept if pyramidal else None)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         how = self.config.mjx_substep
