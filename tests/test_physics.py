@@ -296,7 +296,7 @@ def test_an_acting_env_is_solved_with_the_rows_that_can_act(env):
     """`solve_where_rows_act` with `rows_kept`: an env with at most that many rows that can
     act is solved on those rows alone (filled with rows that cannot), its forces put back in
     their rows; an env with more, on all its rows. A stand-in solve that adds the row count
-    to the acceleration shows which; with MJX's own solve the result is the full solve's."""
+    to the acceleration shows which (MJX's own solve: the slow test below)."""
     from mjx_pursuit.env.physics import solve_where_rows_act
 
     template = env.physics.template
@@ -327,6 +327,15 @@ def test_an_acting_env_is_solved_with_the_rows_that_can_act(env):
     np.testing.assert_allclose(got._impl.efc_force[on], every._impl.efc_force[on], rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(got.qacc[~on], batch.qacc_smooth[~on])
 
+
+@pytest.mark.slow
+def test_an_acting_env_on_its_acting_rows_is_solved_as_on_all_rows(env):
+    """`solve_where_rows_act`'s `rows_kept` with MJX's own solve, on bodies in contact with
+    3 or 4 rows that can act, 3 kept: the full solve's accelerations and forces. (The
+    default tests pin the env's calibration figures, which the solve on kept rows steps.)"""
+    from mjx_pursuit.env.physics import solve_where_rows_act
+
+    template = env.physics.template
     m = env.physics.mjx_model
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth
     prepare = jax.jit(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, constraint.make_constraint(
