@@ -354,7 +354,7 @@ ROW_FIELDS = ("efc_type", "efc_J", "efc_pos", "efc_margin", "efc_frictionloss", 
 
 
 def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125, min_part: int = 1,
-                         rows_kept: int | None = None) -> mjx.Data:
+                         rows_kept: int | None = None, kept_min_part: int = 1) -> mjx.Data:
     """`solve(d)` (MJX's constraint solve, the scene's model fixed), where under `vmap` only
     the envs with a constraint row that can act are solved: in an env whose every row has a
     zero Jacobian and a zero reference acceleration, no force can act, and the solve's
@@ -365,8 +365,9 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
     `min_part` envs is solved whole. `rows_kept`: an acting env with at most that many rows
     that can act is solved with those rows alone (and others that cannot, to fill), which
     is the same solve, since a row that cannot act adds nothing to its cost, gradient,
-    Hessian or line search; the others with all rows. Only where every row is a contact's
-    (no equality or friction-loss rows, which MJX keeps first and always active).
+    Hessian or line search; the others with all rows; only where a part holds at least
+    `kept_min_part` envs, since it compiles a second solve. Only where every row is a
+    contact's (no equality or friction-loss rows, which MJX keeps first and always active).
     `template`: unbatched data that supplies everything else the solve reads (the constant
     stages)."""
     rows = int(template._impl.efc_J.shape[0])
@@ -398,7 +399,7 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         acting = jnp.sum(jax.vmap(_rows_acting)(reads["_impl.efc_J"], reads["_impl.efc_aref"]), axis=1)  # [B]
         out = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
                "_impl.efc_force": jnp.zeros_like(reads["_impl.efc_aref"])}
-        if rows_kept is None:
+        if rows_kept is None or k < kept_min_part:
             return _in_parts(solved, acting > 0, reads, out, k)
         out = _in_parts(solved_on_kept_rows, (acting > 0) & (acting <= rows_kept), reads, out, k)
         return _in_parts(solved, acting > rows_kept, reads, out, k)
@@ -690,7 +691,12 @@ class Physics:
     acting_rows_kept: int | None = 4
     """How many rows an acting env is solved with where no more can act, where
     `acting_rows_only` (`solve_where_rows_act`'s `rows_kept`; None: all rows); an env with
-    more is solved with all its rows (docs/performance.md counts how many act at once)."""
+    more is solved with all its rows (docs/performance.md counts how many act at once).
+    Only where a part of the batch holds at least `acting_rows_kept_min_part` envs."""
+    acting_rows_kept_min_part = 128
+    """The fewest envs a part holds where acting envs are solved on their kept rows: that
+    solve is a second one in the program, whose compile (a few seconds on the CPU) small
+    batches, short runs and tests above all, would not win back."""
     acting_part = 0.125
     """The part of the batch whose acting envs are solved at a time where `acting_rows_only`
     (`solve_where_rows_act`): the loop runs as many parts as the acting envs fill."""
@@ -857,7 +863,8 @@ class Physics:
         min_part = 1 if only or jax.default_backend() == "cpu" else ACCELERATOR_MIN_PART
         pyramidal = self.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL  # elliptic cones group rows per contact
         return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part,
-                                    min_part, self.acting_rows_kept if pyramidal else None)
+                                    min_part, self.acting_rows_kept if pyramidal else None,
+                                    self.acting_rows_kept_min_part)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         how = self.config.mjx_substep
