@@ -10,7 +10,8 @@ mjx_<variant> (the env under one of EnvConfig's PHYSICS_VARIANTS: mjx_ls1, mjx_c
 steps the scene, EnvConfig.mjx_impl="warp"; needs warp-lang; variants without a contact
 budget), any of these with endings that switch one piece of the substep to another way of
 computing the same numbers (`SWITCHES`: _own_rows, _own_acceleration, _own_impedance,
-_own_gradient, _top_k, _full_carry, _ls_out, _all_solved, _acting_only; e.g. mjx_own_rows,
+_own_gradient, _own_jacobians, _own_kinematics, _top_k, _full_carry, _ls_out, _all_solved,
+_acting_only, _parts2, _parts4, _parts16, _all_rows, _rows8; e.g. mjx_own_rows,
 mjx_contacts12_fused_ls_out), pass_through (no contacts, closed-form
 kinematics in plain JAX: not the task, the floor of what an env step
 costs). The pass-through reference's calls are short: give --steps 100 or more, or a fixed

@@ -105,7 +105,7 @@ def test_kinematics_in_closed_form_is_mjx_s(env):
     from mujoco import mjx
     from mujoco.mjx._src import smooth
 
-    from mjx_pursuit.env.physics import slide_kinematics
+    from mjx_pursuit.env.physics import slide_jacobians, slide_kinematics
 
     physics = env.physics
     m = physics.mjx_model
@@ -122,7 +122,8 @@ def test_kinematics_in_closed_form_is_mjx_s(env):
         '<mujoco><worldbody><body><joint type="slide" axis="1 0 0"/><geom size=".1"/>'
         '<body pos=".5 0 0"><joint type="slide" axis="0 1 0"/><geom size=".1"/></body></body>'
         '</worldbody></mujoco>')
-    assert slide_kinematics(nested, mjx.put_data(nested, mujoco.MjData(nested))) is None
+    data = mjx.put_data(nested, mujoco.MjData(nested))
+    assert slide_kinematics(nested, data, jnp.asarray(slide_jacobians(nested, np.asarray(data.cdof)))) is None
 
 
 @pytest.mark.parametrize("solver,written_out,line_search_out", [

@@ -158,13 +158,14 @@ def slide_jacobians(model: mujoco.MjModel, cdof: np.ndarray) -> np.ndarray:
     return np.asarray(cdof, np.float32)[None, :, 3:] * moves[:, model.dof_bodyid][:, :, None]
 
 
-def slide_kinematics(model: mujoco.MjModel, template: mjx.Data):
+def slide_kinematics(model: mujoco.MjModel, template: mjx.Data, jacobians: jax.Array):
     """MJX's `smooth.kinematics`, (m, d) -> d, for a scene whose joints all slide on bodies
     that are children of the world, and whose mocap bodies have no children, or None: then
     nothing turns, every frame keeps the orientation it has at the reference pose
     (`template`, C MuJoCo's forward pass there), and every position is that pose's plus
     each slide's axis times its travel, or a mocap body's position: a few multiply-adds,
-    where MJX walks the body tree."""
+    where MJX walks the body tree. `jacobians`: the scene's `slide_jacobians`, the axes
+    each body moves along."""
     child_of = model.body_parentid
     mocap = np.nonzero(model.body_mocapid >= 0)[0]
     if (np.any(model.jnt_type != mujoco.mjtJoint.mjJNT_SLIDE) or np.any(child_of[model.jnt_bodyid] != 0)
@@ -177,7 +178,7 @@ def slide_kinematics(model: mujoco.MjModel, template: mjx.Data):
                                                                          np.arange(model.nv)[:, None])
     xpos0 = template.xpos
     return functools.partial(_slide_kinematics, SlideFrames(
-        jnp.asarray(slide_jacobians(model, cdof)), jnp.asarray(cdof[None, :, 3:] * before[:, :, None]),
+        jacobians, jnp.asarray(cdof[None, :, 3:] * before[:, :, None]),
         jnp.asarray(dof_qpos), jnp.asarray(model.qpos0[dof_qpos], jnp.float32), xpos0, template.xanchor,
         template.xipos - xpos0, jnp.asarray(model.geom_bodyid), template.geom_xpos - xpos0[model.geom_bodyid],
         jnp.asarray(model.site_bodyid), template.site_xpos - xpos0[model.site_bodyid],
@@ -379,9 +380,11 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         return {k: _field(out, k) for k in SOLVER_WRITES}
 
     def solved_on_kept_rows(reads: dict) -> dict:
-        """`solved` on the `rows_kept` rows that can act first, then ones that cannot."""
+        """`solved` on the `rows_kept` rows that can act first (`reads["rows acting"]`),
+        then ones that cannot."""
+        reads = dict(reads)
+        acts = reads.pop("rows acting")
         full = template.tree_replace(reads)
-        acts = _rows_acting(reads["_impl.efc_J"], reads["_impl.efc_aref"])
         # the rows that can act first, then the others, each in order (a stable sort, by scatter)
         slot = jnp.where(acts, jnp.cumsum(acts), jnp.sum(acts) + jnp.cumsum(~acts)) - 1
         keep = jnp.zeros(rows_kept, jnp.int32).at[slot].set(jnp.arange(rows, dtype=jnp.int32), mode="drop")
@@ -396,12 +399,14 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         k = max(1, math.ceil(size * part))
         if k >= size or k < min_part:  # the whole batch at once: no gathering
             return jax.vmap(solved)(reads)
-        acting = jnp.sum(jax.vmap(_rows_acting)(reads["_impl.efc_J"], reads["_impl.efc_aref"]), axis=1)  # [B]
+        rows_acting = jax.vmap(_rows_acting)(reads["_impl.efc_J"], reads["_impl.efc_aref"])  # [B, rows]
+        acting = jnp.sum(rows_acting, axis=1)
         out = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
                "_impl.efc_force": jnp.zeros_like(reads["_impl.efc_aref"])}
         if rows_kept is None or k < kept_min_part:
             return _in_parts(solved, acting > 0, reads, out, k)
-        out = _in_parts(solved_on_kept_rows, (acting > 0) & (acting <= rows_kept), reads, out, k)
+        out = _in_parts(solved_on_kept_rows, (acting > 0) & (acting <= rows_kept),
+                        reads | {"rows acting": rows_acting}, out, k)
         return _in_parts(solved, acting > rows_kept, reads, out, k)
 
     @jax.custom_batching.custom_vmap
@@ -758,7 +763,7 @@ class Physics:
             """The mass matrix's inverse [nv, nv], the same in every state (`smooth_acceleration`)."""
             self.jacobians = jnp.asarray(slide_jacobians(self.model, np.asarray(self.template.cdof)))
             """Every body's point Jacobian [nbody, nv, 3], the same for every point and state."""
-            self.slide_kinematics = slide_kinematics(self.model, self.template)
+            self.slide_kinematics = slide_kinematics(self.model, self.template, self.jacobians)
             """`slide_kinematics` of the scene, or None where it does not apply."""
         self.solimp = uniform_solimp(self.model)
         """The impedance parameters every constraint row has, or None (`constant_impedance`)."""
