@@ -3,6 +3,8 @@ gets it, `check_mjx` fails where the installed MJX no longer has a private piece
 substep relies on (a stand-in module shows it can), MJX makes no contact pair between two
 static geoms, and every physics variant steps as C MuJoCo does within the penetration bound."""
 
+import copy
+import functools
 import sys
 import types
 from pathlib import Path
@@ -124,6 +126,45 @@ def test_kinematics_in_closed_form_is_mjx_s(env):
         '</worldbody></mujoco>')
     data = mjx.put_data(nested, mujoco.MjData(nested))
     assert slide_kinematics(nested, data, jnp.asarray(slide_jacobians(nested, np.asarray(data.cdof)))) is None
+
+
+def test_the_planar_collision_is_mjx_s(env):
+    """`planar_colliders` (each contact one of discs and lines in the plane) give what MJX's
+    collision functions give, with the contact budget's nearest kept too: the distances,
+    the contact points and normals in the plane, on bodies in and out of contact. (Out of
+    it, MJX's capsule normals lean by up to 1e-3 rad, from the 1e-6 its closest point on
+    the segment adds to a denominator; a row reads only the normal's x and y.) A scene
+    whose capsule leans, or whose body slides up, gets None."""
+    import mujoco
+    from mujoco import mjx
+
+    from mjx_pursuit.env.physics import planar_colliders
+
+    for physics in (env.physics, env.physics.with_options(max_contacts=12)):
+        assert physics.planar is not None
+        def collide(d, planar, physics=physics):
+            m, physics = physics.mjx_model, copy.copy(physics)
+            physics.planar_collision = planar
+            c = physics.collision(m, physics.kinematics(m, d))._impl.contact
+            return c.dist, c.pos[:, :2], c.frame[:, 0, :2], c.geom
+
+        ours, mjx_own = (jax.jit(functools.partial(collide, planar=p)) for p in (True, False))
+        touching = 0
+        for d in _contact_states(physics, count=4):
+            a, b = ours(d), mjx_own(d)
+            touching += int(np.sum(np.asarray(b[0]) < 0))
+            for x, y, what in zip(a, b, ("dist", "pos", "normal", "geom"), strict=True):
+                np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6, err_msg=what)
+        assert touching > 0
+    for joint, tilt, planar in (('axis="1 0 0"', "0", True), ('axis="1 0 0"', "0.3", False),
+                                ('axis="0 0 1"', "0", False)):
+        other = mujoco.MjModel.from_xml_string(
+            f'<mujoco><worldbody><geom type="capsule" size=".1 .1" pos="0 0 .1" euler="{tilt} 0 0"/>'
+            f'<body pos=".3 0 .05"><joint type="slide" {joint}/><geom size=".05"/></body></worldbody></mujoco>')
+        data = mujoco.MjData(other)
+        mujoco.mj_forward(other, data)
+        got = planar_colliders(other, mjx.put_model(other), mjx.put_data(other, data))
+        assert (got is not None) == planar, (joint, tilt)
 
 
 @pytest.mark.parametrize("solver,written_out,line_search_out", [

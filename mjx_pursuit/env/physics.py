@@ -35,6 +35,7 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
     from mujoco import mjx
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver, support
+    from mujoco.mjx._src import math as mjx_math
 
 from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig
 from mjx_pursuit.scene.layout import SceneError, SceneLayout, physics_model
@@ -65,9 +66,11 @@ ROWS_INTERNALS = {
     "support.jac": (support, "jac", ("m", "d", "point", "body_id")),
     "constraint._kbi": (constraint, "_kbi", ("m", "solref", "solimp", "pos")),
     "solver._update_gradient": (solver, "_update_gradient", ("m", "d", "ctx")),
+    "collision_driver._geom_groups": (collision_driver, "_geom_groups", ("m",)),
+    "math.orthogonals": (mjx_math, "orthogonals", ("a",)),
 }
-"""What `frictionless_rows` calls, and the MJX functions that it, `constant_impedance` and
-`_newton_gradient` stand in for."""
+"""What `frictionless_rows` and `planar_colliders` call, and the MJX functions that
+`frictionless_rows`, `constant_impedance` and `_newton_gradient` stand in for."""
 ROUNDS_INTERNALS = {
     "solver.Context.create": (solver.Context, "create", ("m", "d", "grad")),
     "solver._linesearch": (solver, "_linesearch", ("m", "d", "ctx")),
@@ -213,6 +216,87 @@ def _slide_kinematics(f: SlideFrames, m: mjx.Model, d: mjx.Data) -> mjx.Data:
                      xanchor=f.xanchor0 + jnp.sum(f.anchor_axes * travel[None, :, None], axis=1))
 
 
+PLANE, SPHERE, CAPSULE = (int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_SPHERE,
+                                            mujoco.mjtGeom.mjGEOM_CAPSULE))
+
+
+def planar_colliders(model: mujoco.MjModel, mjx_model: mjx.Model, template: mjx.Data):
+    """MJX's collision functions (`collision_driver._COLLISION_FUNC`, (m, d, key, geom) ->
+    (dist, pos, frame)) for a scene in which everything that collides lies in one plane:
+    spheres that slide in x and y at one height, upright capsules that span that height,
+    and upright planes. Then each contact is one between two discs or a disc and a line,
+    computed from x and y alone: the same numbers to float rounding, where MJX's work in
+    three dimensions, finds the closest point on each capsule's segment and normalises
+    the normal twice, each time checking it for zero. -> a dict of the scene's pair types
+    to stand in for MJX's, or None where the scene is not of this kind."""
+    if not isinstance(getattr(collision_driver, "_COLLISION_FUNC", None), dict):
+        return None
+    groups = collision_driver._geom_groups(mjx_model)
+    kinds = {tuple(int(t) for t in key.types) for key in groups}
+    if not kinds or not kinds <= set(_PLANAR):
+        return None
+    pairs = np.array([g[:2] for ids in groups.values() for g in ids])
+    types = model.geom_type[pairs]
+    xpos, xmat = np.asarray(template.geom_xpos), np.asarray(template.geom_xmat)
+    spheres = np.unique(pairs[types == SPHERE])
+    axis_z = np.asarray(template.cdof)[:, 5]
+    moving = np.isin(model.geom_bodyid, np.append(model.dof_bodyid, np.nonzero(model.body_mocapid >= 0)[0]))
+    height = xpos[spheres, 2]
+    capsule_pairs = pairs[types[:, 1] == CAPSULE]
+    sphere_z, (cap_z, half) = xpos[capsule_pairs[:, 0], 2], (xpos[capsule_pairs[:, 1], 2],
+                                                           model.geom_size[capsule_pairs[:, 1], 1])
+    planes = np.unique(pairs[types == PLANE])
+    if (np.any(axis_z != 0) or np.any(height != height[0]) or np.any(np.abs(xmat[capsule_pairs[:, 1], 2, 2]) != 1)
+            or np.any(np.abs(sphere_z - cap_z) > half) or np.any(xmat[planes, 2, 2] != 0) or np.any(moving[planes])):
+        return None
+    return dict(_PLANAR)
+
+
+def _collider(fn):
+    fn.ncon = 1  # one contact per pair, as MJX's own functions for these types
+    return fn
+
+
+def _frames(n: jax.Array) -> jax.Array:
+    """Contact frames [P, 3, 3] of unit normals n [P, 3], as MJX's `math.make_frame`."""
+    return jax.vmap(lambda a: jnp.stack([a, *mjx_math.orthogonals(a)]))(n)
+
+
+def _discs(x1, y1, r1, x2, y2, r2, z):
+    """The contact of discs (x1, y1, r1) and (x2, y2, r2) [P] at height z: MJX's
+    `_sphere_sphere` in the plane, the normal from the first to the second."""
+    dx, dy = x2 - x1, y2 - y1
+    norm = jnp.where((jnp.abs(dx) <= 1e-8) & (jnp.abs(dy) <= 1e-8), 0.0, jnp.sqrt(dx * dx + dy * dy))
+    nx, ny = dx / (norm + 1e-6 * (norm == 0.0)), dy / (norm + 1e-6 * (norm == 0.0))
+    nx = jnp.where(norm == 0.0, 1.0, nx)
+    dist = norm - (r1 + r2)
+    n = jnp.stack([nx, ny, jnp.zeros_like(nx)], axis=-1)
+    pos = jnp.stack([x1 + nx * (r1 + 0.5 * dist), y1 + ny * (r1 + 0.5 * dist), z], axis=-1)
+    return dist, pos, _frames(n)
+
+
+@_collider
+def _planar_sphere_disc(m: mjx.Model, d: mjx.Data, _key, geom: jax.Array):
+    """A sphere's contact with a sphere, or with an upright capsule, whose closest point to
+    the sphere is on its axis at the sphere's height."""
+    g1, g2 = geom.T
+    p1, p2 = d.geom_xpos[g1], d.geom_xpos[g2]
+    return _discs(p1[:, 0], p1[:, 1], m.geom_size[g1, 0], p2[:, 0], p2[:, 1], m.geom_size[g2, 0], p1[:, 2])
+
+
+@_collider
+def _planar_plane_sphere(m: mjx.Model, d: mjx.Data, _key, geom: jax.Array):
+    g1, g2 = geom.T
+    n, q, p, r = d.geom_xmat[g1, :, 2], d.geom_xpos[g1], d.geom_xpos[g2], m.geom_size[g2, 0]
+    dist = (p[:, 0] - q[:, 0]) * n[:, 0] + (p[:, 1] - q[:, 1]) * n[:, 1] - r
+    pos = p - n * (r + 0.5 * dist)[:, None]
+    return dist, pos, _frames(n)
+
+
+_PLANAR = {(PLANE, SPHERE): _planar_plane_sphere, (SPHERE, SPHERE): _planar_sphere_disc,
+           (SPHERE, CAPSULE): _planar_sphere_disc}
+
+
 def frictionless_rows(m: mjx.Model, d: mjx.Data, jacobians: jax.Array | None = None):
     """The constraint rows of the frictionless contacts, as MJX's own
     (`constraint._efc_contact_frictionless`) with each row's Jacobian written as the contact
@@ -226,7 +310,7 @@ def frictionless_rows(m: mjx.Model, d: mjx.Data, jacobians: jax.Array | None = N
     ids = np.nonzero(contact.dim == 1)[0]
     if ids.size == 0:
         return None
-    c = jax.tree_util.tree_map(lambda x: x[ids], contact)
+    c = contact if ids.size == contact.dim.size else jax.tree_util.tree_map(lambda x: x[ids], contact)
     bodies = jnp.asarray(m.geom_bodyid)[c.geom]  # [C, 2]
 
     def jac(point, body):
@@ -668,6 +752,10 @@ class Physics:
     """Whether a lean substep computes kinematics by `slide_kinematics` where the scene
     allows it (False, or where it does not: by MJX's `smooth.kinematics`; the same numbers
     to float rounding)."""
+    planar_collision = True
+    """Whether a lean substep collides by `planar_colliders` where the scene allows it
+    (False, or where it does not: by MJX's own functions; the same numbers to float
+    rounding)."""
     constant_mass = True
     """Whether a lean substep computes qacc_smooth by the constant inverse mass
     (`smooth_acceleration`; False: by MJX's `forward.fwd_acceleration`, the same numbers)."""
@@ -758,6 +846,8 @@ class Physics:
             check_mjx(MJX_INTERNALS | ROWS_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
+        self.planar = None
+        """`planar_colliders` of the scene, or None where they do not apply."""
         if self.constant_stages:
             self.inverse_mass = jnp.asarray(np.linalg.inv(dense_mass(self.model)), jnp.float32)
             """The mass matrix's inverse [nv, nv], the same in every state (`smooth_acceleration`)."""
@@ -765,6 +855,7 @@ class Physics:
             """Every body's point Jacobian [nbody, nv, 3], the same for every point and state."""
             self.slide_kinematics = slide_kinematics(self.model, self.template, self.jacobians)
             """`slide_kinematics` of the scene, or None where it does not apply."""
+            self.planar = planar_colliders(self.model, self.mjx_model, self.template)
         self.solimp = uniform_solimp(self.model)
         """The impedance parameters every constraint row has, or None (`constant_impedance`)."""
         check_mjx({}, self.template)
@@ -836,9 +927,13 @@ class Physics:
         return (self.slide_kinematics if closed else smooth.kinematics)(m, d)
 
     def collision(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
-        """MJX's collision, the contact budget's nearest contacts by `top_k_by_rank` where
+        """MJX's collision, by `planar_colliders` where `planar_collision` and the scene
+        allows it, the contact budget's nearest contacts by `top_k_by_rank` where
         `rank_selection`."""
-        with _standing_in(jax.lax, "top_k", top_k_by_rank, when=self.rank_selection and self.budget is not None):
+        planar = self.planar_collision and self.constant_stages and self.planar is not None
+        with (_standing_in(jax.lax, "top_k", top_k_by_rank, when=self.rank_selection and self.budget is not None),
+              _standing_in(collision_driver, "_COLLISION_FUNC", collision_driver._COLLISION_FUNC | (self.planar or {}),
+                           when=planar)):
             return collision_driver.collision(m, d)
 
     def constraints(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
