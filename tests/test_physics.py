@@ -134,7 +134,7 @@ def test_the_planar_collision_is_mjx_s(env):
     the contact points and normals in the plane, on bodies in and out of contact. (Out of
     it, MJX's capsule normals lean by up to 1e-3 rad, from the 1e-6 its closest point on
     the segment adds to a denominator; a row reads only the normal's x and y.) A scene
-    whose capsule leans, or whose body slides up, gets None."""
+    whose capsule leans, whose body slides up, or whose contacts have friction gets None."""
     import mujoco
     from mujoco import mjx
 
@@ -156,15 +156,16 @@ def test_the_planar_collision_is_mjx_s(env):
             for x, y, what in zip(a, b, ("dist", "pos", "normal", "geom"), strict=True):
                 np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6, err_msg=what)
         assert touching > 0
-    for joint, tilt, planar in (('axis="1 0 0"', "0", True), ('axis="1 0 0"', "0.3", False),
-                                ('axis="0 0 1"', "0", False)):
+    for joint, tilt, condim, planar in (('axis="1 0 0"', "0", 1, True), ('axis="1 0 0"', "0.3", 1, False),
+                                        ('axis="0 0 1"', "0", 1, False), ('axis="1 0 0"', "0", 3, False)):
         other = mujoco.MjModel.from_xml_string(
-            f'<mujoco><worldbody><geom type="capsule" size=".1 .1" pos="0 0 .1" euler="{tilt} 0 0"/>'
-            f'<body pos=".3 0 .05"><joint type="slide" {joint}/><geom size=".05"/></body></worldbody></mujoco>')
+            f'<mujoco><default><geom condim="{condim}"/></default><worldbody>'
+            f'<geom type="capsule" size=".1 .1" pos="0 0 .1" euler="{tilt} 0 0"/><body pos=".3 0 .05">'
+            f'<joint type="slide" {joint}/><geom size=".05"/></body></worldbody></mujoco>')
         data = mujoco.MjData(other)
         mujoco.mj_forward(other, data)
         got = planar_colliders(other, mjx.put_model(other), mjx.put_data(other, data))
-        assert (got is not None) == planar, (joint, tilt)
+        assert (got is not None) == planar, (joint, tilt, condim)
 
 
 @pytest.mark.parametrize("solver,written_out,line_search_out", [

@@ -35,7 +35,6 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):  # MJX prints when its optional warp backend is absent
     from mujoco import mjx
     from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver, support
-    from mujoco.mjx._src import math as mjx_math
 
 from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig
 from mjx_pursuit.scene.layout import SceneError, SceneLayout, physics_model
@@ -67,7 +66,6 @@ ROWS_INTERNALS = {
     "constraint._kbi": (constraint, "_kbi", ("m", "solref", "solimp", "pos")),
     "solver._update_gradient": (solver, "_update_gradient", ("m", "d", "ctx")),
     "collision_driver._geom_groups": (collision_driver, "_geom_groups", ("m",)),
-    "math.orthogonals": (mjx_math, "orthogonals", ("a",)),
 }
 """What `frictionless_rows` and `planar_colliders` call, and the MJX functions that
 `frictionless_rows`, `constant_impedance` and `_newton_gradient` stand in for."""
@@ -222,9 +220,10 @@ PLANE, SPHERE, CAPSULE = (int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.m
 
 def planar_colliders(model: mujoco.MjModel, mjx_model: mjx.Model, template: mjx.Data):
     """MJX's collision functions (`collision_driver._COLLISION_FUNC`, (m, d, key, geom) ->
-    (dist, pos, frame)) for a scene in which everything that collides lies in one plane:
-    spheres that slide in x and y at one height, upright capsules that span that height,
-    and upright planes. Then each contact is one between two discs or a disc and a line,
+    (dist, pos, frame)) for a scene in which everything that collides lies in one plane and
+    touches without friction (condim 1): spheres that slide in x and y at one height,
+    upright capsules that span that height, and upright planes. Then each contact is one
+    between two discs or a disc and a line,
     computed from x and y alone: the same numbers to float rounding, where MJX's work in
     three dimensions, finds the closest point on each capsule's segment and normalises
     the normal twice, each time checking it for zero. -> a dict of the scene's pair types
@@ -233,7 +232,7 @@ def planar_colliders(model: mujoco.MjModel, mjx_model: mjx.Model, template: mjx.
         return None
     groups = collision_driver._geom_groups(mjx_model)
     kinds = {tuple(int(t) for t in key.types) for key in groups}
-    if not kinds or not kinds <= set(_PLANAR):
+    if not kinds or not kinds <= set(_PLANAR) or any(int(key.condim) != 1 for key in groups):
         return None
     pairs = np.array([g[:2] for ids in groups.values() for g in ids])
     types = model.geom_type[pairs]
@@ -258,8 +257,10 @@ def _collider(fn):
 
 
 def _frames(n: jax.Array) -> jax.Array:
-    """Contact frames [P, 3, 3] of unit normals n [P, 3], as MJX's `math.make_frame`."""
-    return jax.vmap(lambda a: jnp.stack([a, *mjx_math.orthogonals(a)]))(n)
+    """Contact frames [P, 3, 3] of unit normals n [P, 3]: the normal, then zero rows where
+    MJX's `math.make_frame` has the tangents, which a frictionless contact's row never reads
+    (MJX keeps the first row of the frame's product) and which cost more than the contact."""
+    return jnp.concatenate([n[:, None], jnp.zeros(n.shape[:1] + (2, 3), n.dtype)], axis=1)
 
 
 def _discs(x1, y1, r1, x2, y2, r2, z):
@@ -1061,9 +1062,12 @@ class Physics:
         return jnp.where(self._playing(body_on)[:, None], pos, before), vel
 
     def contacts(self, pos: jax.Array, obstacles: jax.Array, body_on: jax.Array | None = None) -> Contacts:
-        """MuJoCo's contact candidates for bodies at pos [N + K, 2] among obstacles [M, 3]."""
+        """MuJoCo's contact candidates for bodies at pos [N + K, 2] among obstacles [M, 3], by
+        the lean substep's kinematics and collision where the constant stages hold (else MJX's)."""
         m = self.model_for(body_on, obstacles)
-        d = mjx.collision(m, mjx.kinematics(m, self.data(pos, jnp.zeros_like(pos), obstacles)))
+        d = self.data(pos, jnp.zeros_like(pos), obstacles)
+        lean = self.constant_stages
+        d = (self.collision if lean else mjx.collision)(m, (self.kinematics if lean else mjx.kinematics)(m, d))
         c = d._impl.contact
         return Contacts(c.geom, c.dist, c.includemargin)
 
