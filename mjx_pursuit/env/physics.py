@@ -306,27 +306,28 @@ def frictionless_rows(m: mjx.Model, d: mjx.Data, jacobians: jax.Array | None = N
     first row: the same numbers, but on XLA's CPU backend a small matrix product per
     contact, the costliest op of a substep (docs/performance.md, "On the 2-core CPU").
     `jacobians` [nbody, nv, 3]: the point Jacobians where they are the same for every point
-    and state (`slide_jacobians`), read per body; None: by MJX's `support.jac`."""
+    and state (`slide_jacobians`), read per body, a row then the normal's components along
+    the axes some body moves along (a planar scene's normal has no part that could act)
+    times the constant difference, summed; None: by MJX's `support.jac`."""
     contact = d._impl.contact
     ids = np.nonzero(contact.dim == 1)[0]
     if ids.size == 0:
         return None
     c = contact if ids.size == contact.dim.size else jax.tree_util.tree_map(lambda x: x[ids], contact)
     bodies = jnp.asarray(m.geom_bodyid)[c.geom]  # [C, 2]
-
-    def jac(point, body):
-        return support.jac(m, d, point, body)[0] if jacobians is None else jacobians[body]
-
-    def row(point, normal, body, depth, margin, solref, solimp):
-        touching = depth < 0
-        apart = jac(point, body[1]) - jac(point, body[0])  # [nv, 3]
-        j = jnp.sum(apart * normal, axis=1)
-        invweight = m.body_invweight0[body[0], 0] + m.body_invweight0[body[1], 0]
-        return constraint._row(j * touching, depth * touching, depth, invweight, solref, solimp, margin,
-                               jnp.zeros_like(depth))
-
-    return jax.vmap(row)(c.pos, c.frame[:, 0], bodies, c.dist - c.includemargin, c.includemargin, c.solref,
-                         c.solimp)
+    normal, depth = c.frame[:, 0], c.dist - c.includemargin
+    touching = depth < 0
+    if jacobians is None:
+        jac = jax.vmap(lambda p, b: support.jac(m, d, p, b)[0])
+        apart = jac(c.pos, bodies[:, 1]) - jac(c.pos, bodies[:, 0])  # [C, nv, 3]
+        j = jnp.sum(apart * normal[:, None], axis=2)
+    else:
+        apart = jacobians[bodies[:, 1]] - jacobians[bodies[:, 0]]
+        axes = [k for k in range(3) if np.any(np.asarray(jacobians)[..., k])]
+        j = sum((normal[:, k, None] * apart[:, :, k] for k in axes), jnp.zeros(apart.shape[:2], apart.dtype))
+    invweight = m.body_invweight0[bodies[:, 0], 0] + m.body_invweight0[bodies[:, 1], 0]
+    return jax.vmap(constraint._row)(j * touching[:, None], depth * touching, depth, invweight, c.solref, c.solimp,
+                                     c.includemargin, jnp.zeros_like(depth))
 
 
 def uniform_solimp(model: mujoco.MjModel) -> np.ndarray | None:
