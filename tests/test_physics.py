@@ -371,6 +371,37 @@ def test_an_acting_env_is_solved_with_the_rows_that_can_act(env):
     np.testing.assert_array_equal(got.qacc[~on], batch.qacc_smooth[~on])
 
 
+def test_an_env_with_one_acting_row_is_solved_in_closed_form_as_mjx_solves_it(env):
+    """`one_row_solve` (through `solve_where_rows_act` with the inverse mass) gives MJX's
+    solve, accelerations, forces and constraint forces, in envs with one row that can act:
+    bodies in contact, and a body touching a wall's margin while it moves away, whose row
+    can act but takes no force; envs with more rows or none keep their own solves."""
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth
+
+    from mjx_pursuit.env.physics import solve_where_rows_act
+
+    physics = env.physics
+    template, m = physics.template, physics.mjx_model
+    prepare = jax.jit(lambda d: forward.fwd_acceleration(m, forward.fwd_actuation(m, constraint.make_constraint(
+        m, collision_driver.collision(m, smooth.kinematics(m, d))))))
+    obstacles = jnp.array([[-0.5, -0.5, 0.1], [0.0, -0.5, 0.1], [0.5, -0.5, 0.1]])
+    alone = lambda x, y, vx: physics.data(jnp.array([[x, y], [-0.5, 0.5], [0.0, 0.5], [0.5, 0.5]]),
+                                          jnp.array([[vx, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]), obstacles)
+    into, away = alone(-0.343, -0.5, -1.0), alone(0.93, 0.0, -1.0)  # into an obstacle; off the east wall
+    states = [prepare(d) for d in [*_contact_states(physics, count=3), into, away]]
+    states = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    acting = np.sum(np.any(np.asarray(states._impl.efc_J) != 0, axis=2), axis=1)
+    assert acting[-2] == acting[-1] == 1 and np.any(acting > 1), acting
+    solve = lambda d: physics._solve(m, d)
+    full = jax.jit(jax.vmap(solve))(states)
+    got = jax.jit(jax.vmap(lambda d: solve_where_rows_act(solve, template, d, 0.5,
+                                                          inverse_mass=physics.inverse_mass)))(states)
+    for field in ("qacc", "qfrc_constraint"):
+        np.testing.assert_allclose(getattr(got, field), getattr(full, field), rtol=1e-5, atol=1e-4, err_msg=field)
+    np.testing.assert_allclose(got._impl.efc_force, full._impl.efc_force, rtol=1e-5, atol=1e-4)
+    assert np.all(np.asarray(got._impl.efc_force[-1]) == 0) and np.any(np.asarray(got._impl.efc_force[-2]) > 0)
+
+
 @pytest.mark.slow
 def test_an_acting_env_on_its_acting_rows_is_solved_as_on_all_rows(env):
     """`solve_where_rows_act`'s `rows_kept` with MJX's own solve, on bodies in contact with

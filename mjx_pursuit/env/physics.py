@@ -441,7 +441,8 @@ ROW_FIELDS = ("efc_type", "efc_J", "efc_pos", "efc_margin", "efc_frictionloss", 
 
 
 def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0.125, min_part: int = 1,
-                         rows_kept: int | None = None, kept_min_part: int = 1) -> mjx.Data:
+                         rows_kept: int | None = None, kept_min_part: int = 1,
+                         inverse_mass: jax.Array | None = None) -> mjx.Data:
     """`solve(d)` (MJX's constraint solve, the scene's model fixed), where under `vmap` only
     the envs with a constraint row that can act are solved: in an env whose every row has a
     zero Jacobian and a zero reference acceleration, no force can act, and the solve's
@@ -453,8 +454,11 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
     that can act is solved with those rows alone (and others that cannot, to fill), which
     is the same solve, since a row that cannot act adds nothing to its cost, gradient,
     Hessian or line search; the others with all rows; only where a part holds at least
-    `kept_min_part` envs, since it compiles a second solve. Only where every row is a
-    contact's (no equality or friction-loss rows, which MJX keeps first and always active).
+    `kept_min_part` envs, since it compiles a second solve. `inverse_mass` [nv, nv]: where
+    the mass matrix is the same in every state, an env with one row that can act, most
+    acting envs, is solved in closed form (`one_row_solve`), over the batch, where the parts
+    are solved. Only where every row is a contact's (no equality or friction-loss rows,
+    which MJX keeps first and always active).
     `template`: unbatched data that supplies everything else the solve reads (the constant
     stages)."""
     rows = int(template._impl.efc_J.shape[0])
@@ -489,6 +493,10 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         acting = jnp.sum(rows_acting, axis=1)
         out = {"qacc": reads["qacc_smooth"], "qfrc_constraint": jnp.zeros_like(reads["qacc_smooth"]),
                "_impl.efc_force": jnp.zeros_like(reads["_impl.efc_aref"])}
+        if inverse_mass is not None:
+            once = jax.vmap(functools.partial(one_row_solve, inverse_mass))(reads, rows_acting)
+            out = jax.tree_util.tree_map(lambda o, x: jnp.where(_lead(acting == 1, x), x, o), out, once)
+            acting = jnp.where(acting == 1, 0, acting)
         if rows_kept is None or k < kept_min_part:
             return _in_parts(solved, acting > 0, reads, out, k)
         out = _in_parts(solved_on_kept_rows, (acting > 0) & (acting <= rows_kept),
@@ -515,6 +523,29 @@ def solve_where_rows_act(solve, template: mjx.Data, d: mjx.Data, part: float = 0
         return flat(_mapped_all(axis_size, in_batched, reads)), {k: True for k in SOLVER_WRITES}
 
     return d.tree_replace(one({k: _field(d, k) for k in SOLVER_READS}))
+
+
+def one_row_solve(inverse_mass: jax.Array, reads: dict, rows_acting: jax.Array) -> dict:
+    """MJX's constraint solve (SOLVER_READS -> SOLVER_WRITES) of an env whose one row that
+    can act is the one `rows_acting` [rows] marks, the mass matrix's inverse [nv, nv]
+    constant: the minimum of Gauss's cost plus the row's, in closed form. With j the row's
+    Jacobian, D its stiffness and aref its reference acceleration, the row acts where the
+    unconstrained acceleration a0 would have j a0 < aref, with the force f = D (aref - j a0)
+    / (1 + D j M⁻¹ jᵀ), and a = a0 + M⁻¹ jᵀ f: the point MJX's Newton iterations reach (on
+    one row they land on it once its side is known), to float rounding."""
+    pick = lambda x: jnp.sum(jnp.where(_lead(rows_acting, x), x, 0), axis=0)
+    j, d, aref = pick(reads["_impl.efc_J"]), pick(reads["_impl.efc_D"]), pick(reads["_impl.efc_aref"])
+    a0 = reads["qacc_smooth"]
+    moved = jnp.sum(inverse_mass * j[None, :], axis=1)  # M⁻¹ jᵀ
+    short = aref - jnp.sum(j * a0)
+    force = jnp.where(short > 0, d * short / (1 + d * jnp.sum(j * moved)), 0.0)
+    return {"qacc": a0 + moved * force, "qfrc_constraint": j * force,
+            "_impl.efc_force": jnp.where(rows_acting, force, 0.0)}
+
+
+def _lead(mask: jax.Array, x: jax.Array) -> jax.Array:
+    """mask [n] shaped to broadcast against x [n, ...]."""
+    return mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim))
 
 
 def _rows_acting(j: jax.Array, aref: jax.Array) -> jax.Array:
@@ -792,6 +823,10 @@ class Physics:
     """The fewest envs a part holds where acting envs are solved on their kept rows: that
     solve is a second one in the program, whose compile (a few seconds on the CPU) small
     batches, short runs and tests above all, would not win back."""
+    one_row_closed_form = True
+    """Whether, where `acting_rows_only`, an acting env with one row that can act is solved in
+    closed form (`one_row_solve`; False: by MJX's solve, which reaches the same point to
+    float rounding)."""
     acting_part = 0.125
     """The part of the batch whose acting envs are solved at a time where `acting_rows_only`
     (`solve_where_rows_act`): the loop runs as many parts as the acting envs fill."""
@@ -966,7 +1001,8 @@ class Physics:
         pyramidal = self.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL  # elliptic cones group rows per contact
         return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part,
                                     min_part, self.acting_rows_kept if pyramidal else None,
-                                    self.acting_rows_kept_min_part)
+                                    self.acting_rows_kept_min_part,
+                                    self.inverse_mass if self.one_row_closed_form and pyramidal else None)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         how = self.config.mjx_substep
