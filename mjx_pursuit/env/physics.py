@@ -533,8 +533,8 @@ def one_row_solve(inverse_mass: jax.Array, reads: dict, rows_acting: jax.Array) 
     unconstrained acceleration a0 would have j a0 < aref, with the force f = D (aref - j a0)
     / (1 + D j M⁻¹ jᵀ), and a = a0 + M⁻¹ jᵀ f: the point MJX's Newton iterations reach (on
     one row they land on it once its side is known), to float rounding."""
-    pick = lambda x: jnp.sum(jnp.where(_lead(rows_acting, x), x, 0), axis=0)
-    j, d, aref = pick(reads["_impl.efc_J"]), pick(reads["_impl.efc_D"]), pick(reads["_impl.efc_aref"])
+    row = jnp.argmax(rows_acting)
+    j, d, aref = (reads[f"_impl.efc_{f}"][row] for f in ("J", "D", "aref"))
     a0 = reads["qacc_smooth"]
     moved = jnp.sum(inverse_mass * j[None, :], axis=1)  # M⁻¹ jᵀ
     short = aref - jnp.sum(j * a0)
