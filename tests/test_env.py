@@ -533,9 +533,12 @@ def test_improved_apf_beats_the_papers_apf(env):
     assert slots >= 0.8 and slots > paper + 0.4, (slots, paper)
 
 
-CALIBRATION_PIN = {"apf": (21, 5.703125, 45.7109375), "chase": (61, 16.53125, 39.46875)}
+CALIBRATION_PIN = {"apf": (23, 5.6953125, 45.65625), "chase": (60, 16.609375, 39.421875)}
 """The default physics' calibration figures on 128 held-out episodes at the calibration seed
-11: captures, collisions per episode, episode length."""
+11, as the suite compiles them: captures, collisions per episode, episode length. A change
+that moves them by float rounding alone (episodes of contacts carry it on and flip a few
+captures) is re-pinned once 1000 episodes keep every figure inside the calibration's 95 %
+intervals (`scripts/contact_budget.py`; the slow test below)."""
 
 
 @pytest.mark.parametrize("method", ["apf", pytest.param("chase", marks=pytest.mark.slow)])
