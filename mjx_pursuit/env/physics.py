@@ -9,8 +9,10 @@ sit an episode out (`playing`) touch nothing: their geoms' contact margin is set
 below zero in that env's model that no contact of theirs is ever active. Where the scene
 or the physics variant sets a contact budget (MJX keeps only the nearest contacts), their
 radius is set so far below zero too, so their contacts are never among the nearest.
-Under `vmap` the constraint solve runs only in the envs whose rows can act
-(`solve_where_rows_act`; by default on the CPU, and on large batches elsewhere), and
+Contacts in a scene that lies in one plane are computed as discs and lines
+(`planar_colliders`). Under `vmap` the constraint solve runs only in the envs whose rows can
+act, an env with one such row in closed form (`solve_where_rows_act`, `one_row_solve`; by
+default on the CPU, and on large batches elsewhere), and
 MuJoCo Warp can step the substeps in place of MJX in JAX (`EnvConfig.mjx_impl`).
 
 Every use of MJX's internals (`mujoco.mjx._src`, `Data._impl`) in the package is in this
@@ -993,7 +995,8 @@ class Physics:
         step by `_newton_gradient` where `loop_gradient`) or `solve_in_rounds`; under `vmap`,
         of the envs whose rows can act alone where `acting_rows_only`
         (`solve_where_rows_act`, with the scene's model: the solve reads none of what
-        `model_for` changes per env)."""
+        `model_for` changes per env), an env with one such row in closed form where
+        `one_row_closed_form` (`one_row_solve`)."""
         only = self.acting_rows_only
         if only is False:
             return self._solve(m, d)
