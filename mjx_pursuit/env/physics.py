@@ -225,11 +225,11 @@ def planar_colliders(model: mujoco.MjModel, mjx_model: mjx.Model, template: mjx.
     (dist, pos, frame)) for a scene in which everything that collides lies in one plane and
     touches without friction (condim 1): spheres that slide in x and y at one height,
     upright capsules that span that height, and upright planes. Then each contact is one
-    between two discs or a disc and a line,
-    computed from x and y alone: the same numbers to float rounding, where MJX's work in
-    three dimensions, finds the closest point on each capsule's segment and normalises
-    the normal twice, each time checking it for zero. -> a dict of the scene's pair types
-    to stand in for MJX's, or None where the scene is not of this kind."""
+    between two discs or a disc and a line, computed from x and y alone: the same numbers
+    to float rounding, where MJX's work in three dimensions, find the closest point on each
+    capsule's segment and normalise the normal twice, each time checking it for zero. -> a
+    dict of the scene's pair types to stand in for MJX's, or None where the scene is not of
+    this kind."""
     if not isinstance(getattr(collision_driver, "_COLLISION_FUNC", None), dict):
         return None
     groups = collision_driver._geom_groups(mjx_model)
