@@ -402,6 +402,16 @@ def top_k_by_rank(x: jax.Array, k: int, block: int = 16) -> tuple[jax.Array, jax
     return jnp.sum(jnp.where(pick, first, 0), axis=-2), jnp.sum(jnp.where(pick, i[:, None], 0), axis=-2)
 
 
+RANK_MAX = 64
+"""The most candidates `top_k_by_rank` ranks pairwise (as many compares as their square);
+beyond, the contact budget's nearest are picked by `jax.lax.top_k`."""
+
+
+def _top_k_few(x: jax.Array, k: int, own=jax.lax.top_k):
+    """`top_k_by_rank` over at most RANK_MAX candidates, else `own` (`jax.lax.top_k`)."""
+    return top_k_by_rank(x, k) if x.shape[-1] <= RANK_MAX else own(x, k)
+
+
 def at_most(count: int, name: str, so_far: int = 1):
     """The identity on an array, refused where it is traced under `vmap` over more than
     `count` entries, all levels together (`name`: what sets count, for the error; `so_far`:
@@ -804,7 +814,12 @@ class Physics:
     loop_gradient = True
     """Whether MJX's own solver loop (mjx_substep 'auto') takes Newton's step by
     `_newton_gradient`, the Hessian by multiply and sum and its factor written out (False:
-    by MJX's `solver._update_gradient`, the same numbers to float rounding)."""
+    by MJX's `solver._update_gradient`, the same numbers to float rounding), in scenes of at
+    most `loop_gradient_max_dofs` dofs."""
+    loop_gradient_max_dofs = 16
+    """The most dofs a scene has where `loop_gradient` writes Newton's factor out: its ops
+    grow as the cube of the dofs, and a swarm's program of thousands of them compiles for
+    minutes (docs/performance.md)."""
     rank_selection = True
     """Whether a lean substep under a contact budget picks the nearest contacts by
     `top_k_by_rank` (False: by `jax.lax.top_k`, as MJX; the same contacts, in the same order)."""
@@ -968,9 +983,9 @@ class Physics:
     def collision(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """MJX's collision, by `planar_colliders` where `planar_collision` and the scene
         allows it, the contact budget's nearest contacts by `top_k_by_rank` where
-        `rank_selection`."""
+        `rank_selection` and there are at most RANK_MAX candidates."""
         planar = self.planar_collision and self.constant_stages and self.planar is not None
-        with (_standing_in(jax.lax, "top_k", top_k_by_rank, when=self.rank_selection and self.budget is not None),
+        with (_standing_in(jax.lax, "top_k", _top_k_few, when=self.rank_selection and self.budget is not None),
               _standing_in(collision_driver, "_COLLISION_FUNC", collision_driver._COLLISION_FUNC | (self.planar or {}),
                            when=planar)):
             return collision_driver.collision(m, d)
@@ -1012,7 +1027,7 @@ class Physics:
         if how != "auto":
             return solve_in_rounds(m, d, written_out_factor=how == "fused",
                                    written_out_line_search=self.written_out_line_search)
-        written_out = self.loop_gradient and newton_pyramidal(m)
+        written_out = self.loop_gradient and newton_pyramidal(m) and m.nv <= self.loop_gradient_max_dofs
         with _standing_in(solver, "_update_gradient", _newton_gradient, when=written_out):
             return solver.solve(m, d)
 
