@@ -132,7 +132,7 @@ def test_the_planar_collision_is_mjx_s(env):
     """`planar_colliders` (each contact one of discs and lines in the plane) give what MJX's
     collision functions give, with the contact budget's nearest kept too: the distances,
     the contact points and normals in the plane, on bodies in and out of contact. (Out of
-    it, MJX's capsule normals lean by up to 1e-3 rad, from the 1e-6 its closest point on
+    it, MJX's capsule normals lean by about 4e-4 at most, from the 1e-6 its closest point on
     the segment adds to a denominator; a row reads only the normal's x and y.) A scene
     whose capsule leans, whose body slides up, or whose contacts have friction gets None."""
     import mujoco

@@ -984,7 +984,7 @@ class Physics:
         """MJX's collision, by `planar_colliders` where `planar_collision` and the scene
         allows it, the contact budget's nearest contacts by `top_k_by_rank` where
         `rank_selection` and there are at most RANK_MAX candidates."""
-        planar = self.planar_collision and self.constant_stages and self.planar is not None
+        planar = self.planar_collision and self.planar is not None  # None wherever the stages are not constant
         with (_standing_in(jax.lax, "top_k", _top_k_few, when=self.rank_selection and self.budget is not None),
               _standing_in(collision_driver, "_COLLISION_FUNC", collision_driver._COLLISION_FUNC | (self.planar or {}),
                            when=planar)):
