@@ -564,3 +564,25 @@ def test_mujoco_warp_steps_as_c_mujoco_and_as_mjx_in_jax_does():
     assert np.all(np.sum(np.asarray(contacts.dist) < np.asarray(contacts.margin), axis=1) >= 2)  # pressed in every env
     with pytest.raises(ValueError, match="warp_envs"):
         jax.jit(jax.vmap(warp.physics.move)).lower(*(jnp.concatenate([x, x[:1]]) for x in (pos, pos, push, obstacles)))
+
+
+@pytest.mark.parametrize("substep", ["auto", "fused"])
+def test_newton_s_factor_is_written_out_only_in_scenes_of_few_dofs(tmp_path, monkeypatch, substep):
+    """Newton's written-out factor (`_newton_gradient`) takes ops that grow as the cube of the
+    dofs: 'auto' and 'fused' use it in the default scene's 8 dofs and leave a 20-dof swarm
+    to MJX's factorisation, so the swarm's program stays small."""
+    from mjx_pursuit.env import physics as physics_module
+
+    calls = []
+    original = physics_module._newton_gradient
+    monkeypatch.setattr(physics_module, "_newton_gradient", lambda *a, **k: calls.append(1) or original(*a, **k))
+    swarm = tmp_path / "swarm.xml"
+    swarm.write_text(build_xml(9, 4))
+    for scene, nv, written_out in ((None, 8, True), (str(swarm), 20, False)):
+        fields = {} if scene is None else {"scene": scene}
+        physics = PursuitEnv(EnvConfig(mjx_substep=substep, **fields), check_placement=False).physics
+        m = physics.mjx_model
+        assert m.nv == nv
+        calls.clear()
+        jax.eval_shape(functools.partial(physics._solve, m), physics.template)
+        assert bool(calls) == written_out, (scene, calls)

@@ -817,9 +817,9 @@ class Physics:
     by MJX's `solver._update_gradient`, the same numbers to float rounding), in scenes of at
     most `loop_gradient_max_dofs` dofs."""
     loop_gradient_max_dofs = 16
-    """The most dofs a scene has where `loop_gradient` writes Newton's factor out: its ops
-    grow as the cube of the dofs, and a swarm's program of thousands of them compiles for
-    minutes (docs/performance.md)."""
+    """The most dofs a scene has where `loop_gradient` (or mjx_substep 'fused') writes
+    Newton's factor out: its ops grow as the cube of the dofs, and a swarm's program of
+    thousands of them compiles for minutes (docs/performance.md)."""
     rank_selection = True
     """Whether a lean substep under a contact budget picks the nearest contacts by
     `top_k_by_rank` (False: by `jax.lax.top_k`, as MJX; the same contacts, in the same order)."""
@@ -1025,7 +1025,7 @@ class Physics:
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         how = self.config.mjx_substep
         if how != "auto":
-            return solve_in_rounds(m, d, written_out_factor=how == "fused",
+            return solve_in_rounds(m, d, written_out_factor=how == "fused" and m.nv <= self.loop_gradient_max_dofs,
                                    written_out_line_search=self.written_out_line_search)
         written_out = self.loop_gradient and newton_pyramidal(m) and m.nv <= self.loop_gradient_max_dofs
         with _standing_in(solver, "_update_gradient", _newton_gradient, when=written_out):
