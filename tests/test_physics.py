@@ -586,3 +586,16 @@ def test_newton_s_factor_is_written_out_only_in_scenes_of_few_dofs(tmp_path, mon
         calls.clear()
         jax.eval_shape(functools.partial(physics._solve, m), physics.template)
         assert bool(calls) == written_out, (scene, calls)
+
+
+def test_the_contact_budget_ranks_pairwise_only_up_to_rank_max():
+    """Under a contact budget the nearest contacts are ranked pairwise (`top_k_by_rank`) among
+    at most `Physics.rank_max` candidates and by `lax.top_k` beyond: `contacts12` on the
+    default scene has 34 candidates."""
+    physics = PursuitEnv(EnvConfig(physics_variant="contacts12"), check_placement=False).physics
+    m = physics.mjx_model
+    seen = {}
+    for most in (34, 33):
+        physics.rank_max = most  # an instance's, read when the collision is traced
+        seen[most] = "top_k" in str(jax.make_jaxpr(functools.partial(physics.collision, m))(physics.template))
+    assert seen == {34: False, 33: True}

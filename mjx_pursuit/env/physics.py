@@ -402,14 +402,9 @@ def top_k_by_rank(x: jax.Array, k: int, block: int = 16) -> tuple[jax.Array, jax
     return jnp.sum(jnp.where(pick, first, 0), axis=-2), jnp.sum(jnp.where(pick, i[:, None], 0), axis=-2)
 
 
-RANK_MAX = 64
-"""The most candidates `top_k_by_rank` ranks pairwise (as many compares as their square);
-beyond, the contact budget's nearest are picked by `jax.lax.top_k`."""
-
-
-def _top_k_few(x: jax.Array, k: int, own=jax.lax.top_k):
-    """`top_k_by_rank` over at most RANK_MAX candidates, else `own` (`jax.lax.top_k`)."""
-    return top_k_by_rank(x, k) if x.shape[-1] <= RANK_MAX else own(x, k)
+def _top_k_few(x: jax.Array, k: int, most: int, own=jax.lax.top_k):
+    """`top_k_by_rank` over at most `most` candidates, else `own` (`jax.lax.top_k`)."""
+    return top_k_by_rank(x, k) if x.shape[-1] <= most else own(x, k)
 
 
 def at_most(count: int, name: str, so_far: int = 1):
@@ -823,6 +818,10 @@ class Physics:
     rank_selection = True
     """Whether a lean substep under a contact budget picks the nearest contacts by
     `top_k_by_rank` (False: by `jax.lax.top_k`, as MJX; the same contacts, in the same order)."""
+    rank_max = 128
+    """The most candidates `rank_selection` ranks pairwise (as many compares as their
+    square); beyond, the contact budget's nearest are picked by `jax.lax.top_k`. Set where
+    the pairwise ranks stop paying on the CPU (`scripts/bench_rank.py`, docs/performance.md)."""
     acting_rows_only: bool | None = None
     """Whether, under `vmap`, a lean substep solves for the constraint forces only in the
     envs with a row that can act, the others taking the unconstrained acceleration
@@ -983,9 +982,10 @@ class Physics:
     def collision(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """MJX's collision, by `planar_colliders` where `planar_collision` and the scene
         allows it, the contact budget's nearest contacts by `top_k_by_rank` where
-        `rank_selection` and there are at most RANK_MAX candidates."""
+        `rank_selection` and there are at most `rank_max` candidates."""
         planar = self.planar_collision and self.planar is not None  # None wherever the stages are not constant
-        with (_standing_in(jax.lax, "top_k", _top_k_few, when=self.rank_selection and self.budget is not None),
+        few = functools.partial(_top_k_few, most=self.rank_max)
+        with (_standing_in(jax.lax, "top_k", few, when=self.rank_selection and self.budget is not None),
               _standing_in(collision_driver, "_COLLISION_FUNC", collision_driver._COLLISION_FUNC | (self.planar or {}),
                            when=planar)):
             return collision_driver.collision(m, d)
