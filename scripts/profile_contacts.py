@@ -85,7 +85,7 @@ def kernels(fn, d, steps: int, top: int, trace_dir: str) -> dict:
     return summary
 
 
-def main():
+def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--batch", type=int, default=65536 if jax.default_backend() == "gpu" else 1024)
     p.add_argument("--steps", type=int, default=20, help="substeps per timed call")
@@ -98,7 +98,7 @@ def main():
                    help="also trace the env substep and report its K costliest kernels, then stop")
     p.add_argument("--trace-dir", default="outputs/profile_contacts_trace")
     p.add_argument("--out", default="outputs/profile_contacts.json")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     env = PursuitEnv(EnvConfig(scene=args.scene, physics_variant=args.physics_variant, mjx_substep=args.mjx_substep),
                      check_placement=False)
     physics = env.physics
@@ -153,12 +153,19 @@ def main():
         "cg 6, 3": dict(solver="cg", iterations=6),
         "condim 3 (friction)": dict(condim=3),
     }
+    def held(variant):
+        """The states as `variant` holds them: d where its data has d's shapes (a contact
+        budget or friction changes the contacts' and rows' counts)."""
+        shapes = [jax.tree_util.tree_map(jnp.shape, p.template) for p in (variant, physics)]
+        same = jax.tree_util.tree_structure(shapes[0]) == jax.tree_util.tree_structure(shapes[1])
+        return d if same else jax.block_until_ready(states(env, args.batch, variant))
+
     for name, opt in variants.items():
-        record("variants", name, time_fn(physics.with_options(**opt).substep, d, args.steps))
+        variant = physics.with_options(**opt)
+        record("variants", name, time_fn(variant.substep, held(variant), args.steps))
     for name, settings in PHYSICS_VARIANTS.items():  # per env step: the variants differ in substeps
         variant = physics.with_options(**settings)
-        held = d if variant.budget == physics.budget else jax.block_until_ready(states(env, args.batch, variant))
-        res = time_fn(variant.substep, held, args.steps)
+        res = time_fn(variant.substep, held(variant), args.steps)
         res["per_env_step_s"] = res["per_substep_s"] * variant.n_substeps
         record("physics_variants", name, res)
     print(f"wrote {out}")

@@ -63,3 +63,19 @@ def test_interleaved_timing_calls_each_env_once_a_round_and_gives_reciprocal_rat
         assert rec["env_steps_per_s_best"] == 4 * 3 / min(rec["call_s"]) and rec["state_finite"]
         assert list(rec["ratio_per_round"]) == [other]
     assert got["a"]["ratio_per_round"]["b"] * got["b"]["ratio_per_round"]["a"] == pytest.approx(1.0)
+
+
+@pytest.mark.slow
+def test_profile_contacts_times_every_piece_and_variant(tmp_path):
+    """`profile_contacts.py` runs through, friction and contact budgets included (whose
+    data have other shapes than the scene's), and reports every variant it names."""
+    import json
+
+    import profile_contacts
+
+    out = tmp_path / "profile.json"
+    profile_contacts.main(["--batch", "8", "--steps", "1", "--out", str(out)])
+    report = json.loads(out.read_text())
+    assert "condim 3 (friction)" in report["variants"] and "contacts12" in report["physics_variants"]
+    assert all(r["per_substep_s"] > 0 for part in ("pieces", "variants", "physics_variants")
+               for r in report[part].values())
