@@ -42,6 +42,8 @@
 # archived with its newest checkpoint only.
 # STEPS overrides the training budget of W, 2 and D (env steps per method); METHODS the
 # order of Table 2's rows (the learners first, so a step cut off by its deadline keeps them).
+# PROFILE_BATCH and TRAIN_BATCH (default 65536) size E's profile and T; with small sizes
+# everywhere the script runs on a CPU too, to try the parts before a GPU call.
 # The logs end in OUT/logs.tgz.
 set -u
 out=${1:?output folder}
@@ -55,7 +57,7 @@ quiet() { grep -v "Failed to import" "$1" | tail -${2:-12}; }  # MJX's note when
 if [[ $parts == *E* ]]; then
   timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-4096,65536,262144} --steps 100 --repeats 2 \
     --physics ${ENV_PHYSICS:-mjx,mjx_step,pass_through} --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; quiet "$out/bench_env.log" 16
-  timeout ${PROFILE_S:-150} python3 scripts/profile_contacts.py --batch 65536 --steps 10 \
+  timeout ${PROFILE_S:-150} python3 scripts/profile_contacts.py --batch ${PROFILE_BATCH:-65536} --steps 10 \
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
 fi
 if [[ $parts == *T* ]]; then
@@ -63,7 +65,7 @@ if [[ $parts == *T* ]]; then
     variant=${spec%@*}; substep=auto; [[ $spec == *@* ]] && substep=${spec#*@}
     impl=jax; [[ $substep == warp ]] && impl=warp && substep=auto
     name=bench_train; [[ $spec != scene ]] && name=bench_train_${variant}_${substep}_${impl}
-    timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches 65536 --repeats 2 --updates 5 \
+    timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches ${TRAIN_BATCH:-65536} --repeats 2 --updates 5 \
       --physics-variant "$variant" --mjx-substep "$substep" --mjx-impl $impl --out "$out/$name.json" > "$out/$name.log" 2>&1
     quiet "$out/$name.log" 4
   done
