@@ -129,9 +129,10 @@ def test_kinematics_in_closed_form_is_mjx_s(env):
 
 
 def test_the_planar_collision_is_mjx_s(env):
-    """`planar_colliders` (each contact one of discs and lines in the plane) give what MJX's
-    collision functions give, with the contact budget's nearest kept too: the distances,
-    the contact points and normals in the plane, on bodies in and out of contact. (Out of
+    """`planar_collision` with `planar_colliders` (each contact one of discs and lines in
+    the plane) gives what MJX's collision gives, with the contact budget's nearest kept too:
+    the same contacts in the same order, the distances, margins, contact points and normals
+    in the plane, on bodies in and out of contact. (Out of
     it, MJX's capsule normals lean by about 4e-4 at most, from the 1e-6 its closest point on
     the segment adds to a denominator; a row reads only the normal's x and y.) A scene
     whose capsule leans, whose body slides up, or whose contacts have friction gets None."""
@@ -146,14 +147,14 @@ def test_the_planar_collision_is_mjx_s(env):
             m, physics = physics.mjx_model, copy.copy(physics)
             physics.planar_collision = planar
             c = physics.collision(m, physics.kinematics(m, d))._impl.contact
-            return c.dist, c.pos[:, :2], c.frame[:, 0, :2], c.geom
+            return c.dist, c.pos[:, :2], c.frame[:, 0, :2], c.geom, c.includemargin
 
         ours, mjx_own = (jax.jit(functools.partial(collide, planar=p)) for p in (True, False))
         touching = 0
         for d in _contact_states(physics, count=4):
             a, b = ours(d), mjx_own(d)
             touching += int(np.sum(np.asarray(b[0]) < 0))
-            for x, y, what in zip(a, b, ("dist", "pos", "normal", "geom"), strict=True):
+            for x, y, what in zip(a, b, ("dist", "pos", "normal", "geom", "margin"), strict=True):
                 np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=2e-6, err_msg=what)
         assert touching > 0
     for joint, tilt, condim, planar in (('axis="1 0 0"', "0", 1, True), ('axis="1 0 0"', "0.3", 1, False),

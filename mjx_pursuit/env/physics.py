@@ -10,7 +10,7 @@ below zero in that env's model that no contact of theirs is ever active. Where t
 or the physics variant sets a contact budget (MJX keeps only the nearest contacts), their
 radius is set so far below zero too, so their contacts are never among the nearest.
 Contacts in a scene that lies in one plane are computed as discs and lines
-(`planar_colliders`). Under `vmap` the constraint solve runs only in the envs whose rows can
+(`planar_colliders`, `planar_collision`). Under `vmap` the constraint solve runs only in the envs whose rows can
 act, an env with one such row in closed form (`solve_where_rows_act`, `one_row_solve`; by
 default on the CPU, and on large batches elsewhere), and
 MuJoCo Warp can step the substeps in place of MJX in JAX (`EnvConfig.mjx_impl`).
@@ -68,8 +68,10 @@ ROWS_INTERNALS = {
     "constraint._kbi": (constraint, "_kbi", ("m", "solref", "solimp", "pos")),
     "solver._update_gradient": (solver, "_update_gradient", ("m", "d", "ctx")),
     "collision_driver._geom_groups": (collision_driver, "_geom_groups", ("m",)),
+    "collision_driver._contact_groups": (collision_driver, "_contact_groups", ("m", "d")),
+    "collision_driver._numeric": (collision_driver, "_numeric", ("m", "name")),
 }
-"""What `frictionless_rows` and `planar_colliders` call, and the MJX functions that
+"""What `frictionless_rows`, `planar_colliders` and `planar_collision` call, and the MJX functions that
 `frictionless_rows`, `constant_impedance` and `_newton_gradient` stand in for."""
 ROUNDS_INTERNALS = {
     "solver.Context.create": (solver.Context, "create", ("m", "d", "grad")),
@@ -221,16 +223,17 @@ PLANE, SPHERE, CAPSULE = (int(t) for t in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.m
 
 
 def planar_colliders(model: mujoco.MjModel, mjx_model: mjx.Model, template: mjx.Data):
-    """MJX's collision functions (`collision_driver._COLLISION_FUNC`, (m, d, key, geom) ->
-    (dist, pos, frame)) for a scene in which everything that collides lies in one plane and
-    touches without friction (condim 1): spheres that slide in x and y at one height,
-    upright capsules that span that height, and upright planes. Then each contact is one
-    between two discs or a disc and a line, computed from x and y alone: the same numbers
-    to float rounding, where MJX's work in three dimensions, find the closest point on each
-    capsule's segment and normalise the normal twice, each time checking it for zero. -> a
-    dict of the scene's pair types to stand in for MJX's, or None where the scene is not of
-    this kind."""
-    if not isinstance(getattr(collision_driver, "_COLLISION_FUNC", None), dict):
+    """Collision functions ((m, d, key, geom) -> (dist, pos, normal), as MJX's
+    `collision_driver._COLLISION_FUNC` but with the normal for the frame) for a scene in
+    which everything that collides lies in one plane and touches without friction (condim
+    1): spheres that slide in x and y at one height, upright capsules that span that height,
+    and upright planes. Then each contact is one between two discs or a disc and a line,
+    computed from x and y alone: the same numbers to float rounding, where MJX's work in
+    three dimensions, find the closest point on each capsule's segment and normalise the
+    normal twice, each time checking it for zero. -> a dict of the scene's pair types for
+    `planar_collision`, or None where the scene is not of this kind (or MJX culls pairs in a
+    broad phase, `max_geom_pairs`)."""
+    if collision_driver._numeric(mjx_model, "max_geom_pairs") > -1:
         return None
     groups = collision_driver._geom_groups(mjx_model)
     kinds = {tuple(int(t) for t in key.types) for key in groups}
@@ -253,9 +256,25 @@ def planar_colliders(model: mujoco.MjModel, mjx_model: mjx.Model, template: mjx.
     return dict(_PLANAR)
 
 
-def _collider(fn):
-    fn.ncon = 1  # one contact per pair, as MJX's own functions for these types
-    return fn
+def planar_collision(m: mjx.Model, d: mjx.Data, functions: dict) -> mjx.Data:
+    """MJX's `collision_driver.collision` with `planar_colliders`' `functions`: the same
+    contacts in the same order, the contact budget's nearest kept (by `jax.lax.top_k`, as
+    MJX), but each contact's normal carried in place of its frame until every group is
+    joined and the budget applied, and the frames then built from the normals at once, so
+    the tangents' zeros are never gathered or joined and XLA drops them where a row reads
+    only the normal."""
+    if d._impl.ncon == 0:
+        return d
+    joined = []
+    for key, contact in collision_driver._contact_groups(m, d).items():
+        dist, pos, normal = functions[key.types](m, d, key, contact.geom)
+        joined.append(contact.replace(dist=dist, pos=pos, frame=normal))
+    contact = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *joined)  # condim 1 alone: one group
+    budget = collision_driver._numeric(m, "max_contact_points")
+    if -1 < budget < contact.dist.shape[0]:
+        _, idx = jax.lax.top_k(-contact.dist, k=budget)
+        contact = jax.tree_util.tree_map(lambda x: x[idx], contact)
+    return d.tree_replace({"_impl.contact": contact.replace(frame=_frames(contact.frame))})
 
 
 def _frames(n: jax.Array) -> jax.Array:
@@ -275,10 +294,9 @@ def _discs(x1, y1, r1, x2, y2, r2, z):
     dist = norm - (r1 + r2)
     n = jnp.stack([nx, ny, jnp.zeros_like(nx)], axis=-1)
     pos = jnp.stack([x1 + nx * (r1 + 0.5 * dist), y1 + ny * (r1 + 0.5 * dist), z], axis=-1)
-    return dist, pos, _frames(n)
+    return dist, pos, n
 
 
-@_collider
 def _planar_sphere_disc(m: mjx.Model, d: mjx.Data, _key, geom: jax.Array):
     """A sphere's contact with a sphere, or with an upright capsule, whose closest point to
     the sphere is on its axis at the sphere's height."""
@@ -287,13 +305,12 @@ def _planar_sphere_disc(m: mjx.Model, d: mjx.Data, _key, geom: jax.Array):
     return _discs(p1[:, 0], p1[:, 1], m.geom_size[g1, 0], p2[:, 0], p2[:, 1], m.geom_size[g2, 0], p1[:, 2])
 
 
-@_collider
 def _planar_plane_sphere(m: mjx.Model, d: mjx.Data, _key, geom: jax.Array):
     g1, g2 = geom.T
     n, q, p, r = d.geom_xmat[g1, :, 2], d.geom_xpos[g1], d.geom_xpos[g2], m.geom_size[g2, 0]
     dist = (p[:, 0] - q[:, 0]) * n[:, 0] + (p[:, 1] - q[:, 1]) * n[:, 1] - r
     pos = p - n * (r + 0.5 * dist)[:, None]
-    return dist, pos, _frames(n)
+    return dist, pos, n
 
 
 _PLANAR = {(PLANE, SPHERE): _planar_plane_sphere, (SPHERE, SPHERE): _planar_sphere_disc,
@@ -793,9 +810,9 @@ class Physics:
     allows it (False, or where it does not: by MJX's `smooth.kinematics`; the same numbers
     to float rounding)."""
     planar_collision = True
-    """Whether a lean substep collides by `planar_colliders` where the scene allows it
-    (False, or where it does not: by MJX's own functions; the same numbers to float
-    rounding)."""
+    """Whether a lean substep collides by `planar_collision` where the scene allows it
+    (False, or where it does not: by MJX's own driver and functions; the same numbers to
+    float rounding)."""
     constant_mass = True
     """Whether a lean substep computes qacc_smooth by the constant inverse mass
     (`smooth_acceleration`; False: by MJX's `forward.fwd_acceleration`, the same numbers)."""
@@ -980,15 +997,13 @@ class Physics:
         return (self.slide_kinematics if closed else smooth.kinematics)(m, d)
 
     def collision(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
-        """MJX's collision, by `planar_colliders` where `planar_collision` and the scene
+        """MJX's collision, by `planar_collision` where `planar_collision` and the scene
         allows it, the contact budget's nearest contacts by `top_k_by_rank` where
         `rank_selection` and there are at most `rank_max` candidates."""
         planar = self.planar_collision and self.planar is not None  # None wherever the stages are not constant
         few = functools.partial(_top_k_few, most=self.rank_max)
-        with (_standing_in(jax.lax, "top_k", few, when=self.rank_selection and self.budget is not None),
-              _standing_in(collision_driver, "_COLLISION_FUNC", collision_driver._COLLISION_FUNC | (self.planar or {}),
-                           when=planar)):
-            return collision_driver.collision(m, d)
+        with _standing_in(jax.lax, "top_k", few, when=self.rank_selection and self.budget is not None):
+            return planar_collision(m, d, self.planar) if planar else collision_driver.collision(m, d)
 
     def constraints(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
         """MJX's constraint assembly, the frictionless contacts' rows by `frictionless_rows`
