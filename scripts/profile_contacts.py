@@ -156,8 +156,8 @@ def main(argv=None):
     def held(variant):
         """The states as `variant` holds them: d where its data has d's shapes (a contact
         budget or friction changes the contacts' and rows' counts)."""
-        shapes = [jax.tree_util.tree_map(jnp.shape, p.template) for p in (variant, physics)]
-        same = jax.tree_util.tree_structure(shapes[0]) == jax.tree_util.tree_structure(shapes[1])
+        (mine, tree), (theirs, their_tree) = (jax.tree_util.tree_flatten(p.template) for p in (variant, physics))
+        same = tree == their_tree and all(jnp.shape(a) == jnp.shape(b) for a, b in zip(mine, theirs, strict=True))
         return d if same else jax.block_until_ready(states(env, args.batch, variant))
 
     for name, opt in variants.items():

@@ -10,10 +10,10 @@ below zero in that env's model that no contact of theirs is ever active. Where t
 or the physics variant sets a contact budget (MJX keeps only the nearest contacts), their
 radius is set so far below zero too, so their contacts are never among the nearest.
 Contacts in a scene that lies in one plane are computed as discs and lines
-(`planar_colliders`, `planar_collision`). Under `vmap` the constraint solve runs only in the envs whose rows can
-act, an env with one such row in closed form (`solve_where_rows_act`, `one_row_solve`; by
-default on the CPU, and on large batches elsewhere), and
-MuJoCo Warp can step the substeps in place of MJX in JAX (`EnvConfig.mjx_impl`).
+(`planar_colliders`, `planar_collision`). Under `vmap` the constraint solve runs only in the
+envs whose rows can act, an env with one such row in closed form (`solve_where_rows_act`,
+`one_row_solve`; by default on the CPU, and on large batches elsewhere), and MuJoCo Warp
+can step the substeps in place of MJX in JAX (`EnvConfig.mjx_impl`).
 
 Every use of MJX's internals (`mujoco.mjx._src`, `Data._impl`) in the package is in this
 module, and `check_mjx` says whether the installed MJX still has each piece it relies on.
@@ -71,8 +71,9 @@ ROWS_INTERNALS = {
     "collision_driver._contact_groups": (collision_driver, "_contact_groups", ("m", "d")),
     "collision_driver._numeric": (collision_driver, "_numeric", ("m", "name")),
 }
-"""What `frictionless_rows`, `planar_colliders` and `planar_collision` call, and the MJX functions that
-`frictionless_rows`, `constant_impedance` and `_newton_gradient` stand in for."""
+"""What `frictionless_rows`, `planar_colliders` and `planar_collision` call, and the MJX
+functions that `frictionless_rows`, `constant_impedance` and `_newton_gradient` stand in
+for."""
 ROUNDS_INTERNALS = {
     "solver.Context.create": (solver.Context, "create", ("m", "d", "grad")),
     "solver._linesearch": (solver, "_linesearch", ("m", "d", "ctx")),
