@@ -8,10 +8,14 @@ under other settings of the scene: solver iterations, line-search iterations, CG
 Newton, and pyramidal friction (condim 3) instead of frictionless contacts; and each of
 EnvConfig's PHYSICS_VARIANTS, per substep and per env step (its substeps); and the env's
 substep with the solver in fixed rounds (mjx_substep="rounds", and "fused"). States are
-bodies spread at random among the obstacles, many in contact.
+bodies spread at random among the obstacles, many in contact. A substep timed alone hands
+all of MJX's data on, so everything it computes is kept; the env's control step
+(`Physics.move`, timed per substep too) hands on only the state, so XLA drops what the
+state does not depend on: `--kernels-of move` traces that.
 
     python scripts/profile_contacts.py [--batch 65536] [--steps 20] [--kernels K]
-                                       [--physics-variant V] [--mjx-substep auto|rounds|fused]
+                                       [--kernels-of substep|move] [--physics-variant V]
+                                       [--mjx-substep auto|rounds|fused]
                                        [--out outputs/profile_contacts.json]
 """
 
@@ -37,16 +41,32 @@ from mjx_pursuit.env.physics import mjx  # noqa: E402  (imported there with its 
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 
-def states(env: PursuitEnv, batch: int, physics=None):
-    """MJX data [batch] of bodies and obstacles at random, a third of them in contact, as
-    `physics` (default: the env's) holds them."""
+def bodies(env: PursuitEnv, batch: int):
+    """(pos, vel, accel, obstacles) [batch] of bodies and obstacles at random, a third of
+    the bodies in contact: what `Physics.move` takes."""
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
     start = jax.vmap(env.reset)(jax.random.split(k1, batch))
     pos = start.pos.at[:, 0].set(start.obstacles[:, 0, :2] + 0.13 * jnp.array([1.0, 0.0]))  # pursuer 0 on obstacle 0
     vel = jax.random.uniform(k2, pos.shape, minval=-1, maxval=1)
-    d = jax.vmap((physics or env.physics).data)(pos, vel, start.obstacles)
-    ctrl = jax.random.uniform(k3, d.ctrl.shape, minval=-2, maxval=2)
+    return pos, vel, jax.random.uniform(k3, pos.shape, minval=-2, maxval=2), start.obstacles
+
+
+def states(env: PursuitEnv, batch: int, physics=None):
+    """MJX data [batch] of `bodies`, as `physics` (default: the env's) holds them, with
+    controls at random."""
+    pos, vel, _, obstacles = bodies(env, batch)
+    d = jax.vmap((physics or env.physics).data)(pos, vel, obstacles)
+    ctrl = jax.random.uniform(jax.random.split(jax.random.PRNGKey(0), 3)[2], d.ctrl.shape, minval=-2, maxval=2)
     return d.replace(ctrl=ctrl)
+
+
+def control_step(physics):
+    """`physics.move` as a function of (pos, vel, accel, obstacles) to the same, for
+    `scanned`: the env's control step, its substeps handing on the state alone."""
+    def step(c):
+        pos, vel, accel, obstacles = c
+        return (*physics.move(pos, vel, accel, obstacles), accel, obstacles)
+    return step
 
 
 def scanned(fn, steps: int):
@@ -96,6 +116,8 @@ def main(argv=None):
                    help="the env's substep (EnvConfig.mjx_substep), for --kernels above all")
     p.add_argument("--kernels", type=int, default=0, metavar="K",
                    help="also trace the env substep and report its K costliest kernels, then stop")
+    p.add_argument("--kernels-of", default="substep", choices=("substep", "move"),
+                   help="--kernels traces a substep alone (all data handed on) or the env's control step")
     p.add_argument("--trace-dir", default="outputs/profile_contacts_trace")
     p.add_argument("--out", default="outputs/profile_contacts.json")
     args = p.parse_args(argv)
@@ -127,10 +149,13 @@ def main(argv=None):
               f"(compile {res['compile_s']:.1f} s)", flush=True)
         out.write_text(json.dumps(report, indent=2))
 
+    start = jax.block_until_ready(bodies(env, args.batch))
     if args.kernels:
-        report["kernels"] = got = kernels(physics.substep, d, args.steps, args.kernels, args.trace_dir)
+        of = (physics.substep, d) if args.kernels_of == "substep" else (control_step(physics), start)
+        report["kernels"] = got = kernels(*of, args.steps, args.kernels, args.trace_dir)
+        report["kernels_of"] = args.kernels_of
         out.write_text(json.dumps(report, indent=2))
-        substeps = args.steps
+        substeps = args.steps * (1 if args.kernels_of == "substep" else physics.n_substeps)
         for row in got["top"]:
             print(f"{row['ms'] / substeps:8.3f} ms per substep {row['count'] // substeps:>3}x  {row['name']:<32} "
                   f"{row.get('shape', ''):<26} {row.get('op', '')[-70:]}")
@@ -141,6 +166,9 @@ def main(argv=None):
         pieces[f"env substep, {label}"] = other.substep
     for name, fn in pieces.items():
         record("pieces", name, time_fn(fn, d, args.steps))
+    res = time_fn(control_step(physics), start, args.steps)
+    res["per_substep_s"] /= physics.n_substeps
+    record("pieces", "env control step (Physics.move), per substep", res)
     record("pieces", "constraint assembly", time_fn(lambda d: stage["constraint.make_constraint"](m, d),
                                                     after_collision, args.steps))
     record("pieces", "solver", time_fn(lambda d: stage["solver.solve"](m, d), after_constraint, args.steps))
