@@ -41,10 +41,15 @@ from mjx_pursuit.env.physics import mjx  # noqa: E402  (imported there with its 
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 
+def _keys():
+    """The keys of the bodies' starts, velocities and accelerations (or controls)."""
+    return jax.random.split(jax.random.PRNGKey(0), 3)
+
+
 def bodies(env: PursuitEnv, batch: int):
     """(pos, vel, accel, obstacles) [batch] of bodies and obstacles at random, a third of
     the bodies in contact: what `Physics.move` takes."""
-    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
+    k1, k2, k3 = _keys()
     start = jax.vmap(env.reset)(jax.random.split(k1, batch))
     pos = start.pos.at[:, 0].set(start.obstacles[:, 0, :2] + 0.13 * jnp.array([1.0, 0.0]))  # pursuer 0 on obstacle 0
     vel = jax.random.uniform(k2, pos.shape, minval=-1, maxval=1)
@@ -56,7 +61,7 @@ def states(env: PursuitEnv, batch: int, physics=None):
     controls at random."""
     pos, vel, _, obstacles = bodies(env, batch)
     d = jax.vmap((physics or env.physics).data)(pos, vel, obstacles)
-    ctrl = jax.random.uniform(jax.random.split(jax.random.PRNGKey(0), 3)[2], d.ctrl.shape, minval=-2, maxval=2)
+    ctrl = jax.random.uniform(_keys()[2], d.ctrl.shape, minval=-2, maxval=2)
     return d.replace(ctrl=ctrl)
 
 

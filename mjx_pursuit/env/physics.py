@@ -1039,11 +1039,11 @@ class Physics:
                                     self.inverse_mass if self.one_row_closed_form and pyramidal else None)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
-        how = self.config.mjx_substep
+        how, few_dofs = self.config.mjx_substep, m.nv <= self.loop_gradient_max_dofs
         if how != "auto":
-            return solve_in_rounds(m, d, written_out_factor=how == "fused" and m.nv <= self.loop_gradient_max_dofs,
+            return solve_in_rounds(m, d, written_out_factor=how == "fused" and few_dofs,
                                    written_out_line_search=self.written_out_line_search)
-        written_out = self.loop_gradient and newton_pyramidal(m) and m.nv <= self.loop_gradient_max_dofs
+        written_out = self.loop_gradient and newton_pyramidal(m) and few_dofs
         with _standing_in(solver, "_update_gradient", _newton_gradient, when=written_out):
             return solver.solve(m, d)
 
