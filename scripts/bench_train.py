@@ -1,6 +1,6 @@
 """Training throughput: MAPPO rollout + PPO update together, in env-steps per second.
 
-    python scripts/bench_train.py [--batches 512,4096] [--repeats 3] [--physics mjx]
+    python scripts/bench_train.py [--batches 512,4096] [--repeats 3] [--physics mjx] [--switches _all_rows]
                                   [--compute-dtype float32] [--parts default,bf16act] [--out PATH]
 
 For each batch size it compiles one training iteration (`updates_per_iteration` rollout+update
@@ -18,9 +18,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for path in (ROOT, ROOT / "scripts"):
+    if str(path) not in sys.path:
+        sys.path.insert(0, str(path))
 
+import bench_env  # noqa: E402
 import jax  # noqa: E402
 
 from mjx_pursuit.algorithms import mappo  # noqa: E402
@@ -163,6 +165,9 @@ def main():
                    help="EnvConfig.mjx_substep of the env trained on")
     p.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"),
                    help="EnvConfig.mjx_impl of the env trained on (warp: its pool of contacts sized per batch)")
+    p.add_argument("--switches", default="", metavar="ENDINGS",
+                   help="Physics switches of the env trained on, as bench_env.py's --physics endings "
+                        "(e.g. _all_rows or _all_rows_parts16)")
     p.add_argument("--parts", default=None, metavar="P1,P2",
                    help="instead: time rollout and update apart under these variants, each "
                         "'+'-joined tokens (default; bfloat16, tensorfloat32, float32: matmul precision; "
@@ -171,11 +176,19 @@ def main():
                    help="PPOConfig.compute_dtype of the timed training")
     p.add_argument("--out", default="outputs/bench_train.json")
     args = p.parse_args()
+    named = bench_env.physics_name("mjx" + args.switches)
+    if named is None or named[0] != bench_env.PHYSICS["mjx"]:
+        p.error(f"--switches: unknown endings {args.switches!r} (any of {', '.join(bench_env.SWITCHES)})")
+    switches = named[1]
+
     def env_for(batch: int) -> PursuitEnv:
         warp = {"warp_envs": batch} if args.mjx_impl == "warp" else {}
-        return PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant,
-                                    mjx_substep=args.mjx_substep, mjx_impl=args.mjx_impl, **warp),
-                          check_placement=False)
+        env = PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant,
+                                   mjx_substep=args.mjx_substep, mjx_impl=args.mjx_impl, **warp),
+                         check_placement=False)
+        for attr, value in switches.items():
+            setattr(env.physics, attr, value)
+        return env
 
     env = env_for(max(int(x) for x in args.batches.split(",")))
     if args.parts:
@@ -212,7 +225,7 @@ def main():
         print(json.dumps(row), flush=True)
     out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
            "jax": jax.__version__, "physics": args.physics, "physics_variant": args.physics_variant,
-           "mjx_substep": args.mjx_substep, "mjx_impl": args.mjx_impl, "rows": rows}
+           "mjx_substep": args.mjx_substep, "mjx_impl": args.mjx_impl, "switches": switches, "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")
