@@ -425,6 +425,24 @@ def test_an_acting_env_on_its_acting_rows_is_solved_as_on_all_rows(env):
     np.testing.assert_allclose(few._impl.efc_force, full._impl.efc_force, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("backend, off_cpu, kept, min_part", [
+    ("cpu", False, 4, 1), ("gpu", False, None, 8192), ("gpu", True, 4, 8192)])
+def test_acting_envs_are_solved_on_kept_rows_on_the_cpu_alone_unless_asked(env, monkeypatch, backend, off_cpu,
+                                                                            kept, min_part):
+    """A GPU pays a whole part's solve however few envs fill it, so the kept rows' second loop
+    of parts is the CPU's alone by default (`Physics.acting_rows_kept_off_cpu`), and off the
+    CPU the acting envs are solved in parts only where a part holds `ACCELERATOR_MIN_PART`."""
+    from mjx_pursuit.env import physics as physics_module
+
+    seen = []
+    monkeypatch.setattr(physics_module, "solve_where_rows_act",
+                        lambda solve, template, d, part, min_part, kept, *rest: seen.append((min_part, kept)) or d)
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    monkeypatch.setattr(env.physics, "acting_rows_kept_off_cpu", off_cpu)
+    env.physics.solve(env.physics.mjx_model, env.physics.template)
+    assert seen == [(min_part, kept)]
+
+
 def test_a_body_that_sits_out_takes_no_kept_contact():
     """Under a contact budget MJX keeps the contacts of least distance; a body parked outside
     the arena lies behind a wall's plane, at a negative distance, and must not take the place

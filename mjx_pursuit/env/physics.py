@@ -852,7 +852,13 @@ class Physics:
     """How many rows an acting env is solved with where no more can act, where
     `acting_rows_only` (`solve_where_rows_act`'s `rows_kept`; None: all rows); an env with
     more is solved with all its rows (docs/performance.md counts how many act at once).
-    Only where a part of the batch holds at least `acting_rows_kept_min_part` envs."""
+    Only where a part of the batch holds at least `acting_rows_kept_min_part` envs, and only
+    where JAX's default backend is the CPU unless `acting_rows_kept_off_cpu`."""
+    acting_rows_kept_off_cpu = False
+    """Whether `acting_rows_kept` holds off the CPU too. It does not by default: the kept rows
+    are solved in parts of their own, and a GPU pays a whole part's solve however few envs
+    fill it, so the second loop of parts costs more than the smaller rows save
+    (docs/performance.md)."""
     acting_rows_kept_min_part = 128
     """The fewest envs a part holds where acting envs are solved on their kept rows: that
     solve is a second one in the program, whose compile (a few seconds on the CPU) small
@@ -1031,11 +1037,12 @@ class Physics:
         only = self.acting_rows_only
         if only is False:
             return self._solve(m, d)
-        min_part = 1 if only or jax.default_backend() == "cpu" else ACCELERATOR_MIN_PART
+        cpu = jax.default_backend() == "cpu"
+        min_part = 1 if only or cpu else ACCELERATOR_MIN_PART
         pyramidal = self.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL  # elliptic cones group rows per contact
+        kept = self.acting_rows_kept if pyramidal and (cpu or self.acting_rows_kept_off_cpu) else None
         return solve_where_rows_act(lambda d: self._solve(self.mjx_model, d), self.template, d, self.acting_part,
-                                    min_part, self.acting_rows_kept if pyramidal else None,
-                                    self.acting_rows_kept_min_part,
+                                    min_part, kept, self.acting_rows_kept_min_part,
                                     self.inverse_mass if self.one_row_closed_form and pyramidal else None)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
