@@ -14,12 +14,14 @@ allocator on a GPU, the process's peak RSS on a CPU, which only grows). Each row
 the candidate pairs and the contacts MJX keeps. To find what a slow compile comes from,
 `--rank-limit R` picks what is sensed nearest by `lax.top_k` above R candidates instead of
 `observation.RANK_LIMIT` (0: always), and `--own-rows` builds the contact rows by MJX's own
-function (`Physics.normal_rows` off); both select and step the same.
+function (`Physics.normal_rows` off); both select and step the same. `--parts` compiles the
+iteration's rollout and update apart (`bench_train.compile_parts`), each compile time
+printed as it ends.
 
     python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
                                   [--sense 8] [--all-pursuers] [--max-contacts auto|all|C]
                                   [--network entity|mlp] [--dtype float32|bfloat16] [--touching]
-                                  [--rank-limit R] [--own-rows] [--out PATH]
+                                  [--rank-limit R] [--own-rows] [--parts] [--out PATH]
 """
 
 from __future__ import annotations
@@ -115,6 +117,8 @@ def main(argv=None) -> dict:
                    help=f"rank by pairwise comparison up to R candidates, top_k above (default "
                         f"{observation.RANK_LIMIT}; 0: always top_k)")
     p.add_argument("--own-rows", action="store_true", help="contact rows by MJX's own function")
+    p.add_argument("--parts", action="store_true",
+                   help="compile the MAPPO iteration's rollout and update apart, each timed, instead of the iteration")
     p.add_argument("--out", default="outputs/bench_swarm.json")
     args = p.parse_args(argv)
     if args.rank_limit is not None:
@@ -123,7 +127,7 @@ def main(argv=None) -> dict:
         observation.RANK_LIMIT = args.rank_limit  # read when the observation is traced
     Physics.normal_rows = not args.own_rows
     import benchlib
-    from bench_train import measure
+    from bench_train import compile_parts, measure
 
     rows = []
     folder = Path(tempfile.mkdtemp(prefix="swarm_"))
@@ -140,7 +144,17 @@ def main(argv=None) -> dict:
             row["env"] = {k: got.get(k) for k in ("status", "compile_s", "best_s", "env_steps_per_s_best",
                                                   "agent_steps_per_s_best", "error")}
             print(json.dumps({"pursuers": n, "env": row["env"]}), flush=True)  # before the iteration compiles
-            if not args.no_train and got["status"] == "ok":
+            if not args.no_train and got["status"] == "ok" and args.parts:
+                row["train_parts"] = {"network": args.network, "dtype": args.dtype}
+                def heard(name, seconds, n=n, parts=row["train_parts"]):
+                    parts[f"compile_{name}_s"] = seconds
+                    print(json.dumps({"pursuers": n, f"compile_{name}_s": seconds}), flush=True)
+                try:
+                    compile_parts(env, args.train_batch or args.batch, 4, on_compiled=heard, epochs=4,
+                                  network=args.network, compute_dtype=args.dtype)
+                except benchlib.XLA_ERRORS as err:
+                    row["train_parts"].update(status="oom" if benchlib.is_oom(err) else "error", error=str(err)[:500])
+            elif not args.no_train and got["status"] == "ok":
                 try:
                     t = measure(env, args.train_batch or args.batch, repeats=2, updates=2, minibatches=4,
                                 network=args.network, compute_dtype=args.dtype)

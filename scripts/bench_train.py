@@ -112,10 +112,12 @@ class CompiledParts:
 
 
 def compile_parts(env: PursuitEnv, batch: int, minibatches: int, precision: str | None = None,
-                  **ppo) -> CompiledParts:
+                  on_compiled=None, **ppo) -> CompiledParts:
     """Compile `mappo.make_update_parts` for `part_config(batch, minibatches, **ppo)`,
     under `precision` as JAX's default matmul precision ("bfloat16", "tensorfloat32",
-    "float32"; None: JAX's default); both halves run once (warm-up)."""
+    "float32"; None: JAX's default); both halves run once (warm-up). `on_compiled(name,
+    seconds)` hears of each half as it compiles, so a run cut off in the second keeps the first."""
+    on_compiled = on_compiled or (lambda name, seconds: None)
     cfg = part_config(batch, minibatches, **ppo)
     collect, learn = mappo.make_update_parts(env, cfg)
     ts = mappo.init_train_state(env, cfg, jax.random.PRNGKey(0))
@@ -123,10 +125,12 @@ def compile_parts(env: PursuitEnv, batch: int, minibatches: int, precision: str 
         t0 = time.perf_counter()
         collect_c = jax.jit(collect).lower(ts).compile()
         compile_collect = time.perf_counter() - t0
+        on_compiled("collect", compile_collect)
         ts, tr, last_v, k = jax.block_until_ready(collect_c(ts))
         t0 = time.perf_counter()
         learn_c = jax.jit(learn).lower(ts, tr, last_v, k).compile()
         compile_learn = time.perf_counter() - t0
+        on_compiled("learn", compile_learn)
     jax.block_until_ready(learn_c(ts, tr, last_v, k))  # warm-up
     return CompiledParts(cfg, collect_c, learn_c, ts, (ts, tr, last_v, k), compile_collect, compile_learn)
 

@@ -24,9 +24,11 @@
 #      seconds each (default 150), the env step with XLA's autotuning off and the reset's
 #      optimised HLO dumped (OUT/slow_modules.tgz), then env step and MAPPO iteration as run
 #   I  the swarm's MAPPO-iteration compile at SWARM_N (default 32) on SWARM_BATCH envs (each
-#      bench_swarm run times the env step first), ITER_S seconds each (default 170): with what
-#      is sensed nearest always by top_k (--rank-limit 0), with MJX's own contact rows
-#      (--own-rows), then as run; ITER_HOWS picks and orders them (default "top_k own_rows as_run")
+#      bench_swarm run times the env step first), ITER_S seconds each (default 170): its rollout
+#      and update compiled apart (--parts), the same with XLA's autotuning off, with what is
+#      sensed nearest always by top_k (--rank-limit 0), with MJX's own contact rows
+#      (--own-rows), then as run; ITER_HOWS picks and orders them (default "parts no_autotune
+#      top_k own_rows as_run")
 #   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
@@ -118,12 +120,14 @@ if [[ $parts == *C* ]]; then
   quiet "$out/swarm_compile.log" 6
 fi
 if [[ $parts == *I* ]]; then
-  declare -A iter_flags=([top_k]="--rank-limit 0" [own_rows]="--own-rows" [as_run]="")
-  for what in ${ITER_HOWS:-top_k own_rows as_run}; do
+  declare -A iter_flags=([top_k]="--rank-limit 0" [own_rows]="--own-rows" [as_run]="" [parts]="--parts"
+                         [no_autotune]="--parts")
+  for what in ${ITER_HOWS:-parts no_autotune top_k own_rows as_run}; do
     how=$what:${iter_flags[$what]}; name=swarm_iteration_$what
-    timeout ${ITER_S:-170} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} \
+    xla=${XLA_FLAGS:-}; [[ $what == no_autotune ]] && xla="$xla --xla_gpu_autotune_level=0"
+    XLA_FLAGS=$xla timeout ${ITER_S:-170} python3 scripts/bench_swarm.py --pursuers ${SWARM_N:-32} --batch ${SWARM_BATCH:-8192} \
       --steps 5 --train-batch ${SWARM_BATCH:-8192} ${how#*:} --out "$out/$name.json" > "$out/$name.log" 2>&1
-    quiet "$out/$name.log" 3
+    quiet "$out/$name.log" 4
   done
 fi
 # swarm NAME RUN SECONDS INIT ENT BUILDER-ARGS...: train (or resume) one swarm run, entropy
