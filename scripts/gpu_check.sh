@@ -9,7 +9,9 @@
 #      for a physics variant), and what the contacts cost, piece by piece and per variant
 #   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
 #      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep, or
-#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, e.g. its wheel in .whl/)
+#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, e.g. its wheel in .whl/);
+#      with TRAIN_PARTS (e.g. default,bf16act: bench_train.py --parts), the scene's rollout and
+#      update timed apart under each variant, TRAIN_PARTS_S seconds in all (default 150)
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
 #   2  Table 2 on the paper preset, SEEDS seeds (default 3), METHODS' rows, NETWORK (default mlp)
 #      networks for the MAPPO rows
@@ -71,6 +73,10 @@ if [[ $parts == *T* ]]; then
       --physics-variant "$variant" --mjx-substep "$substep" --mjx-impl $impl --out "$out/$name.json" > "$out/$name.log" 2>&1
     quiet "$out/$name.log" 4
   done
+  if [[ -n ${TRAIN_PARTS:-} ]]; then  # the rollout and the update timed apart, under each variant
+    timeout ${TRAIN_PARTS_S:-150} python3 scripts/bench_train.py --batches ${TRAIN_BATCH:-65536} --parts $TRAIN_PARTS \
+      --out "$out/bench_train_parts.json" > "$out/bench_train_parts.log" 2>&1; quiet "$out/bench_train_parts.log" 4
+  fi
 fi
 if [[ $parts == *W* ]]; then
   timeout ${RUNS_S:-250} python3 scripts/bench.py --skip env,train $budget --out /tmp/bench_runs \
