@@ -6,7 +6,9 @@
 # PARTS, any of:
 #   E  the env at ENV_BATCHES envs (default 4k, 65k and 262k) under ENV_PHYSICS (default: MJX
 #      as the env runs it, mjx.step per substep, and the pass-through reference; mjx_<variant>
-#      for a physics variant), and what the contacts cost, piece by piece and per variant
+#      for a physics variant), and what the contacts cost, piece by piece and per variant; with
+#      ENV_XLA (XLA flags, e.g. --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUSTOM_CALL,WHILE,CONDITIONAL)
+#      the default physics again under those flags, ENV_XLA_S seconds (default 100)
 #   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
 #      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep, or
 #      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, e.g. its wheel in .whl/);
@@ -61,6 +63,11 @@ quiet() { grep -v "Failed to import" "$1" | tail -${2:-12}; }  # MJX's note when
 if [[ $parts == *E* ]]; then
   timeout ${ENV_S:-200} python3 scripts/bench_env.py --batches ${ENV_BATCHES:-4096,65536,262144} --steps 100 --repeats 2 \
     --physics ${ENV_PHYSICS:-mjx,mjx_step,pass_through} --out "$out/bench_env.json" > "$out/bench_env.log" 2>&1; quiet "$out/bench_env.log" 16
+  if [[ -n ${ENV_XLA:-} ]]; then  # the default physics again, under these XLA flags
+    XLA_FLAGS="${XLA_FLAGS:-} $ENV_XLA" timeout ${ENV_XLA_S:-100} python3 scripts/bench_env.py \
+      --batches ${ENV_BATCHES:-4096,65536,262144} --steps 100 --repeats 2 --physics mjx \
+      --out "$out/bench_env_xla.json" > "$out/bench_env_xla.log" 2>&1; quiet "$out/bench_env_xla.log" 6
+  fi
   timeout ${PROFILE_S:-150} python3 scripts/profile_contacts.py --batch ${PROFILE_BATCH:-65536} --steps 10 \
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
 fi
