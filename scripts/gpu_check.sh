@@ -7,7 +7,8 @@
 #   E  the env at ENV_BATCHES envs (default 4k, 65k and 262k) under ENV_PHYSICS (default: MJX
 #      as the env runs it, mjx.step per substep, and the pass-through reference; mjx_<variant>
 #      for a physics variant), and what the contacts cost, piece by piece and per variant; with
-#      ENV_XLA (XLA flags, e.g. --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUSTOM_CALL,WHILE,CONDITIONAL)
+#      ENV_XLA (XLA flags, e.g. XLA's default command buffers and loops and conditionals too,
+#      --xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,DYNAMIC_SLICE_FUSION,WHILE,CONDITIONAL)
 #      the default physics again under those flags, ENV_XLA_S seconds (default 100)
 #   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
 #      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep, or
