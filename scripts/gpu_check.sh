@@ -30,10 +30,10 @@
 #      optimised HLO dumped (OUT/slow_modules.tgz), then env step and MAPPO iteration as run
 #   I  the swarm's MAPPO-iteration compile at SWARM_N (default 32) on SWARM_BATCH envs (each
 #      bench_swarm run times the env step first), ITER_S seconds each (default 170): its rollout
-#      and update compiled apart (--parts), the same with XLA's autotuning off, with what is
-#      sensed nearest always by top_k (--rank-limit 0), with MJX's own contact rows
-#      (--own-rows), then as run; ITER_HOWS picks and orders them (default "parts no_autotune
-#      top_k own_rows as_run")
+#      and update compiled apart (--parts), then apart again with XLA's autotuning off, with
+#      what is sensed nearest always by top_k (--rank-limit 0) and with MJX's own contact rows
+#      (--own-rows), then the iteration as run; ITER_HOWS picks and orders them (default
+#      "parts no_autotune top_k own_rows as_run")
 #   S  swarms: env and MAPPO-iteration throughput at SWARM_N pursuers (default 32,16,64) on
 #      SWARM_BATCH envs (default 8192; the iteration on SWARM_TRAIN_BATCH, 2048), contacts capped at two per body
 #   8  train the 8-pursuer swarm scene (8 pursuers, 2 evaders, 8 obstacles; MAPPO, entity
@@ -134,8 +134,8 @@ if [[ $parts == *C* ]]; then
   quiet "$out/swarm_compile.log" 6
 fi
 if [[ $parts == *I* ]]; then
-  declare -A iter_flags=([top_k]="--rank-limit 0" [own_rows]="--own-rows" [as_run]="" [parts]="--parts"
-                         [no_autotune]="--parts")
+  declare -A iter_flags=([top_k]="--parts --rank-limit 0" [own_rows]="--parts --own-rows" [as_run]=""
+                         [parts]="--parts" [no_autotune]="--parts")
   for what in ${ITER_HOWS:-parts no_autotune top_k own_rows as_run}; do
     how=$what:${iter_flags[$what]}; name=swarm_iteration_$what
     xla=${XLA_FLAGS:-}; [[ $what == no_autotune ]] && xla="$xla --xla_gpu_autotune_level=0"
