@@ -115,6 +115,18 @@ def physics_name(name: str) -> tuple[dict, dict] | None:
     return PHYSICS[name], switches
 
 
+def named_env(name: str, **fields) -> PursuitEnv:
+    """The env of --physics `name`: its EnvConfig fields, then `fields` (e.g. scene,
+    warp_envs; over the name's), its Physics switches set. An unknown name is a ValueError."""
+    named = physics_name(name)
+    if named is None:
+        raise ValueError(f"unknown physics {name!r}")
+    env = PursuitEnv(EnvConfig(**{**named[0], **fields}), check_placement=False)
+    for attr, value in named[1].items():
+        setattr(env.physics, attr, value)
+    return env
+
+
 def _csv(kind):
     def parse(text: str):
         items = [kind(x) for x in text.split(",") if x.strip()]
@@ -246,14 +258,11 @@ def main(argv=None) -> dict:
     def env_at(ph: str, batch: int) -> PursuitEnv:
         """The env of --physics ph, built once; on MuJoCo Warp once per batch, its pool of
         contacts sized for that batch."""
-        fields, switches = physics_name(ph)
-        warp = {"warp_envs": batch} if fields.get("mjx_impl") == "warp" else {}
+        warp = {"warp_envs": batch} if physics_name(ph)[0].get("mjx_impl") == "warp" else {}
         key = (ph, batch if warp else None)
         if key not in built:
             t0 = time.perf_counter()
-            built[key] = env = PursuitEnv(EnvConfig(scene=args.scene, **fields, **warp), check_placement=False)
-            for attr, value in switches.items():
-                setattr(env.physics, attr, value)
+            built[key] = env = named_env(ph, scene=args.scene, **warp)
             print(f"built env physics={ph} ({time.perf_counter() - t0:.1f}s): N={env.n_agents} pursuers, "
                   f"M={env.n_obstacles} obstacles, {env.physics.n_substeps} substeps, "
                   f"stages computed once {env.physics.constant_stages}", flush=True)

@@ -26,7 +26,7 @@ import bench_env  # noqa: E402
 import jax  # noqa: E402
 
 from mjx_pursuit.algorithms import mappo  # noqa: E402
-from mjx_pursuit.env.config import PHYSICS_VARIANTS, EnvConfig  # noqa: E402
+from mjx_pursuit.env.config import PHYSICS_VARIANTS  # noqa: E402
 from mjx_pursuit.env.pursuit import PursuitEnv  # noqa: E402
 
 ROLLOUT_STEPS = 50  # steps per env per update in every timed config, as in the default and paper presets
@@ -187,12 +187,8 @@ def main():
 
     def env_for(batch: int) -> PursuitEnv:
         warp = {"warp_envs": batch} if args.mjx_impl == "warp" else {}
-        env = PursuitEnv(EnvConfig(physics=args.physics, physics_variant=args.physics_variant,
-                                   mjx_substep=args.mjx_substep, mjx_impl=args.mjx_impl, **warp),
-                         check_placement=False)
-        for attr, value in switches.items():
-            setattr(env.physics, attr, value)
-        return env
+        return bench_env.named_env("mjx" + args.switches, physics=args.physics, physics_variant=args.physics_variant,
+                                   mjx_substep=args.mjx_substep, mjx_impl=args.mjx_impl, **warp)
 
     env = env_for(max(int(x) for x in args.batches.split(",")))
     if args.parts:

@@ -15,6 +15,10 @@ the calibration seed:
 
     python scripts/contact_budget.py [--episodes 1000] [--seed 11]
                                      [--variants contacts8,contacts8_ls1] [--out PATH]
+
+A --variants entry may also be a `bench_env.py` --physics name of MJX (e.g. mjx_fused,
+mjx_fused_ls_out, mjx_all_rows): the same physics computed another way, whose calibration
+must not move either.
 """
 
 from __future__ import annotations
@@ -26,9 +30,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for path in (ROOT, ROOT / "scripts"):
+    if str(path) not in sys.path:
+        sys.path.insert(0, str(path))
 
+import bench_env  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -67,6 +73,13 @@ def active_counts(env: PursuitEnv, policy: str, episodes: int, seed: int, batch:
     return result
 
 
+def _steps_the_task(name: str) -> bool:
+    """Whether `name` is a bench_env.py --physics name whose env steps the task with MJX
+    (not the pass-through reference)."""
+    named = bench_env.physics_name(name)
+    return named is not None and named[0].get("physics") == "mjx"
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=1000)
@@ -75,9 +88,10 @@ def main(argv=None) -> dict:
     p.add_argument("--out", default="outputs/contact_budget.json")
     args = p.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
-    unknown = [v for v in variants if v not in PHYSICS_VARIANTS]
+    unknown = [v for v in variants if v not in PHYSICS_VARIANTS and not _steps_the_task(v)]
     if unknown:
-        p.error(f"unknown physics variant {unknown[0]!r}; choose from {', '.join(PHYSICS_VARIANTS)}")
+        p.error(f"unknown physics variant {unknown[0]!r}; choose from {', '.join(PHYSICS_VARIANTS)}, "
+                "or a bench_env.py --physics name of MJX (mjx...)")
     t0 = time.perf_counter()
     scene = PursuitEnv(EnvConfig(), check_placement=False)
     report = {"device": jax.devices()[0].device_kind, "backend": jax.default_backend(), "jax": jax.__version__,
@@ -88,7 +102,8 @@ def main(argv=None) -> dict:
         print(f"{policy:7s} most active at once {got['active']['max']}, within collision reach {got['reach']['max']}",
               flush=True)
     for name in ["scene"] + variants:
-        env = scene if name == "scene" else PursuitEnv(EnvConfig(physics_variant=name), check_placement=False)
+        env = (scene if name == "scene" else bench_env.named_env(name) if _steps_the_task(name)
+               else PursuitEnv(EnvConfig(physics_variant=name), check_placement=False))
         rows = report["calibration"][name] = figures(env, args.episodes, args.seed)
         moved = [] if name == "scene" else outside(report["calibration"]["scene"], rows)
         for policy, row in rows.items():

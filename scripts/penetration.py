@@ -8,7 +8,7 @@ at twice the max speed); pursuer 0 of a second batch drives into the east wall. 
 deepest penetration over 20 control steps and the gap they come to rest at, for the
 default scene and for that scene with obstacle0 a box.
 
-    python scripts/penetration.py [--out outputs/penetration.json]
+    python scripts/penetration.py [--physics mjx] [--out outputs/penetration.json]
 
 writes that JSON and prints it.
 """
@@ -21,17 +21,28 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for path in (ROOT, ROOT / "scripts"):
+    if str(path) not in sys.path:
+        sys.path.insert(0, str(path))
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--physics", default="mjx",
+                   help="a bench_env.py --physics name of MJX (default mjx, the env's physics; e.g. mjx_fused_ls_out)")
     p.add_argument("--out", default="outputs/penetration.json")
     args = p.parse_args(argv)
+    import bench_env
+
     from mjx_pursuit.studies.penetration import run_penetration
 
-    report = run_penetration(args.out)
+    named = bench_env.physics_name(args.physics)
+    if named is None or named[0].get("physics") != "mjx":
+        p.error(f"--physics: {args.physics!r} is not a bench_env.py --physics name of MJX")
+    report = {"physics": args.physics, **run_penetration(None, lambda scene: bench_env.named_env(
+        args.physics, **({} if scene is None else {"scene": scene})))}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     return report
 

@@ -1,5 +1,5 @@
-"""The profiling helpers the benchmark scripts share: the trace summary and the variant
-grammar of `bench_train.py --parts` / `profile_train.py`."""
+"""The profiling helpers the benchmark scripts share: the trace summary, the variant
+grammar of `bench_train.py --parts` / `profile_train.py`, and the env of a --physics name."""
 
 import sys
 from pathlib import Path
@@ -79,3 +79,18 @@ def test_profile_contacts_times_every_piece_and_variant(tmp_path):
     assert "condim 3 (friction)" in report["variants"] and "contacts12" in report["physics_variants"]
     assert all(r["per_substep_s"] > 0 for part in ("pieces", "variants", "physics_variants")
                for r in report[part].values())
+
+
+def test_a_physics_name_builds_its_env_with_its_switches():
+    """`bench_env.named_env`, which the env, training, calibration and penetration scripts
+    share: a --physics name's EnvConfig fields, the caller's over them, and its Physics
+    switches; an unknown name is refused by name."""
+    import bench_env
+
+    env = bench_env.named_env("mjx_fused_ls_out_all_rows")
+    assert env.config.mjx_substep == "fused"
+    assert env.physics.written_out_line_search and env.physics.acting_rows_kept is None
+    assert not bench_env.named_env("mjx").physics.written_out_line_search  # a switch stays on its env
+    assert bench_env.named_env("mjx_fused", mjx_substep="rounds").config.mjx_substep == "rounds"
+    with pytest.raises(ValueError, match="mjx_bogus"):
+        bench_env.named_env("mjx_bogus")

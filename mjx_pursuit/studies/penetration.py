@@ -52,18 +52,21 @@ def measure(env, box: bool, batch: int = 64, steps: int = 20) -> dict:
     return out
 
 
-def run_penetration(out: str | Path | None = None) -> dict:
+def run_penetration(out: str | Path | None = None, make_env=None) -> dict:
     """The deepest penetration and rest gap of each contact (`measure`) in the default
     scene and with obstacle0 a box (`scenes.box_scene`), with the physics timestep, the
-    substeps and the pursuer radius; written as JSON to `out` when given."""
+    substeps and the pursuer radius; written as JSON to `out` when given. `make_env(scene)`
+    builds the env of a scene path (None: the default scene); by default the default physics."""
     from mjx_pursuit.env.config import EnvConfig
     from mjx_pursuit.env.pursuit import PursuitEnv
     from mjx_pursuit.studies.scenes import box_scene
 
-    env = PursuitEnv(check_placement=False)
+    if make_env is None:
+        def make_env(scene):
+            return PursuitEnv(EnvConfig(**({} if scene is None else {"scene": scene})), check_placement=False)
+    env = make_env(None)
     with tempfile.TemporaryDirectory() as tmp:
-        box_env = PursuitEnv(EnvConfig(scene=str(box_scene(Path(tmp) / "box.xml", obstacles=(0,)))),
-                             check_placement=False)
+        box_env = make_env(str(box_scene(Path(tmp) / "box.xml", obstacles=(0,))))
         report = {"physics_dt": env.physics.physics_dt, "substeps": env.physics.n_substeps,
                   "pursuer_radius": float(env.radius[0]), "cylinder scene": measure(env, False),
                   "box obstacle": measure(box_env, True)}
