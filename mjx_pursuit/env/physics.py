@@ -857,8 +857,8 @@ class Physics:
     acting_rows_kept_off_cpu = False
     """Whether `acting_rows_kept` holds off the CPU too. It does not by default: the kept rows
     are solved in parts of their own, and a GPU pays a whole part's solve however few envs
-    fill it, so the second loop of parts costs more than the smaller rows save
-    (docs/performance.md)."""
+    fill it and reads each loop's condition back every turn, so the second loop of parts
+    costs more than the smaller rows save (docs/performance.md)."""
     acting_rows_kept_min_part = 128
     """The fewest envs a part holds where acting envs are solved on their kept rows: that
     solve is a second one in the program, whose compile (a few seconds on the CPU) small
