@@ -110,3 +110,38 @@ def test_the_loops_a_gpu_checks_on_the_host_are_the_acting_parts_and_newton_s(mo
     fused = shape(env_loops.step_loops("mjx_fused_ls_out", 65536))
     assert fused == [("scan", 5, [("while", None, [])])]
     assert env_loops.step_loops("pass_through", 65536) == []
+
+
+def test_a_wheel_split_for_carrying_joins_back_and_each_carry_holds_one_part(tmp_path):
+    """`split_wheel.py`: the parts join to the manifest's tarball (its sha256), without the
+    dropped paths; with --beside, one folder per part holding those wheels, the manifest and
+    that part alone; a --beside wheel that is not there is refused, exit code 2."""
+    import hashlib
+    import random
+    import subprocess
+    import zipfile
+
+    import split_wheel
+
+    wheel = tmp_path / "pkg-1.0-py3-none-any.whl"
+    noise = random.Random(0).randbytes(300_000)  # does not compress: several parts
+    with zipfile.ZipFile(wheel, "w") as z:
+        z.writestr("pkg/lib.so", noise)
+        z.writestr("pkg/tests/big.bin", noise)
+    other = tmp_path / "other-1.0-py3-none-any.whl"
+    other.write_bytes(b"wheel")
+    out = tmp_path / "parts"
+    assert split_wheel.main([str(wheel), "--drop", "pkg/tests/*", "--part-mb", "0.1", "--out", str(out),
+                             "--beside", str(other)]) == 0
+    count, digest = (out / "pkg.manifest").read_text().split()
+    parts = [out / f"pkg.tar.xz.part{k}" for k in range(1, int(count) + 1)]
+    assert int(count) >= 3
+    blob = b"".join(p.read_bytes() for p in parts)
+    assert hashlib.sha256(blob).hexdigest() == digest
+    listing = subprocess.run(["tar", "-tJ"], input=blob, capture_output=True, check=True).stdout.decode()
+    assert "pkg/lib.so" in listing and "tests" not in listing
+    for k, part in enumerate(parts, 1):
+        carry = out / f"carry{k}"
+        assert sorted(p.name for p in carry.iterdir()) == [other.name, "parts"]
+        assert sorted(p.name for p in (carry / "parts").iterdir()) == ["pkg.manifest", part.name]
+    assert split_wheel.main([str(wheel), "--out", str(out), "--beside", str(tmp_path / "missing.whl")]) == 2
