@@ -115,6 +115,13 @@ def physics_name(name: str) -> tuple[dict, dict] | None:
     return PHYSICS[name], switches
 
 
+def steps_the_task(name: str) -> bool:
+    """Whether `name` is a --physics name whose env steps the task with MJX (not the
+    pass-through reference)."""
+    named = physics_name(name)
+    return named is not None and named[0].get("physics") == "mjx"
+
+
 def named_env(name: str, **fields) -> PursuitEnv:
     """The env of --physics `name`: its EnvConfig fields, then `fields` (e.g. scene,
     warp_envs; over the name's), its Physics switches set. An unknown name is a ValueError."""

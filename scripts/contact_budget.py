@@ -73,13 +73,6 @@ def active_counts(env: PursuitEnv, policy: str, episodes: int, seed: int, batch:
     return result
 
 
-def _steps_the_task(name: str) -> bool:
-    """Whether `name` is a bench_env.py --physics name whose env steps the task with MJX
-    (not the pass-through reference)."""
-    named = bench_env.physics_name(name)
-    return named is not None and named[0].get("physics") == "mjx"
-
-
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=1000)
@@ -88,7 +81,7 @@ def main(argv=None) -> dict:
     p.add_argument("--out", default="outputs/contact_budget.json")
     args = p.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
-    unknown = [v for v in variants if v not in PHYSICS_VARIANTS and not _steps_the_task(v)]
+    unknown = [v for v in variants if v not in PHYSICS_VARIANTS and not bench_env.steps_the_task(v)]
     if unknown:
         p.error(f"unknown physics variant {unknown[0]!r}; choose from {', '.join(PHYSICS_VARIANTS)}, "
                 "or a bench_env.py --physics name of MJX (mjx...)")
@@ -102,7 +95,7 @@ def main(argv=None) -> dict:
         print(f"{policy:7s} most active at once {got['active']['max']}, within collision reach {got['reach']['max']}",
               flush=True)
     for name in ["scene"] + variants:
-        env = (scene if name == "scene" else bench_env.named_env(name) if _steps_the_task(name)
+        env = (scene if name == "scene" else bench_env.named_env(name) if bench_env.steps_the_task(name)
                else PursuitEnv(EnvConfig(physics_variant=name), check_placement=False))
         rows = report["calibration"][name] = figures(env, args.episodes, args.seed)
         moved = [] if name == "scene" else outside(report["calibration"]["scene"], rows)

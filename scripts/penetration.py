@@ -36,11 +36,10 @@ def main(argv=None) -> dict:
 
     from mjx_pursuit.studies.penetration import run_penetration
 
-    named = bench_env.physics_name(args.physics)
-    if named is None or named[0].get("physics") != "mjx":
+    if not bench_env.steps_the_task(args.physics):
         p.error(f"--physics: {args.physics!r} is not a bench_env.py --physics name of MJX")
-    report = {"physics": args.physics, **run_penetration(None, lambda scene: bench_env.named_env(
-        args.physics, **({} if scene is None else {"scene": scene})))}
+    report = {"physics": args.physics,
+              **run_penetration(None, lambda **fields: bench_env.named_env(args.physics, **fields))}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))

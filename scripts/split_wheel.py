@@ -92,14 +92,14 @@ def main(argv=None) -> int:
     if not zipfile.is_zipfile(args.wheel):
         print(f"{args.wheel}: not a wheel (zip) file; give the path of a downloaded .whl", file=sys.stderr)
         return 2
-    out = args.out or Path("outputs") / f"parts-{args.wheel.name.split('-')[0]}"
+    name = args.wheel.name.split("-")[0]
+    out = args.out or Path("outputs") / f"parts-{name}"
     parts = pack(args.wheel, args.drop, int(args.part_mb * 1e6), out)
     for p in parts:
         print(f"{p}  {p.stat().st_size / 1e6:.1f} MB")
     if not args.beside:
         print("copy one part and the manifest into .whl/parts/ before each call that carries .whl")
         return 0
-    name = args.wheel.name.split("-")[0]
     for d in carries(parts, out / f"{name}.manifest", args.beside, out):
         size = sum(f.stat().st_size for f in d.rglob("*") if f.is_file())
         print(f"{d}  {size / 2**20:.1f} MiB: carry it as .whl in call {d.name[5:]} of {len(parts)}")

@@ -55,18 +55,19 @@ def measure(env, box: bool, batch: int = 64, steps: int = 20) -> dict:
 def run_penetration(out: str | Path | None = None, make_env=None) -> dict:
     """The deepest penetration and rest gap of each contact (`measure`) in the default
     scene and with obstacle0 a box (`scenes.box_scene`), with the physics timestep, the
-    substeps and the pursuer radius; written as JSON to `out` when given. `make_env(scene)`
-    builds the env of a scene path (None: the default scene); by default the default physics."""
+    substeps and the pursuer radius; written as JSON to `out` when given. `make_env(**fields)`
+    builds the env of those EnvConfig fields (here none, or the box scene); by default with
+    the default physics."""
     from mjx_pursuit.env.config import EnvConfig
     from mjx_pursuit.env.pursuit import PursuitEnv
     from mjx_pursuit.studies.scenes import box_scene
 
     if make_env is None:
-        def make_env(scene):
-            return PursuitEnv(EnvConfig(**({} if scene is None else {"scene": scene})), check_placement=False)
-    env = make_env(None)
+        def make_env(**fields):
+            return PursuitEnv(EnvConfig(**fields), check_placement=False)
+    env = make_env()
     with tempfile.TemporaryDirectory() as tmp:
-        box_env = make_env(str(box_scene(Path(tmp) / "box.xml", obstacles=(0,))))
+        box_env = make_env(scene=str(box_scene(Path(tmp) / "box.xml", obstacles=(0,))))
         report = {"physics_dt": env.physics.physics_dt, "substeps": env.physics.n_substeps,
                   "pursuer_radius": float(env.radius[0]), "cylinder scene": measure(env, False),
                   "box obstacle": measure(box_env, True)}
