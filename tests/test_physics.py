@@ -597,14 +597,13 @@ def test_newton_s_factor_is_written_out_only_in_scenes_of_few_dofs(tmp_path, mon
     monkeypatch.setattr(physics_module, "_newton_gradient", lambda *a, **k: calls.append(1) or original(*a, **k))
     swarm = tmp_path / "swarm.xml"
     swarm.write_text(build_xml(9, 4))
-    for scene, nv, written_out in ((None, 8, True), (str(swarm), 20, False)):
-        fields = {} if scene is None else {"scene": scene}
+    for fields, nv, written_out in (({}, 8, True), ({"scene": str(swarm)}, 20, False)):
         physics = PursuitEnv(EnvConfig(mjx_substep=substep, **fields), check_placement=False).physics
         m = physics.mjx_model
         assert m.nv == nv
         calls.clear()
         jax.eval_shape(functools.partial(physics._solve, m), physics.template)
-        assert bool(calls) == written_out, (scene, calls)
+        assert bool(calls) == written_out, (fields, calls)
 
 
 def test_the_contact_budget_ranks_pairwise_only_up_to_rank_max():
