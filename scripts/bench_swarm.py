@@ -12,9 +12,9 @@ actions, `benchlib.time_env`) and one MAPPO iteration (rollout + update, `bench_
 env-steps/s and agent-steps/s (env-steps times N), and peak memory (the device's
 allocator on a GPU, the process's peak RSS on a CPU, which only grows). Each row reports
 the candidate pairs and the contacts MJX keeps. To find what a slow compile comes from,
-`--rank-limit R` picks what is sensed nearest by `lax.top_k` above R candidates instead of
-`observation.RANK_LIMIT` (0: always), and `--own-rows` builds the contact rows by MJX's own
-function (`Physics.normal_rows` off); both select and step the same. `--parts` compiles the
+`--rank-limit R` picks what is sensed nearest by `lax.top_k` above R candidates on any
+backend, instead of `observation.rank_limit()` (0: always), and `--own-rows` builds the
+contact rows by MJX's own function (`Physics.normal_rows` off); both select and step the same. `--parts` compiles the
 iteration's rollout and update apart (`bench_train.compile_parts`), each compile time
 printed as it ends.
 
@@ -115,7 +115,8 @@ def main(argv=None) -> dict:
                    help="also report the most contacts active at once in 30 APF steps (one more compile per row)")
     p.add_argument("--rank-limit", type=int, default=None,
                    help=f"rank by pairwise comparison up to R candidates, top_k above (default "
-                        f"{observation.RANK_LIMIT}; 0: always top_k)")
+                        f"{observation.RANK_LIMIT} on the CPU, {observation.ACCELERATOR_RANK_LIMIT} elsewhere; "
+                        f"0: always top_k)")
     p.add_argument("--own-rows", action="store_true", help="contact rows by MJX's own function")
     p.add_argument("--parts", action="store_true",
                    help="compile the MAPPO iteration's rollout and update apart, each timed, instead of the iteration")
@@ -124,7 +125,7 @@ def main(argv=None) -> dict:
     if args.rank_limit is not None:
         if args.rank_limit < 0:
             p.error("--rank-limit must be >= 0")
-        observation.RANK_LIMIT = args.rank_limit  # read when the observation is traced
+        observation.rank_limit = lambda: args.rank_limit  # read when the observation is traced
     Physics.normal_rows = not args.own_rows
     import benchlib
     from bench_train import compile_parts, measure
@@ -167,7 +168,7 @@ def main(argv=None) -> dict:
             rows.append(row)
             print(json.dumps(row), flush=True)
             report = {"device": str(jax.devices()[0]), "batch": args.batch, "steps": args.steps,
-                      "rank_limit": observation.RANK_LIMIT, "own_rows": args.own_rows, "rows": rows,
+                      "rank_limit": observation.rank_limit(), "own_rows": args.own_rows, "rows": rows,
                       **benchlib.environment_info()}
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps(report, indent=2))  # after each row: a cut-off run keeps them

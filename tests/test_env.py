@@ -10,7 +10,7 @@ from conftest import assert_steps_as_c_mujoco
 
 from mjx_pursuit.env import apf
 from mjx_pursuit.env.config import CALIBRATED_VARIANTS, EnvConfig
-from mjx_pursuit.env.observation import RANK_LIMIT, nearest
+from mjx_pursuit.env.observation import ACCELERATOR_RANK_LIMIT, RANK_LIMIT, nearest
 from mjx_pursuit.env.pursuit import PursuitEnv, autoreset
 from mjx_pursuit.env.rules import surrounded
 from mjx_pursuit.scene.builder import build_xml, write_scene
@@ -259,6 +259,17 @@ def test_nearest_by_ranks_and_by_top_k_pick_the_least_keys_ties_by_index(m):
     want = np.argsort(np.asarray(keys), axis=1, kind="stable")[:, :4]
     for by in ("ranks", "top_k", None):
         np.testing.assert_array_equal(np.asarray(jax.jit(nearest, static_argnums=(1, 2))(keys, 4, by)), want)
+
+
+@pytest.mark.parametrize("backend, m, by_top_k", [
+    ("cpu", ACCELERATOR_RANK_LIMIT + 1, False), ("cpu", RANK_LIMIT + 1, True),
+    ("gpu", ACCELERATOR_RANK_LIMIT, False), ("gpu", ACCELERATOR_RANK_LIMIT + 1, True)])
+def test_nearest_ranks_pairwise_up_to_its_backends_limit(monkeypatch, backend, m, by_top_k):
+    """Off the CPU, `nearest` ranks pairwise only up to ACCELERATOR_RANK_LIMIT candidates,
+    whose reduction XLA's GPU backend compiles slowly beyond; the CPU up to RANK_LIMIT."""
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    jaxpr = str(jax.make_jaxpr(lambda keys: nearest(keys, 4))(jnp.zeros((5, m))))
+    assert ("top_k" in jaxpr) == by_top_k
 
 
 def test_collision_count_and_penalty_on_hand_built_contact_states(env):

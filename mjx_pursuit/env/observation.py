@@ -119,10 +119,21 @@ class StateLayout:
 
 
 RANK_LIMIT = 32
-"""The most candidates `nearest` ranks by pairwise comparison; above it, `lax.top_k`
-selects. Pairwise ranks cost M^2 per row but fuse into elementwise code, far cheaper under
-vmap than a top_k for a scene's handful of obstacles; past 32 candidates XLA's CPU backend
-rewrites their reduction into a slower form and top_k wins (docs/performance.md)."""
+"""The most candidates `nearest` ranks by pairwise comparison on the CPU; above it,
+`lax.top_k` selects. Pairwise ranks cost M^2 per row but fuse into elementwise code, far
+cheaper under vmap than a top_k for a scene's handful of obstacles; past 32 candidates
+XLA's CPU backend rewrites their reduction into a slower form and top_k wins
+(docs/performance.md)."""
+
+ACCELERATOR_RANK_LIMIT = 8
+"""`RANK_LIMIT` off the CPU. Past 8 candidates XLA's GPU backend emits the ranks' sum as a
+reduction kernel that spills registers, which ptxas takes from seconds to a minute to
+compile: most of a 32-pursuer swarm's compile (docs/performance.md)."""
+
+
+def rank_limit() -> int:
+    """The most candidates `nearest` ranks pairwise on JAX's default backend."""
+    return RANK_LIMIT if jax.default_backend() == "cpu" else ACCELERATOR_RANK_LIMIT
 
 
 def rank_rows(keys: jax.Array) -> jax.Array:
@@ -137,8 +148,8 @@ def rank_rows(keys: jax.Array) -> jax.Array:
 def nearest(keys: jax.Array, k: int, by: str | None = None) -> jax.Array:
     """The indices [R, k] of the k least keys [R, M] of each row, least first, ties by
     index; `by` "ranks" (pairwise) or "top_k", both picking the same (None: ranks up to
-    `RANK_LIMIT` candidates). What each pursuer senses nearest goes through here."""
-    by = by or ("top_k" if keys.shape[-1] > RANK_LIMIT else "ranks")
+    `rank_limit()` candidates). What each pursuer senses nearest goes through here."""
+    by = by or ("top_k" if keys.shape[-1] > rank_limit() else "ranks")
     if by not in ("ranks", "top_k"):
         raise ValueError(f"nearest: by must be 'ranks' or 'top_k', got {by!r}")
     if by == "top_k":
