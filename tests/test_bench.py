@@ -145,3 +145,25 @@ def test_a_wheel_split_for_carrying_joins_back_and_each_carry_holds_one_part(tmp
         assert sorted(p.name for p in carry.iterdir()) == [other.name, "parts"]
         assert sorted(p.name for p in (carry / "parts").iterdir()) == ["pkg.manifest", part.name]
     assert split_wheel.main([str(wheel), "--out", str(out), "--beside", str(tmp_path / "missing.whl")]) == 2
+
+
+def test_the_gpu_compile_log_gives_phases_and_spilled_kernels_and_no_plugin_is_refused(capsys):
+    """`gpu_compile.py` reads XLA's compile log into seconds per phase and the kernels that
+    spilled registers, most first; without JAX's CUDA plugin it refuses, exit code 2."""
+    import gpu_compile
+
+    log = ("I1224 gpu_compiler.cc:2069] GpuCompiler::RunHloPasses for jit_rollout time: 4.44 s (4440664 us)\n"
+           "I1224 nvptx_compiler.cc:516] NVPTXCompiler::CompileTargetBinary - CompileToPtx for jit_rollout "
+           "time: 850 ms (850000 us)\n"
+           "ptxas warning : Registers are spilled to local memory in function 'loop_reduce_fusion_2', "
+           "26108 bytes spill stores, 26284 bytes spill loads\n"
+           "ptxas warning : Registers are spilled to local memory in function 'input_reduce_fusion_19', "
+           "29200 bytes spill stores, 29360 bytes spill loads\n")
+    read = gpu_compile.read_compile_log(log)
+    assert read["phases"] == {"hlo_passes_s": 4.44, "llvm_to_ptx_s": 0.85}
+    assert [s["kernel"] for s in read["spills"]] == ["input_reduce_fusion_19", "loop_reduce_fusion_2"]
+    assert read["spills"][1] == {"kernel": "loop_reduce_fusion_2", "store_bytes": 26108, "load_bytes": 26284}
+    if not gpu_compile.cuda_plugin():
+        with pytest.raises(SystemExit) as stop:
+            gpu_compile.main(["--programs", "env"])
+        assert stop.value.code == 2 and "pip install '.[cuda12]'" in capsys.readouterr().err
