@@ -16,12 +16,15 @@ leaves GEMMs to cuBLAS). Needs the CUDA build of the pinned JAX (`pip install
 ".[cuda12]"`); nothing runs.
 
     python scripts/gpu_compile.py [--pursuers 0,32] [--batch B] [--programs env,iteration]
-                                  [--physics mjx] [--target scripts/gpu_targets/h100.txtpb] [--out PATH]
+                                  [--physics mjx] [--rank-limit R] [--target scripts/gpu_targets/h100.txtpb]
+                                  [--out PATH]
 
 --pursuers 0 is the default scene (65,536 envs unless --batch), N > 0 `bench_swarm.py`'s
 swarm scene of N pursuers (8,192 envs unless --batch), sensing 8 pursuers, 8 obstacles
 and 2 evaders; `env` is `bench_env.py`'s timed call (5 steps of random actions), `iteration`
 the MAPPO iteration of `bench_swarm.py` (2 updates, 4 epochs of 4 minibatches).
+`--rank-limit R` ranks what is sensed nearest pairwise up to R candidates, as
+`bench_swarm.py`'s (32: the CPU's limit).
 """
 
 from __future__ import annotations
@@ -115,6 +118,9 @@ def main(argv=None) -> dict:
     p.add_argument("--programs", default="env,iteration", help=f"comma-separated: {', '.join(PROGRAMS)}")
     p.add_argument("--physics", default="mjx", help="bench_env.py's physics name of the env")
     p.add_argument("--network", default="entity", choices=("entity", "mlp"), help="MAPPO's networks in the iteration")
+    p.add_argument("--rank-limit", type=int, default=None,
+                   help="rank what is sensed nearest pairwise up to R candidates, top_k above (default: "
+                        "observation.ACCELERATOR_RANK_LIMIT; 0: always top_k)")
     p.add_argument("--target", default=str(TARGET), help="the card, as XLA's GpuTargetConfigProto in text form")
     p.add_argument("--out", default="outputs/gpu_compile.json")
     args = p.parse_args(argv)
@@ -122,8 +128,8 @@ def main(argv=None) -> dict:
     if unknown := sorted(set(programs) - set(PROGRAMS)):
         p.error(f"--programs: unknown {unknown}; choose from {', '.join(PROGRAMS)}")
     counts = [int(n) for n in args.pursuers.split(",") if n]
-    if any(n < 0 for n in counts) or (args.batch is not None and args.batch < 1):
-        p.error("--pursuers must be >= 0 and --batch >= 1")
+    if any(n < 0 for n in counts) or (args.batch is not None and args.batch < 1) or (args.rank_limit or 0) < 0:
+        p.error("--pursuers and --rank-limit must be >= 0, --batch >= 1")
     if not cuda_plugin():
         fail("needs the CUDA build of JAX to compile for a GPU (no jax_plugins.xla_cuda12): "
              "pip install '.[cuda12]'")
@@ -142,6 +148,10 @@ def main(argv=None) -> dict:
     from jax.experimental import topologies
     from jax.sharding import NamedSharding, PartitionSpec
 
+    from mjx_pursuit.env import observation
+
+    if args.rank_limit is not None:
+        observation.rank_limit = lambda: args.rank_limit  # read when the observation is traced
     if bench_env.physics_name(args.physics) is None:
         p.error(f"--physics: unknown {args.physics!r} (bench_env.py's names)")
     try:
@@ -178,7 +188,7 @@ def main(argv=None) -> dict:
                       f"{row['compile_s']:6.1f} s  {row.get('error') or row['phases']}  spills: {spilled}", flush=True)
     finally:
         jax.default_backend = backend
-    report = {"target": target.name, "rows": rows, **benchlib.environment_info()}
+    report = {"target": target.name, "rank_limit": args.rank_limit, "rows": rows, **benchlib.environment_info()}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2))
     return report
