@@ -14,9 +14,9 @@ allocator on a GPU, the process's peak RSS on a CPU, which only grows). Each row
 the candidate pairs and the contacts MJX keeps. To find what a slow compile comes from,
 `--rank-limit R` picks what is sensed nearest by `lax.top_k` above R candidates on any
 backend, instead of `observation.rank_limit()` (0: always), and `--own-rows` builds the
-contact rows by MJX's own function (`Physics.normal_rows` off); both select and step the same. `--parts` compiles the
-iteration's rollout and update apart (`bench_train.compile_parts`), each compile time
-printed as it ends.
+contact rows by MJX's own function (`Physics.normal_rows` off); both select and step the
+same. `--parts` compiles the iteration's rollout and update apart
+(`bench_train.compile_parts`), each compile time printed as it ends.
 
     python scripts/bench_swarm.py [--pursuers 16,32,64] [--batch 4096] [--steps 20]
                                   [--sense 8] [--all-pursuers] [--max-contacts auto|all|C]
