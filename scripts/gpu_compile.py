@@ -5,8 +5,11 @@ ahead-of-time compilation to a topology, `jax.experimental.topologies`), so what
 compile costs on a GPU, and which of its kernels costs it, can be measured where no GPU is.
 For each program it reports the seconds of tracing and lowering (`lower_s`) and of the
 compile (`compile_s`), the compile's phases as XLA logs them (HLO passes, IR emission, LLVM
-to PTX, ptxas to a cubin), and each kernel ptxas spilled registers in. The env is traced
-with a GPU's choices (`jax.default_backend()` reads "gpu", as in `env_loops.py`).
+to PTX, ptxas to a cubin), each kernel ptxas spilled registers in, and the kernels the
+program launches, loop by loop (`kernel_tree` in the JSON; printed with --kernels): a loop
+of known trip count runs on the GPU alone, one the data decides reads its condition back to
+the host every turn. The env is traced with a GPU's choices (`jax.default_backend()` reads
+"gpu", as in `env_loops.py`).
 
 The times are this host's, without autotuning (which needs a device): set programs and
 ways of writing them against each other here, not against a GPU machine's compile times. A
@@ -16,8 +19,8 @@ leaves GEMMs to cuBLAS). Needs the CUDA build of the pinned JAX (`pip install
 ".[cuda12]"`); nothing runs.
 
     python scripts/gpu_compile.py [--pursuers 0,32] [--batch B] [--programs env,iteration]
-                                  [--physics mjx] [--rank-limit R] [--target scripts/gpu_targets/h100.txtpb]
-                                  [--out PATH]
+                                  [--physics mjx] [--rank-limit R] [--kernels]
+                                  [--target scripts/gpu_targets/h100.txtpb] [--out PATH]
 
 --pursuers 0 is the default scene (65,536 envs unless --batch), N > 0 `bench_swarm.py`'s
 swarm scene of N pursuers (8,192 envs unless --batch), sensing 8 pursuers, 8 obstacles
@@ -64,6 +67,68 @@ def read_compile_log(text: str) -> dict:
             phases[name] = round(sum(found), 3)
     spills = [{"kernel": k, "store_bytes": int(s), "load_bytes": int(ld)} for k, s, ld in re.findall(SPILL, text)]
     return {"phases": phases, "spills": sorted(spills, key=lambda r: -r["store_bytes"])}
+
+
+NO_KERNEL = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "after-all", "opt-barrier",
+             "add-dependency", "partition-id", "replica-id"}
+
+
+def kernel_tree(hlo: str) -> dict:
+    """An optimised GPU HLO module's text -> its entry computation as {"kernels": the
+    instructions it launches (fusions, copies, library calls, ...), "loops": [{"trip": a
+    known trip count or None where the data decides it, "condition": kernels of the
+    condition, "body": the same tree}], "branches": [trees of each conditional's branches]}."""
+    bodies, entry, current = {}, None, None
+    for line in hlo.splitlines():
+        head = re.match(r"(ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if head and not line.startswith(" "):
+            current = bodies.setdefault(head.group(2), [])
+            entry = head.group(2) if head.group(1) else entry
+        elif line.startswith("}"):
+            current = None
+        elif current is not None and " = " in line:
+            current.append(line.strip())
+
+    def tree(name: str) -> dict:
+        node = {"kernels": 0, "loops": [], "branches": []}
+        for ins in bodies.get(name, []):
+            op = re.search(r" ([a-z][\w\-]*)\(", ins.split(" = ", 1)[1])
+            op = op.group(1) if op else None
+            if op == "while":
+                trip = re.search(r'"known_trip_count":\{"n":"(\d+)"', ins)
+                node["loops"].append({"trip": int(trip.group(1)) if trip else None,
+                                      "condition": tree(re.search(r"condition=%?([\w.\-]+)", ins).group(1))["kernels"],
+                                      "body": tree(re.search(r"body=%?([\w.\-]+)", ins).group(1))})
+            elif op == "conditional":
+                names = re.search(r"branch_computations=\{([^}]*)\}", ins)
+                names = [b.strip().lstrip("%") for b in names.group(1).split(",")] if names else \
+                    re.findall(r"(?:true|false)_computation=%?([\w.\-]+)", ins)
+                node["branches"].append([tree(b) for b in names])
+            elif op == "call":
+                inner = tree(re.search(r"to_apply=%?([\w.\-]+)", ins).group(1))
+                node["kernels"] += inner["kernels"]
+                node["loops"] += inner["loops"]
+                node["branches"] += inner["branches"]
+            elif op and op not in NO_KERNEL:
+                node["kernels"] += 1
+        return node
+
+    return tree(entry)
+
+
+def render_kernels(node: dict, indent: str = "") -> list[str]:
+    """`kernel_tree`'s tree as lines: each body's kernels, each loop's trip count ("data"
+    where the data decides it, a GPU then reading the condition back every turn)."""
+    lines = [f"{indent}{node['kernels']} kernels"]
+    for loop in node["loops"]:
+        trip = loop["trip"] if loop["trip"] is not None else "data"
+        lines.append(f"{indent}  while x{trip} (condition {loop['condition']} kernels):")
+        lines += render_kernels(loop["body"], indent + "    ")
+    for branches in node["branches"]:
+        lines.append(f"{indent}  conditional of {len(branches)} branches:")
+        for branch in branches:
+            lines += render_kernels(branch, indent + "    ")
+    return lines
 
 
 @contextlib.contextmanager
@@ -121,6 +186,7 @@ def main(argv=None) -> dict:
     p.add_argument("--rank-limit", type=int, default=None,
                    help="rank what is sensed nearest pairwise up to R candidates, top_k above (default: "
                         "observation.ACCELERATOR_RANK_LIMIT; 0: always top_k)")
+    p.add_argument("--kernels", action="store_true", help="also print each program's kernels per loop body")
     p.add_argument("--target", default=str(TARGET), help="the card, as XLA's GpuTargetConfigProto in text form")
     p.add_argument("--out", default="outputs/gpu_compile.json")
     args = p.parse_args(argv)
@@ -177,7 +243,8 @@ def main(argv=None) -> dict:
                        "lower_s": round(t1 - t0, 2), "status": "ok"}
                 try:
                     with stderr_to(log):
-                        lowered.compile()
+                        compiled = lowered.compile()
+                    row["kernel_tree"] = kernel_tree(compiled.as_text())
                 except jax.errors.JaxRuntimeError as err:  # what XLA cannot compile without a device
                     row.update(status="error", error=str(err).splitlines()[0][:300])
                 row.update(compile_s=round(time.perf_counter() - t1, 2),
@@ -186,6 +253,8 @@ def main(argv=None) -> dict:
                 spilled = ", ".join(f"{s['kernel']} {s['store_bytes']} B" for s in row["spills"][:4]) or "none"
                 print(f"N={n:<3} {program:<10} {batch:>7} envs  lower {row['lower_s']:6.1f} s  compile "
                       f"{row['compile_s']:6.1f} s  {row.get('error') or row['phases']}  spills: {spilled}", flush=True)
+                if args.kernels and "kernel_tree" in row:
+                    print("\n".join("  " + line for line in render_kernels(row["kernel_tree"])), flush=True)
     finally:
         jax.default_backend = backend
     report = {"target": target.name, "rank_limit": args.rank_limit, "rows": rows, **benchlib.environment_info()}

@@ -147,9 +147,10 @@ def test_a_wheel_split_for_carrying_joins_back_and_each_carry_holds_one_part(tmp
     assert split_wheel.main([str(wheel), "--out", str(out), "--beside", str(tmp_path / "missing.whl")]) == 2
 
 
-def test_the_gpu_compile_log_gives_phases_and_spilled_kernels_and_no_plugin_is_refused(capsys):
+def test_gpu_compile_reads_phases_spills_and_kernels_per_loop_and_refuses_without_cuda(capsys):
     """`gpu_compile.py` reads XLA's compile log into seconds per phase and the kernels that
-    spilled registers, most first; without JAX's CUDA plugin it refuses, exit code 2."""
+    spilled registers, most first, and an optimised module into the kernels of each loop
+    body; without JAX's CUDA plugin it refuses, exit code 2."""
     import gpu_compile
 
     log = ("I1224 gpu_compiler.cc:2069] GpuCompiler::RunHloPasses for jit_rollout time: 4.44 s (4440664 us)\n"
@@ -163,6 +164,33 @@ def test_the_gpu_compile_log_gives_phases_and_spilled_kernels_and_no_plugin_is_r
     assert read["phases"] == {"hlo_passes_s": 4.44, "llvm_to_ptx_s": 0.85}
     assert [s["kernel"] for s in read["spills"]] == ["input_reduce_fusion_19", "loop_reduce_fusion_2"]
     assert read["spills"][1] == {"kernel": "loop_reduce_fusion_2", "store_bytes": 26108, "load_bytes": 26284}
+    hlo = """HloModule m
+
+%body (p: (s32[], f32[4])) -> (s32[], f32[4]) {
+  %p = (s32[], f32[4]) parameter(0)
+  %x = f32[4] get-tuple-element(%p), index=1
+  %f = f32[4] fusion(%x), kind=kLoop, calls=%fused
+  %c = f32[4] copy(%f)
+  ROOT %t = (s32[], f32[4]) tuple(%p, %c)
+}
+
+%cond (p: (s32[], f32[4])) -> pred[] {
+  %p = (s32[], f32[4]) parameter(0)
+  ROOT %lt = pred[] fusion(%p), kind=kLoop, calls=%fused_cond
+}
+
+ENTRY %main (a: f32[4]) -> f32[4] {
+  %a = f32[4] parameter(0)
+  %t = (s32[], f32[4]) tuple(%a, %a)
+  %w = (s32[], f32[4]) while(%t), condition=%cond, body=%body, backend_config={"known_trip_count":{"n":"3"}}
+  %v = (s32[], f32[4]) while(%w), condition=%cond, body=%body
+  ROOT %r = f32[4] fusion(%v), kind=kLoop, calls=%fused
+}
+"""
+    body = {"kernels": 2, "loops": [], "branches": []}
+    assert gpu_compile.kernel_tree(hlo) == {"kernels": 1, "branches": [], "loops": [
+        {"trip": 3, "condition": 1, "body": body}, {"trip": None, "condition": 1, "body": body}]}
+    assert gpu_compile.render_kernels(gpu_compile.kernel_tree(hlo))[3] == "  while xdata (condition 1 kernels):"
     if not gpu_compile.cuda_plugin():
         with pytest.raises(SystemExit) as stop:
             gpu_compile.main(["--programs", "env"])
