@@ -19,7 +19,7 @@ leaves GEMMs to cuBLAS). Needs the CUDA build of the pinned JAX (`pip install
 ".[cuda12]"`); nothing runs.
 
     python scripts/gpu_compile.py [--pursuers 0,32] [--batch B] [--programs env,iteration]
-                                  [--physics mjx] [--rank-limit R] [--kernels]
+                                  [--physics mjx] [--combiner pool] [--rank-limit R] [--kernels]
                                   [--target scripts/gpu_targets/h100.txtpb] [--out PATH]
 
 --pursuers 0 is the default scene (65,536 envs unless --batch), N > 0 `bench_swarm.py`'s
@@ -47,6 +47,8 @@ ROOT = Path(__file__).resolve().parents[1]
 for path in (ROOT, ROOT / "scripts"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
+
+from mjx_pursuit import catalog  # noqa: E402  (imports nothing heavy: JAX loads later, in main)
 
 TARGET = ROOT / "scripts" / "gpu_targets" / "h100.txtpb"
 PROGRAMS = ("env", "iteration")
@@ -146,7 +148,7 @@ def stderr_to(path: Path):
         os.close(saved)
 
 
-def lower(env, program: str, batch: int, network: str, on_card):
+def lower(env, program: str, batch: int, network: str, combiner: str, on_card):
     """`program` of `env` on `batch` envs, lowered for the card (`on_card`: shapes -> the
     card's shapes): `bench_env.py`'s call of 5 steps, or `bench_swarm.py`'s MAPPO iteration."""
     import benchlib
@@ -160,7 +162,7 @@ def lower(env, program: str, batch: int, network: str, on_card):
     if program == "env":
         states = jax.eval_shape(lambda k: jax.vmap(env.reset)(jax.random.split(k, batch)), key)
         return jax.jit(benchlib.make_rollout(env, batch, 5), donate_argnums=0).lower(on_card(states), on_card(key))
-    cfg = part_config(batch, 4, epochs=4, updates_per_iteration=2, network=network)
+    cfg = part_config(batch, 4, epochs=4, updates_per_iteration=2, network=network, combiner=combiner)
     ts = jax.eval_shape(lambda k: mappo.init_train_state(env, cfg, k), key)
     return mappo.make_train_iteration(env, cfg).lower(on_card(ts))
 
@@ -182,7 +184,9 @@ def main(argv=None) -> dict:
     p.add_argument("--batch", type=int, default=None, help="envs (default 65,536 for the scene, 8,192 for a swarm)")
     p.add_argument("--programs", default="env,iteration", help=f"comma-separated: {', '.join(PROGRAMS)}")
     p.add_argument("--physics", default="mjx", help="bench_env.py's physics name of the env")
-    p.add_argument("--network", default="entity", choices=("entity", "mlp"), help="MAPPO's networks in the iteration")
+    p.add_argument("--network", default="entity", choices=catalog.NETWORKS, help="MAPPO's networks in the iteration")
+    p.add_argument("--combiner", default="pool", choices=catalog.COMBINERS,
+                   help="how the entity networks combine each kind's rows (the swarm runs of gpu_check.sh: attention)")
     p.add_argument("--rank-limit", type=int, default=None,
                    help="rank what is sensed nearest pairwise up to R candidates, top_k above (default: "
                         "observation.ACCELERATOR_RANK_LIMIT; 0: always top_k)")
@@ -236,10 +240,11 @@ def main(argv=None) -> dict:
             env = bench_env.named_env(args.physics, **fields)
             for program in programs:
                 t0 = time.perf_counter()
-                lowered = lower(env, program, batch, args.network, on_card)
+                lowered = lower(env, program, batch, args.network, args.combiner, on_card)
                 t1 = time.perf_counter()
                 log = folder / f"{program}_{n}.log"
                 row = {"pursuers": n, "program": program, "batch": batch, "physics": args.physics,
+                       "network": args.network, "combiner": args.combiner,
                        "lower_s": round(t1 - t0, 2), "status": "ok"}
                 try:
                     with stderr_to(log):
