@@ -54,12 +54,18 @@ def swarm_scene(n: int, path: Path, max_contacts: str = "auto") -> Path:
                        max_contacts=max_contacts_arg(max_contacts, n, k))
 
 
+def swarm_fields(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8,
+                 max_contacts: str = "auto") -> dict:
+    """The EnvConfig fields of the swarm scene's env (the scene written into `folder`),
+    sensing the `sense` nearest pursuers (None: all), `obstacles_seen` obstacles and 2 evaders."""
+    scene = swarm_scene(n, folder / f"swarm{n}_{max_contacts}.xml", max_contacts)
+    return dict(scene=str(scene), observed_pursuers=sense, observed_obstacles=obstacles_seen, observed_evaders=2)
+
+
 def swarm_env(n: int, folder: Path, sense: int | None, obstacles_seen: int = 8,
               max_contacts: str = "auto") -> PursuitEnv:
-    """The swarm scene's env, sensing the `sense` nearest pursuers (None: all)."""
-    scene = swarm_scene(n, folder / f"swarm{n}_{max_contacts}.xml", max_contacts)
-    return PursuitEnv(EnvConfig(scene=str(scene), observed_pursuers=sense, observed_obstacles=obstacles_seen,
-                                observed_evaders=2))
+    """The swarm scene's env (`swarm_fields`)."""
+    return PursuitEnv(EnvConfig(**swarm_fields(n, folder, sense, obstacles_seen, max_contacts)))
 
 
 def contact_rows(env: PursuitEnv) -> int:

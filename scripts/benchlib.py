@@ -25,6 +25,7 @@ no sharding). No rendering module (mediapy) is imported here.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import glob
 import importlib.metadata
@@ -45,6 +46,17 @@ POLICIES = ("random", "apf", "random_fresh", "random_noreset")
 
 CPU_BATCHES = (256, 1024, 4096)
 GPU_BATCHES = (1024, 4096, 16384, 65536, 262144)
+
+
+@contextlib.contextmanager
+def traced_for(backend: str):
+    """Meanwhile `jax.default_backend()` reads `backend`, so the env traced here makes that
+    backend's choices (the physics and the observation read it when traced)."""
+    own, jax.default_backend = jax.default_backend, lambda: backend
+    try:
+        yield
+    finally:
+        jax.default_backend = own
 
 
 def default_batches(backend: str | None = None) -> tuple[int, ...]:

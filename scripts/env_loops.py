@@ -25,6 +25,7 @@ for path in (ROOT, ROOT / "scripts"):
         sys.path.insert(0, str(path))
 
 import bench_env  # noqa: E402
+import benchlib  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from jax._src import source_info_util  # noqa: E402
@@ -89,13 +90,9 @@ def main(argv=None) -> dict:
     names = [n for n in args.physics.split(",") if n]
     if unknown := [n for n in names if bench_env.physics_name(n) is None]:
         p.error(f"--physics: unknown {unknown[0]!r} (bench_env.py's names)")
-    backend = jax.default_backend
-    jax.default_backend = lambda: args.backend  # the physics reads it when traced
-    try:
-        loops = {n: step_loops(n, args.batch) for n in names}
-        report = {"batch": args.batch, "backend": args.backend, "physics": loops}
-    finally:
-        jax.default_backend = backend
+    with benchlib.traced_for(args.backend):
+        report = {"batch": args.batch, "backend": args.backend,
+                  "physics": {n: step_loops(n, args.batch) for n in names}}
     for name, loops in report["physics"].items():
         print(f"{name} ({args.backend}'s choices, {args.batch} envs):")
         print("\n".join("  " + line for line in render(loops)))

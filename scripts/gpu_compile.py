@@ -214,7 +214,7 @@ def main(argv=None) -> dict:
     import bench_env
     import benchlib
     import jax
-    from bench_swarm import swarm_scene
+    from bench_swarm import swarm_fields
     from jax.experimental import topologies
     from jax.sharding import NamedSharding, PartitionSpec
 
@@ -231,13 +231,10 @@ def main(argv=None) -> dict:
     card = NamedSharding(topologies.make_mesh(topology, (1,), ("card",)), PartitionSpec())
     on_card = lambda tree: jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=card), tree)
     rows, folder = [], Path(tempfile.mkdtemp(prefix="gpu_compile_"))
-    backend, jax.default_backend = jax.default_backend, lambda: "gpu"  # the env makes a GPU's choices when traced
-    try:
+    with benchlib.traced_for("gpu"):  # the env makes a GPU's choices
         for n in counts:
             batch = args.batch or (8192 if n else 65536)
-            fields = {} if n == 0 else dict(scene=str(swarm_scene(n, folder / f"swarm{n}.xml")), observed_pursuers=8,
-                                            observed_obstacles=8, observed_evaders=2)
-            env = bench_env.named_env(args.physics, **fields)
+            env = bench_env.named_env(args.physics, **(swarm_fields(n, folder, 8) if n else {}))
             for program in programs:
                 t0 = time.perf_counter()
                 lowered = lower(env, program, batch, args.network, args.combiner, on_card)
@@ -260,8 +257,6 @@ def main(argv=None) -> dict:
                       f"{row['compile_s']:6.1f} s  {row.get('error') or row['phases']}  spills: {spilled}", flush=True)
                 if args.kernels and "kernel_tree" in row:
                     print("\n".join("  " + line for line in render_kernels(row["kernel_tree"])), flush=True)
-    finally:
-        jax.default_backend = backend
     report = {"target": target.name, "rank_limit": args.rank_limit, "rows": rows, **benchlib.environment_info()}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(report, indent=2))
