@@ -75,9 +75,24 @@ NO_KERNEL = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "
              "add-dependency", "partition-id", "replica-id"}
 
 
+def kernel_kind(op: str, instruction: str) -> str:
+    """What kind of kernel an instruction of optimised GPU HLO launches: a fusion by its
+    kind and, for XLA's own emitters and Triton, the emitter (`fusion:kInput` is a
+    reduction, `fusion:kLoop` elementwise work), a library call by its target, else the op."""
+    if op == "fusion":
+        kind = re.search(r"kind=(\w+)", instruction)
+        emitter = re.search(r'"kind":"(__\w+)"', instruction)
+        return "fusion:" + (emitter.group(1) if emitter else kind.group(1) if kind else "?")
+    if op == "custom-call":
+        target = re.search(r'custom_call_target="([^"]+)"', instruction)
+        return "custom-call:" + (target.group(1) if target else "?")
+    return op
+
+
 def kernel_tree(hlo: str) -> dict:
     """An optimised GPU HLO module's text -> its entry computation as {"kernels": the
-    instructions it launches (fusions, copies, library calls, ...), "loops": [{"trip": a
+    instructions it launches (fusions, copies, library calls, ...), "kinds": those
+    kernels by `kernel_kind`, "loops": [{"trip": a
     known trip count or None where the data decides it, "condition": kernels of the
     condition, "body": the same tree}], "branches": [trees of each conditional's branches]}."""
     bodies, entry, current = {}, None, None
@@ -92,7 +107,7 @@ def kernel_tree(hlo: str) -> dict:
             current.append(line.strip())
 
     def tree(name: str) -> dict:
-        node = {"kernels": 0, "loops": [], "branches": []}
+        node = {"kernels": 0, "kinds": {}, "loops": [], "branches": []}
         for ins in bodies.get(name, []):
             op = re.search(r" ([a-z][\w\-]*)\(", ins.split(" = ", 1)[1])
             op = op.group(1) if op else None
@@ -109,10 +124,14 @@ def kernel_tree(hlo: str) -> dict:
             elif op == "call":
                 inner = tree(re.search(r"to_apply=%?([\w.\-]+)", ins).group(1))
                 node["kernels"] += inner["kernels"]
+                for kind, count in inner["kinds"].items():
+                    node["kinds"][kind] = node["kinds"].get(kind, 0) + count
                 node["loops"] += inner["loops"]
                 node["branches"] += inner["branches"]
             elif op and op not in NO_KERNEL:
                 node["kernels"] += 1
+                kind = kernel_kind(op, ins)
+                node["kinds"][kind] = node["kinds"].get(kind, 0) + 1
         return node
 
     return tree(entry)
@@ -121,7 +140,8 @@ def kernel_tree(hlo: str) -> dict:
 def render_kernels(node: dict, indent: str = "") -> list[str]:
     """`kernel_tree`'s tree as lines: each body's kernels, each loop's trip count ("data"
     where the data decides it, a GPU then reading the condition back every turn)."""
-    lines = [f"{indent}{node['kernels']} kernels"]
+    kinds = sorted(node.get("kinds", {}).items(), key=lambda kv: -kv[1])
+    lines = [f"{indent}{node['kernels']} kernels" + (": " + ", ".join(f"{k} {n}" for k, n in kinds) if kinds else "")]
     for loop in node["loops"]:
         trip = loop["trip"] if loop["trip"] is not None else "data"
         lines.append(f"{indent}  while x{trip} (condition {loop['condition']} kernels):")

@@ -187,8 +187,8 @@ ENTRY %main (a: f32[4]) -> f32[4] {
   ROOT %r = f32[4] fusion(%v), kind=kLoop, calls=%fused
 }
 """
-    body = {"kernels": 2, "loops": [], "branches": []}
-    assert gpu_compile.kernel_tree(hlo) == {"kernels": 1, "branches": [], "loops": [
+    body = {"kernels": 2, "kinds": {"fusion:kLoop": 1, "copy": 1}, "loops": [], "branches": []}
+    assert gpu_compile.kernel_tree(hlo) == {"kernels": 1, "kinds": {"fusion:kLoop": 1}, "branches": [], "loops": [
         {"trip": 3, "condition": 1, "body": body}, {"trip": None, "condition": 1, "body": body}]}
     assert gpu_compile.render_kernels(gpu_compile.kernel_tree(hlo))[3] == "  while xdata (condition 1 kernels):"
     if not gpu_compile.cuda_plugin():
