@@ -181,14 +181,16 @@ def main():
     p.add_argument("--out", default="outputs/bench_train.json")
     args = p.parse_args()
     named = bench_env.physics_name("mjx" + args.switches)
-    if named is None or named[0] != bench_env.PHYSICS["mjx"]:
-        p.error(f"--switches: unknown endings {args.switches!r} (any of {', '.join(bench_env.SWITCHES)})")
+    if named is None or named[0]["physics"] != "mjx":
+        p.error(f"--switches: unknown endings {args.switches!r} (any of {', '.join(bench_env.SWITCHES)}, "
+                "and _rounds or _fused, which --mjx-substep other than auto overrides)")
     switches = named[1]
+    substep = named[0].get("mjx_substep", "auto") if args.mjx_substep == "auto" else args.mjx_substep
 
     def env_for(batch: int) -> PursuitEnv:
         warp = {"warp_envs": batch} if args.mjx_impl == "warp" else {}
         return bench_env.named_env("mjx" + args.switches, physics=args.physics, physics_variant=args.physics_variant,
-                                   mjx_substep=args.mjx_substep, mjx_impl=args.mjx_impl, **warp)
+                                   mjx_substep=substep, mjx_impl=args.mjx_impl, **warp)
 
     env = env_for(max(int(x) for x in args.batches.split(",")))
     if args.parts:
@@ -225,7 +227,7 @@ def main():
         print(json.dumps(row), flush=True)
     out = {"device": jax.devices()[0].device_kind, "platform": jax.devices()[0].platform,
            "jax": jax.__version__, "physics": args.physics, "physics_variant": args.physics_variant,
-           "mjx_substep": args.mjx_substep, "mjx_impl": args.mjx_impl, "switches": switches, "rows": rows}
+           "mjx_substep": substep, "mjx_impl": args.mjx_impl, "switches": switches, "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2))
     print(f"{'batch':>8} {'compile s':>10} {'env-steps/s':>14}  ({out['device']}, {args.physics})")
