@@ -12,7 +12,7 @@ budget), any of these with endings that switch one piece of the substep to anoth
 computing the same numbers (`SWITCHES`: _own_rows, _own_acceleration, _own_impedance,
 _own_gradient, _own_jacobians, _own_kinematics, _top_k, _full_carry, _ls_out, _all_solved,
 _acting_only, _parts2, _parts4, _parts16, _all_rows, _rows8, _rows_kept, _own_collision,
-_one_row_by_mjx; e.g. mjx_own_rows, mjx_contacts12_fused_ls_out), pass_through (no contacts, closed-form
+_one_row_by_mjx, _own_loop; e.g. mjx_own_rows, mjx_contacts12_fused_ls_out), pass_through (no contacts, closed-form
 kinematics in plain JAX: not the task, the floor of what an env step
 costs). The pass-through reference's calls are short: give --steps 100 or more, or a fixed
 cost per call weighs on its figure and inflates ratios to it.
@@ -77,7 +77,8 @@ SWITCHES = {"_own_rows": ("normal_rows", False), "_own_acceleration": ("constant
             "_parts4": ("acting_part", 0.25), "_parts16": ("acting_part", 0.0625),
             "_all_rows": ("acting_rows_kept", None), "_rows8": ("acting_rows_kept", 8),
             "_rows_kept": ("acting_rows_kept_off_cpu", True),
-            "_own_collision": ("planar_collision", False), "_one_row_by_mjx": ("one_row_closed_form", False)}
+            "_own_collision": ("planar_collision", False), "_one_row_by_mjx": ("one_row_closed_form", False),
+            "_own_loop": ("fused_off_cpu", False)}
 """A --physics name's endings that set a `Physics` switch (attribute, value), each the same
 numbers computed another way: `_own_rows` the frictionless contact rows by MJX's own
 function (`normal_rows` off), `_own_acceleration` the smooth acceleration by MJX's
@@ -97,7 +98,8 @@ only the 4 that can act (`acting_rows_kept` None), `_rows8` with 8, `_rows_kept`
 off the CPU too (`acting_rows_kept_off_cpu`; on the CPU they are already), `_own_collision` the
 contacts by MJX's own collision functions, not the planar ones (`planar_collision` off),
 `_one_row_by_mjx` an env with one row that can act solved by MJX's solve, not in closed
-form (`one_row_closed_form` off)."""
+form (`one_row_closed_form` off), `_own_loop` the solve in MJX's own loop off the CPU too,
+not fused with its line search written out (`fused_off_cpu` off)."""
 
 
 def physics_name(name: str) -> tuple[dict, dict] | None:

@@ -606,6 +606,26 @@ def test_newton_s_factor_is_written_out_only_in_scenes_of_few_dofs(tmp_path, mon
         assert bool(calls) == written_out, (fields, calls)
 
 
+def test_auto_solves_fused_with_its_line_search_written_out_off_the_cpu_in_scenes_of_few_dofs(tmp_path,
+                                                                                            monkeypatch):
+    """mjx_substep 'auto' keeps MJX's loops on the CPU; off it, in the default scene's 8 dofs,
+    it solves as 'fused' with the line search written out (no loop left in the solve), and
+    leaves a 20-dof swarm, and a physics with `fused_off_cpu` off, in MJX's loop."""
+    swarm = tmp_path / "swarm.xml"
+    swarm.write_text(build_xml(9, 4))
+    scene = PursuitEnv(EnvConfig(), check_placement=False).physics
+    others = (PursuitEnv(EnvConfig(scene=str(swarm)), check_placement=False).physics,
+              PursuitEnv(EnvConfig(), check_placement=False).physics)
+    others[1].fused_off_cpu = False
+    looped = lambda physics: "while" in str(jax.make_jaxpr(functools.partial(physics._solve, physics.mjx_model))(
+        physics.template))
+    assert not scene.auto_fused and looped(scene)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")  # read when the solve is traced
+    assert scene.auto_fused and scene.written_out and not looped(scene)
+    for physics in others:
+        assert not physics.auto_fused and looped(physics)
+
+
 def test_the_contact_budget_ranks_pairwise_only_up_to_rank_max():
     """Under a contact budget the nearest contacts are ranked pairwise (`top_k_by_rank`) among
     at most `Physics.rank_max` candidates and by `lax.top_k` beyond: `contacts12` on the

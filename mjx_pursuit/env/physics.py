@@ -829,6 +829,11 @@ class Physics:
     `_newton_gradient`, the Hessian by multiply and sum and its factor written out (False:
     by MJX's `solver._update_gradient`, the same numbers to float rounding), in scenes of at
     most `loop_gradient_max_dofs` dofs."""
+    fused_off_cpu = True
+    """Whether mjx_substep 'auto', off the CPU and in scenes of at most
+    `loop_gradient_max_dofs` dofs, solves as 'fused' with the line search written out too
+    (`auto_fused`; False: in MJX's own loop, as on the CPU): the same steps, with no loop in
+    the solve for a GPU to read back, at a longer compile (docs/performance.md)."""
     loop_gradient_max_dofs = 16
     """The most dofs a scene has where `loop_gradient` (or mjx_substep 'fused') writes
     Newton's factor out: its ops grow as the cube of the dofs, and a swarm's program of
@@ -903,10 +908,19 @@ class Physics:
         self.n_substeps = substeps(self.config.control_dt, model.opt.timestep, self.layout.path)
 
     @property
+    def auto_fused(self) -> bool:
+        """Whether mjx_substep 'auto' runs here as 'fused' with the line search written out
+        (`fused_off_cpu`): read where the substep is traced, off the CPU, in a scene of few
+        dofs whose constant stages are computed once."""
+        return (self.config.mjx_substep == "auto" and self.fused_off_cpu and self.constant_stages
+                and jax.default_backend() != "cpu" and self.model.nv <= self.loop_gradient_max_dofs)
+
+    @property
     def written_out(self) -> bool:
         """Whether a control step writes its substeps and solver iterations out (mjx_substep
-        'rounds' or 'fused'; the line search keeps its loop unless `written_out_line_search`)."""
-        return self.config.mjx_substep in ("rounds", "fused")
+        'rounds' or 'fused', or `auto_fused`; the line search keeps its loop unless
+        `written_out_line_search` or `auto_fused`)."""
+        return self.config.mjx_substep in ("rounds", "fused") or self.auto_fused
 
     @property
     def physics_dt(self) -> float:
@@ -1046,10 +1060,10 @@ class Physics:
                                     self.inverse_mass if self.one_row_closed_form and pyramidal else None)
 
     def _solve(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
-        how, few_dofs = self.config.mjx_substep, m.nv <= self.loop_gradient_max_dofs
-        if how != "auto":
-            return solve_in_rounds(m, d, written_out_factor=how == "fused" and few_dofs,
-                                   written_out_line_search=self.written_out_line_search)
+        how, few_dofs, auto_fused = self.config.mjx_substep, m.nv <= self.loop_gradient_max_dofs, self.auto_fused
+        if how != "auto" or auto_fused:
+            return solve_in_rounds(m, d, written_out_factor=(how == "fused" or auto_fused) and few_dofs,
+                                   written_out_line_search=self.written_out_line_search or auto_fused)
         written_out = self.loop_gradient and newton_pyramidal(m) and few_dofs
         with _standing_in(solver, "_update_gradient", _newton_gradient, when=written_out):
             return solver.solve(m, d)
