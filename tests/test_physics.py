@@ -621,7 +621,7 @@ def test_auto_solves_fused_with_its_line_search_written_out_off_the_cpu_in_scene
         physics.template))
     assert not scene.auto_fused and looped(scene)
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")  # read when the solve is traced
-    assert scene.auto_fused and scene.written_out and not looped(scene)
+    assert scene.auto_fused and not looped(scene)
     for physics in others:
         assert not physics.auto_fused and looped(physics)
 

@@ -918,9 +918,9 @@ class Physics:
     @property
     def written_out(self) -> bool:
         """Whether a control step writes its substeps and solver iterations out (mjx_substep
-        'rounds' or 'fused', or `auto_fused`; the line search keeps its loop unless
-        `written_out_line_search` or `auto_fused`)."""
-        return self.config.mjx_substep in ("rounds", "fused") or self.auto_fused
+        'rounds' or 'fused'; the line search keeps its loop unless `written_out_line_search`).
+        Under `auto_fused` the solver's iterations are written out, the substeps not."""
+        return self.config.mjx_substep in ("rounds", "fused")
 
     @property
     def physics_dt(self) -> float:
@@ -934,7 +934,8 @@ class Physics:
                                 and constant_stages_blocker(self.model) is None)
         """Whether a substep skips the stages whose results cannot change (else `mjx.step`)."""
         if self.constant_stages:
-            check_mjx(MJX_INTERNALS | ROWS_INTERNALS | (ROUNDS_INTERNALS if self.written_out else {}))
+            rounds = self.written_out or self.auto_fused
+            check_mjx(MJX_INTERNALS | ROWS_INTERNALS | (ROUNDS_INTERNALS if rounds else {}))
         self.template = self._stages_once() if self.constant_stages else mjx.make_data(self.mjx_model)
         """MJX data the states are written into (`data`)."""
         self.planar = None
