@@ -12,7 +12,8 @@
 #      the default physics again under those flags, ENV_XLA_S seconds (default 100)
 #   T  training throughput (rollout + PPO update) at 65,536 envs, for each of TRAIN_PHYSICS
 #      (default scene): a physics variant, or VARIANT@SUBSTEP with EnvConfig.mjx_substep, or
-#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, e.g. its wheel in .whl/);
+#      VARIANT@warp on MuJoCo Warp (EnvConfig.mjx_impl "warp"; needs warp-lang, e.g. its wheel in .whl/),
+#      each with +ENDINGS for bench_env.py's switches (e.g. scene+_own_loop);
 #      with TRAIN_PARTS (e.g. default,bf16act: bench_train.py --parts), the scene's rollout and
 #      update timed apart under each variant, TRAIN_PARTS_S seconds in all (default 150)
 #   W  wall-clock to 0.95 and 0.99 success for BCTD+MAPPO and MAPPO, preset paper
@@ -73,12 +74,14 @@ if [[ $parts == *E* ]]; then
     --out "$out/profile_contacts.json" > "$out/profile_contacts.log" 2>&1; quiet "$out/profile_contacts.log"
 fi
 if [[ $parts == *T* ]]; then
-  for spec in ${TRAIN_PHYSICS:-scene}; do  # VARIANT or VARIANT@SUBSTEP (EnvConfig.mjx_substep)
-    variant=${spec%@*}; substep=auto; [[ $spec == *@* ]] && substep=${spec#*@}
+  for spec in ${TRAIN_PHYSICS:-scene}; do  # VARIANT[@SUBSTEP][+ENDINGS] (EnvConfig.mjx_substep, bench_env.py's endings)
+    switches=; [[ $spec == *+* ]] && switches=${spec#*+}; bare=${spec%%+*}
+    variant=${bare%@*}; substep=auto; [[ $bare == *@* ]] && substep=${bare#*@}
     impl=jax; [[ $substep == warp ]] && impl=warp && substep=auto
-    name=bench_train; [[ $spec != scene ]] && name=bench_train_${variant}_${substep}_${impl}
+    name=bench_train; [[ $spec != scene ]] && name=bench_train_${variant}_${substep}_${impl}${switches}
     timeout ${TRAIN_S:-120} python3 scripts/bench_train.py --batches ${TRAIN_BATCH:-65536} --repeats 2 --updates 5 \
-      --physics-variant "$variant" --mjx-substep "$substep" --mjx-impl $impl --out "$out/$name.json" > "$out/$name.log" 2>&1
+      --physics-variant "$variant" --mjx-substep "$substep" --mjx-impl $impl --switches "$switches" \
+      --out "$out/$name.json" > "$out/$name.log" 2>&1
     quiet "$out/$name.log" 4
   done
   if [[ -n ${TRAIN_PARTS:-} ]]; then  # the rollout and the update timed apart, under each variant
