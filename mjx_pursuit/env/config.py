@@ -79,8 +79,8 @@ class EnvConfig(checks.Config):
     (`physics.solve_in_rounds`), Newton's step as MJX takes it. 'fused': as 'rounds', Newton's
     step as 'auto' takes it. Beyond `Physics.loop_gradient_max_dofs` dofs (a swarm) 'auto'
     and 'fused' factorise as MJX does. Off the CPU, in a scene of at most that many dofs,
-    'auto' runs as 'fused' with the line search's loop written out too
-    (`Physics.fused_off_cpu`). All give the same steps."""
+    'auto' solves as 'fused' with the line search's loop written out too, its substeps kept
+    in a scan (`Physics.fused_off_cpu`). All give the same steps."""
     mjx_impl: Literal["jax", "warp"] = "jax"
     """Which implementation of MJX steps the scene. 'jax': MJX in JAX, on any device, with
     the substeps `mjx_substep` names. 'warp': MuJoCo Warp, which mujoco-mjx brings, through
