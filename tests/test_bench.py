@@ -101,16 +101,14 @@ def test_the_loops_a_gpu_checks_on_the_host_are_the_acting_parts_and_newton_s(mo
     substeps in a fixed scan; in each, the acting envs' parts in a loop the data sizes, and,
     in MJX's own loop (`_own_loop`), in each part MJX's Newton loop, its line search a fixed
     scan; with the solve fused and its line search written out, as the default runs off the
-    CPU, only the parts' loop is left, and pass-through has no loop."""
+    CPU, only the parts' loop is left; pass-through has no loop."""
     import env_loops
 
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     shape = lambda loops: [(loop["kind"], loop.get("length"), shape(loop["inner"])) for loop in loops]
     assert shape(env_loops.step_loops("mjx_own_loop", 65536)) == [
         ("scan", 5, [("while", None, [("while", None, [("scan", 3, [])])])])]
-    fused = [("scan", 5, [("while", None, [])])]
-    assert shape(env_loops.step_loops("mjx_fused_ls_out", 65536)) == fused
-    assert shape(env_loops.step_loops("mjx", 65536)) == fused
+    assert shape(env_loops.step_loops("mjx", 65536)) == [("scan", 5, [("while", None, [])])]
     assert env_loops.step_loops("pass_through", 65536) == []
 
 
