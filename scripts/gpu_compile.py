@@ -33,6 +33,7 @@ the MAPPO iteration of `bench_swarm.py` (2 updates, 4 epochs of 4 minibatches).
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import importlib.util
 import json
@@ -107,7 +108,7 @@ def kernel_tree(hlo: str) -> dict:
             current.append(line.strip())
 
     def tree(name: str) -> dict:
-        node = {"kernels": 0, "kinds": {}, "loops": [], "branches": []}
+        node, kinds = {"loops": [], "branches": []}, collections.Counter()
         for ins in bodies.get(name, []):
             op = re.search(r" ([a-z][\w\-]*)\(", ins.split(" = ", 1)[1])
             op = op.group(1) if op else None
@@ -123,16 +124,12 @@ def kernel_tree(hlo: str) -> dict:
                 node["branches"].append([tree(b) for b in names])
             elif op == "call":
                 inner = tree(re.search(r"to_apply=%?([\w.\-]+)", ins).group(1))
-                node["kernels"] += inner["kernels"]
-                for kind, count in inner["kinds"].items():
-                    node["kinds"][kind] = node["kinds"].get(kind, 0) + count
+                kinds.update(inner["kinds"])
                 node["loops"] += inner["loops"]
                 node["branches"] += inner["branches"]
             elif op and op not in NO_KERNEL:
-                node["kernels"] += 1
-                kind = kernel_kind(op, ins)
-                node["kinds"][kind] = node["kinds"].get(kind, 0) + 1
-        return node
+                kinds[kernel_kind(op, ins)] += 1
+        return {"kernels": sum(kinds.values()), "kinds": dict(kinds), **node}
 
     return tree(entry)
 
